@@ -1,0 +1,35 @@
+//! The pure core: the paper's method, its conventions and a simulator to prove it.
+//!
+//! Nothing in here does IO, spawns tasks or touches a database; the service
+//! layers call into it with validated values and get plain data back.
+
+pub mod rotation;
+pub mod sensor;
+pub mod telemetry;
+pub mod time;
+
+pub use rotation::YawRollPitch;
+pub use sensor::{Pair, PerModelPair, PerSensor, Sensor};
+pub use telemetry::{OrbitSample, StarSample};
+pub use time::Instant;
+
+/// Everything the core can refuse, typed so the edges can map it to 4xx answers.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    #[error("quaternion has a non-finite component")]
+    NonFiniteQuaternion,
+    #[error("quaternion norm {norm} is not within 1e-3 of 1")]
+    NonUnitQuaternion { norm: f64 },
+    #[error("non-finite value in {0}")]
+    NonFinite(&'static str),
+    #[error("unknown {what} {name:?}")]
+    UnknownName { what: &'static str, name: String },
+    #[error("invalid parameter: {0}")]
+    InvalidParameter(String),
+    #[error("not enough data: {0}")]
+    InsufficientData(String),
+    #[error("degenerate geometry: {0}")]
+    Degenerate(&'static str),
+    #[error("{0}")]
+    OutOfRange(String),
+}

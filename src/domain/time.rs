@@ -1,0 +1,249 @@
+//! Time: RFC 3339 UTC strings at the boundary, a uniform TAI count inside.
+//!
+//! [`Instant`] counts TAI nanoseconds since hifitime's reference epoch
+//! (1900-01-01T00:00:00 TAI), so differences are true elapsed SI seconds even
+//! across leap seconds; the UTC calendar (and its leap-second table) is applied
+//! only when parsing and formatting, through `hifitime`.
+
+use std::fmt;
+use std::str::FromStr;
+
+use hifitime::{Duration, Epoch};
+
+/// A point in time on the TAI scale, with nanosecond resolution.
+///
+/// ```
+/// use alfe::domain::time::Instant;
+/// let t: Instant = "2016-12-31T23:59:60.5Z".parse().unwrap(); // inside a leap second
+/// let next: Instant = "2017-01-01T00:00:00Z".parse().unwrap();
+/// assert_eq!(next.seconds_since(t), 0.5);
+/// assert_eq!(t.to_string(), "2016-12-31T23:59:60.5Z");
+/// ```
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(try_from = "String", into = "String")]
+pub struct Instant(i64);
+
+/// Why a time string was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "invalid time {input:?}: {reason} (expected RFC 3339 UTC such as 2022-01-02T03:46:10.234Z)"
+)]
+pub struct TimeParseError {
+    input: String,
+    reason: &'static str,
+}
+
+impl Instant {
+    /// From TAI nanoseconds since 1900-01-01T00:00:00 TAI.
+    pub const fn from_tai_nanos(nanos: i64) -> Self {
+        Self(nanos)
+    }
+
+    /// TAI nanoseconds since 1900-01-01T00:00:00 TAI.
+    pub const fn tai_nanos(self) -> i64 {
+        self.0
+    }
+
+    /// TAI seconds since 1900-01-01T00:00:00 TAI, for arithmetic.
+    pub fn tai_seconds(self) -> f64 {
+        self.0 as f64 * 1e-9
+    }
+
+    /// Elapsed SI seconds from `earlier` to `self`.
+    pub fn seconds_since(self, earlier: Instant) -> f64 {
+        (self.0 - earlier.0) as f64 * 1e-9
+    }
+
+    /// `self` shifted by `seconds` (rounded to the nanosecond).
+    pub fn plus_seconds(self, seconds: f64) -> Self {
+        Self(self.0 + (seconds * 1e9).round() as i64)
+    }
+
+    /// From calendar UTC fields; `second` may be 60 on a leap-second day.
+    pub fn from_utc(
+        year: i32,
+        month: u8,
+        day: u8,
+        hour: u8,
+        minute: u8,
+        second: u8,
+        nanos: u32,
+    ) -> Option<Self> {
+        let epoch =
+            Epoch::maybe_from_gregorian_utc(year, month, day, hour, minute, second, nanos).ok()?;
+        Self::from_epoch(epoch)
+    }
+
+    /// The hifitime epoch of this instant.
+    pub fn to_epoch(self) -> Epoch {
+        Epoch::from_tai_duration(Duration::from_total_nanoseconds(i128::from(self.0)))
+    }
+
+    /// From a hifitime epoch, if it lies within ±292 years of 1900.
+    pub fn from_epoch(epoch: Epoch) -> Option<Self> {
+        i64::try_from(epoch.to_tai_duration().total_nanoseconds())
+            .ok()
+            .map(Self)
+    }
+
+    /// Days (86 400 SI seconds) since J2000.0 (2000-01-01T12:00:00 TT), for slow ephemerides.
+    pub fn days_since_j2000_tt(self) -> f64 {
+        // J2000.0 TT = 2000-01-01T11:59:27.816 TAI; 1900-01-01 → 2000-01-01 is 36 524 days.
+        const J2000_TAI_NANOS: i64 = (36_524 * 86_400 + 43_167) * 1_000_000_000 + 816_000_000;
+        (self.0 - J2000_TAI_NANOS) as f64 / 86_400e9
+    }
+}
+
+impl FromStr for Instant {
+    type Err = TimeParseError;
+
+    fn from_str(input: &str) -> Result<Self, Self::Err> {
+        let fail = |reason| TimeParseError {
+            input: input.to_owned(),
+            reason,
+        };
+        let b = input.as_bytes();
+        if b.len() < 20 || !b.is_ascii() {
+            return Err(fail("too short"));
+        }
+        let Some(body) = input.strip_suffix('Z').or_else(|| input.strip_suffix('z')) else {
+            return Err(fail("must end in Z (UTC)"));
+        };
+        let digits = |range: std::ops::Range<usize>| -> Result<u32, TimeParseError> {
+            let s = &body[range];
+            if s.bytes().all(|c| c.is_ascii_digit()) {
+                Ok(s.parse().expect("ascii digits"))
+            } else {
+                Err(fail("non-digit in a date or time field"))
+            }
+        };
+        let bb = body.as_bytes();
+        if bb[4] != b'-'
+            || bb[7] != b'-'
+            || !matches!(bb[10], b'T' | b't')
+            || bb[13] != b':'
+            || bb[16] != b':'
+        {
+            return Err(fail("malformed separators"));
+        }
+        let (year, month, day) = (digits(0..4)?, digits(5..7)?, digits(8..10)?);
+        let (hour, minute, second) = (digits(11..13)?, digits(14..16)?, digits(17..19)?);
+        let nanos = match &body[19..] {
+            "" => 0,
+            frac => {
+                let f = frac
+                    .strip_prefix('.')
+                    .ok_or_else(|| fail("unexpected text after seconds"))?;
+                if f.is_empty() || f.len() > 9 || !f.bytes().all(|c| c.is_ascii_digit()) {
+                    return Err(fail("fraction must have 1 to 9 digits"));
+                }
+                f.parse::<u32>().expect("ascii digits") * 10u32.pow(9 - f.len() as u32)
+            }
+        };
+        if hour > 23 || minute > 59 || second > 60 {
+            return Err(fail("time of day out of range"));
+        }
+        let narrow = |v: u32| u8::try_from(v).map_err(|_| fail("field out of range"));
+        Self::from_utc(
+            year as i32,
+            narrow(month)?,
+            narrow(day)?,
+            narrow(hour)?,
+            narrow(minute)?,
+            narrow(second)?,
+            nanos,
+        )
+        .ok_or_else(|| fail("no such UTC date and time"))
+    }
+}
+
+impl fmt::Display for Instant {
+    /// RFC 3339 UTC with `Z`, with the shortest fraction that is exact.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (y, mo, d, h, mi, s, ns) = self.to_epoch().to_gregorian_utc();
+        write!(f, "{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}")?;
+        if ns != 0 {
+            let frac = format!("{ns:09}");
+            write!(f, ".{}", frac.trim_end_matches('0'))?;
+        }
+        f.write_str("Z")
+    }
+}
+
+impl TryFrom<String> for Instant {
+    type Error = TimeParseError;
+    fn try_from(s: String) -> Result<Self, Self::Error> {
+        s.parse()
+    }
+}
+
+impl From<Instant> for String {
+    fn from(t: Instant) -> Self {
+        t.to_string()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn parses_contract_example() {
+        let t: Instant = "2022-01-02T03:46:10.234Z".parse().unwrap();
+        assert_eq!(t.to_string(), "2022-01-02T03:46:10.234Z");
+    }
+
+    #[test]
+    fn counts_the_leap_second_at_end_of_2016() {
+        let before: Instant = "2016-12-31T23:59:59Z".parse().unwrap();
+        let after: Instant = "2017-01-01T00:00:00Z".parse().unwrap();
+        assert_eq!(after.seconds_since(before), 2.0);
+    }
+
+    #[test]
+    fn tai_minus_utc_is_37_s_in_2022() {
+        let t: Instant = "2022-01-01T00:00:00Z".parse().unwrap();
+        let tai = Instant::from_epoch(Epoch::from_gregorian_tai(2022, 1, 1, 0, 0, 0, 0)).unwrap();
+        assert_eq!(tai.seconds_since(t), -37.0);
+    }
+
+    #[test]
+    fn j2000_day_count() {
+        let t: Instant = "2000-01-01T11:58:55.816Z".parse().unwrap(); // = J2000.0 TT
+        assert!(t.days_since_j2000_tt().abs() < 1e-12);
+    }
+
+    #[test]
+    fn refuses_bad_strings() {
+        for bad in [
+            "2022-01-02 03:46:10Z",
+            "2022-01-02T03:46:10",
+            "2022-01-02T03:46:10+08:00",
+            "2022-02-30T00:00:00Z",
+            "2022-01-02T24:00:00Z",
+            "2022-01-02T03:46:10.Z",
+            "2022-01-02T03:46:10.1234567890Z",
+            "2022-01-01T23:59:60Z",
+            "２０２２-01-02T03:46:10Z",
+        ] {
+            assert!(bad.parse::<Instant>().is_err(), "{bad} accepted");
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn display_parse_round_trip(nanos in 2_900_000_000_000_000_000i64..4_000_000_000_000_000_000i64) {
+            let t = Instant::from_tai_nanos(nanos);
+            let back: Instant = t.to_string().parse().unwrap();
+            prop_assert_eq!(back, t);
+        }
+
+        #[test]
+        fn never_panics_on_text(s in "\\PC{0,40}") {
+            let _ = s.parse::<Instant>();
+        }
+    }
+}

@@ -1,0 +1,4 @@
+//! alfe: removes the attitude low-frequency error (ALFE) of a multi-star-sensor
+//! Earth-observation satellite. See README.md for the service around this library.
+
+pub mod domain;
