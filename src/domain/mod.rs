@@ -3,6 +3,8 @@
 //! Nothing in here does IO, spawns tasks or touches a database; the service
 //! layers call into it with validated values and get plain data back.
 
+pub mod attitude;
+pub mod installation;
 pub mod rotation;
 pub mod sensor;
 pub mod telemetry;

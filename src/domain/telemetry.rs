@@ -2,7 +2,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-use super::{Instant, Sensor};
+use super::{Instant, PerSensor, Sensor};
 
 /// One star-sensor measurement: the sensor's attitude in J2000 at `t`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -20,4 +20,88 @@ pub struct OrbitSample {
     pub t: Instant,
     pub position_m: Vector3<f64>,
     pub velocity_mps: Vector3<f64>,
+}
+
+/// Star-sensor telemetry joined on time: one row per epoch, one column per sensor.
+///
+/// A sensor absent at an epoch is stored as invalid, so every row answers
+/// "which sensors can be used here" without searching.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct AlignedTelemetry {
+    pub t: Vec<Instant>,
+    pub q_j2000_from_sensor: PerSensor<Vec<UnitQuaternion<f64>>>,
+    pub valid: PerSensor<Vec<bool>>,
+}
+
+impl AlignedTelemetry {
+    /// Join samples on exact timestamps (the sensors of one satellite share its clock).
+    /// Samples may come in any order; a repeated `(sensor, t)` keeps the first one.
+    pub fn from_samples(samples: &[StarSample]) -> Self {
+        let mut order: Vec<usize> = (0..samples.len()).collect();
+        order.sort_by_key(|&i| (samples[i].t, samples[i].sensor));
+        let mut out = Self::default();
+        for i in order {
+            let s = &samples[i];
+            if out.t.last() != Some(&s.t) {
+                out.t.push(s.t);
+                for sensor in Sensor::ALL {
+                    out.q_j2000_from_sensor
+                        .get_mut(sensor)
+                        .push(UnitQuaternion::identity());
+                    out.valid.get_mut(sensor).push(false);
+                }
+            }
+            let row = out.t.len() - 1;
+            let seen = &mut out.valid.get_mut(s.sensor)[row];
+            if !*seen && s.valid {
+                *seen = true;
+                out.q_j2000_from_sensor.get_mut(s.sensor)[row] = s.q_j2000_from_sensor;
+            }
+        }
+        out
+    }
+
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+
+    /// Whether all three sensors are valid at row `i`.
+    pub fn all_valid(&self, i: usize) -> bool {
+        self.valid.ss1[i] && self.valid.ss2[i] && self.valid.ss3[i]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(sensor: Sensor, secs: i64, valid: bool) -> StarSample {
+        StarSample {
+            sensor,
+            t: Instant::from_tai_nanos(secs * 1_000_000_000),
+            q_j2000_from_sensor: UnitQuaternion::from_euler_angles(secs as f64, 0.0, 0.0),
+            valid,
+        }
+    }
+
+    #[test]
+    fn joins_out_of_order_samples_on_time() {
+        let samples = [
+            sample(Sensor::Ss3, 2, true),
+            sample(Sensor::Ss1, 1, true),
+            sample(Sensor::Ss2, 1, false),
+            sample(Sensor::Ss3, 1, true),
+            sample(Sensor::Ss1, 2, true),
+            sample(Sensor::Ss2, 2, true),
+        ];
+        let a = AlignedTelemetry::from_samples(&samples);
+        assert_eq!(a.len(), 2);
+        assert!(!a.all_valid(0) && a.all_valid(1));
+        assert!(!a.valid.ss2[0]);
+        assert_eq!(a.q_j2000_from_sensor.ss3[1], samples[0].q_j2000_from_sensor);
+    }
 }
