@@ -71,9 +71,55 @@ impl Instant {
         second: u8,
         nanos: u32,
     ) -> Option<Self> {
-        let epoch =
-            Epoch::maybe_from_gregorian_utc(year, month, day, hour, minute, second, nanos).ok()?;
-        Self::from_epoch(epoch)
+        if !(1..=12).contains(&month)
+            || day < 1
+            || day > days_in_month(year, month)
+            || hour > 23
+            || minute > 59
+            || second > 60
+            || nanos >= 1_000_000_000
+        {
+            return None;
+        }
+        let naive_day_start = days_from_civil(year, month, day) * 86_400;
+        let naive = naive_day_start + i64::from(hour) * 3_600 + i64::from(minute) * 60;
+        let tai_s = if second == 60 {
+            // 23:59:60 exists only where the next midnight starts a one-second leap.
+            let midnight = naive_day_start + 86_400;
+            let before = tai_minus_utc_at_naive(midnight - 1);
+            if hour != 23 || minute != 59 || tai_minus_utc_at_naive(midnight) != before + 1 {
+                return None;
+            }
+            midnight - 1 + before + 1
+        } else {
+            let naive = naive + i64::from(second);
+            naive + tai_minus_utc_at_naive(naive)
+        };
+        tai_s
+            .checked_mul(1_000_000_000)?
+            .checked_add(i64::from(nanos))
+            .map(Self)
+    }
+
+    /// Calendar UTC fields `(year, month, day, hour, minute, second, nanos)`; `second` is 60
+    /// inside a leap second.
+    pub fn to_utc(self) -> (i32, u8, u8, u8, u8, u8, u32) {
+        let tai_s = self.0.div_euclid(1_000_000_000);
+        let nanos = self.0.rem_euclid(1_000_000_000) as u32;
+        let (naive, in_leap) = naive_utc_from_tai(tai_s);
+        let day = naive.div_euclid(86_400);
+        let secs = naive.rem_euclid(86_400);
+        let (y, mo, d) = civil_from_days(day);
+        let second = (secs % 60) as u8 + u8::from(in_leap);
+        (
+            y,
+            mo,
+            d,
+            (secs / 3_600) as u8,
+            (secs / 60 % 60) as u8,
+            second,
+            nanos,
+        )
     }
 
     /// The hifitime epoch of this instant.
@@ -93,6 +139,77 @@ impl Instant {
         // J2000.0 TT = 2000-01-01T11:59:27.816 TAI; 1900-01-01 → 2000-01-01 is 36 524 days.
         const J2000_TAI_NANOS: i64 = (36_524 * 86_400 + 43_167) * 1_000_000_000 + 816_000_000;
         (self.0 - J2000_TAI_NANOS) as f64 / 86_400e9
+    }
+}
+
+/// IERS leap seconds as `(naive UTC seconds since 1900 when the offset starts, TAI − UTC)`,
+/// from hifitime's table. Before 1972 UTC was rubber seconds; 10 s is used there.
+fn leap_table() -> &'static [(i64, i64)] {
+    static TABLE: std::sync::LazyLock<Vec<(i64, i64)>> = std::sync::LazyLock::new(|| {
+        hifitime::leap_seconds::LatestLeapSeconds::default()
+            .filter(|leap| leap.announced_by_iers)
+            .map(|leap| (leap.timestamp_tai_s as i64, leap.delta_at as i64))
+            .collect()
+    });
+    &TABLE
+}
+
+/// TAI − UTC in whole seconds at a naive UTC second count.
+fn tai_minus_utc_at_naive(naive: i64) -> i64 {
+    let table = leap_table();
+    match table.partition_point(|&(start, _)| start <= naive) {
+        0 => table[0].1,
+        i => table[i - 1].1,
+    }
+}
+
+/// The naive UTC second count for a TAI second, and whether it lies inside a leap second
+/// (then the count is that of 23:59:59 and the displayed second is 60).
+fn naive_utc_from_tai(tai_s: i64) -> (i64, bool) {
+    let table = leap_table();
+    let i = table.partition_point(|&(start, delta)| start + delta <= tai_s);
+    let delta = if i == 0 { table[0].1 } else { table[i - 1].1 };
+    if let Some(&(next_start, next_delta)) = table.get(i)
+        && next_delta == delta + 1
+        && tai_s >= next_start + next_delta - 1
+    {
+        return (next_start - 1, true);
+    }
+    (tai_s - delta, false)
+}
+
+/// Days since 1900-01-01 of a proleptic Gregorian date (H. Hinnant's algorithm).
+fn days_from_civil(year: i32, month: u8, day: u8) -> i64 {
+    let y = i64::from(year) - i64::from(month <= 2);
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let m = i64::from(month);
+    let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + i64::from(day) - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    // Hinnant counts from 0000-03-01; 1900-01-01 is day 693 901 of that count.
+    era * 146_097 + doe - 693_901
+}
+
+/// The inverse of [`days_from_civil`].
+fn civil_from_days(days: i64) -> (i32, u8, u8) {
+    let z = days + 693_901;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = (doy - (153 * mp + 2) / 5 + 1) as u8;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u8;
+    let year = (yoe + era * 400 + i64::from(month <= 2)) as i32;
+    (year, month, day)
+}
+
+fn days_in_month(year: i32, month: u8) -> u8 {
+    match month {
+        2 if (year % 4 == 0 && year % 100 != 0) || year % 400 == 0 => 29,
+        2 => 28,
+        4 | 6 | 9 | 11 => 30,
+        _ => 31,
     }
 }
 
@@ -162,7 +279,7 @@ impl FromStr for Instant {
 impl fmt::Display for Instant {
     /// RFC 3339 UTC with `Z`, with the shortest fraction that is exact.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let (y, mo, d, h, mi, s, ns) = self.to_epoch().to_gregorian_utc();
+        let (y, mo, d, h, mi, s, ns) = self.to_utc();
         write!(f, "{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}")?;
         if ns != 0 {
             let frac = format!("{ns:09}");
@@ -201,6 +318,30 @@ mod tests {
         let before: Instant = "2016-12-31T23:59:59Z".parse().unwrap();
         let after: Instant = "2017-01-01T00:00:00Z".parse().unwrap();
         assert_eq!(after.seconds_since(before), 2.0);
+    }
+
+    #[test]
+    fn leap_second_is_displayed_as_second_60() {
+        let t = Instant::from_utc(2016, 12, 31, 23, 59, 59, 500_000_000).unwrap();
+        assert_eq!(t.to_string(), "2016-12-31T23:59:59.5Z");
+        assert_eq!(t.plus_seconds(1.0).to_string(), "2016-12-31T23:59:60.5Z");
+        assert_eq!(t.plus_seconds(2.0).to_string(), "2017-01-01T00:00:00.5Z");
+        assert!(Instant::from_utc(2017, 12, 31, 23, 59, 60, 0).is_none());
+    }
+
+    #[test]
+    fn calendar_agrees_with_hifitime_away_from_leap_seconds() {
+        for (y, mo, d) in [
+            (1972, 1, 1),
+            (2000, 2, 29),
+            (2022, 1, 1),
+            (2024, 12, 31),
+            (2100, 3, 1),
+        ] {
+            let ours = Instant::from_utc(y, mo, d, 12, 34, 56, 789).unwrap();
+            let theirs = Epoch::from_gregorian_utc(y, mo, d, 12, 34, 56, 789);
+            assert_eq!(ours.to_epoch(), theirs, "{y}-{mo}-{d}");
+        }
     }
 
     #[test]
