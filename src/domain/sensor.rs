@@ -160,6 +160,40 @@ impl<T> PerModelPair<T> {
     }
 }
 
+/// One value per pair, the reference pair included.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct PerPair<T> {
+    pub ss12: T,
+    pub ss13: T,
+    pub ss23: T,
+}
+
+impl<T> PerPair<T> {
+    pub fn from_fn(mut f: impl FnMut(Pair) -> T) -> Self {
+        Self {
+            ss12: f(Pair::Ss12),
+            ss13: f(Pair::Ss13),
+            ss23: f(Pair::Ss23),
+        }
+    }
+
+    pub fn get(&self, p: Pair) -> &T {
+        match p {
+            Pair::Ss12 => &self.ss12,
+            Pair::Ss13 => &self.ss13,
+            Pair::Ss23 => &self.ss23,
+        }
+    }
+
+    pub fn get_mut(&mut self, p: Pair) -> &mut T {
+        match p {
+            Pair::Ss12 => &mut self.ss12,
+            Pair::Ss13 => &mut self.ss13,
+            Pair::Ss23 => &mut self.ss23,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,325 @@
+//! Low-frequency error extraction (METHOD step 3, eq 1 and 7).
+//!
+//! Over the epochs where all three sensors are valid, each pair's attitude is solved
+//! with the on-orbit installations; the mode difference `D_p = R_pᵀ·R_23` of each
+//! non-reference pair is decomposed into yaw, roll, pitch, and the sensor noise is
+//! removed by a median filter (outliers) followed by a sliding mean over ±T_LFE (eq 7).
+//!
+//! Windows never cross a telemetry gap or an outage: the series is cut into runs of
+//! contiguous epochs, and near a run's edge each window shrinks *symmetrically*, so a
+//! trend in the LFE is not biased by a one-sided mean there.
+
+use std::ops::Range;
+
+use nalgebra::Rotation3;
+
+use super::attitude::{PairGeometry, PairSolver};
+use super::installation::Installations;
+use super::orbit::OrbitTrack;
+use super::rotation::{ARCSEC, YawRollPitch, angle_between, boresight};
+use super::telemetry::AlignedTelemetry;
+use super::{Error, Instant, Pair, PerModelPair, PerPair};
+
+/// Parameters of the extraction.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LfeConfig {
+    /// Half-width T_LFE of the sliding mean, seconds (eq 7).
+    pub mean_half_window_s: f64,
+    /// Half-width of the median filter run before the mean, seconds.
+    pub median_half_window_s: f64,
+    /// Largest spacing of consecutive epochs inside one run, seconds; a larger step
+    /// is a gap that no window spans.
+    pub max_step_s: f64,
+    /// How each pair's attitude is solved from its two boresights.
+    pub solver: PairSolver,
+}
+
+impl Default for LfeConfig {
+    fn default() -> Self {
+        Self {
+            mean_half_window_s: 30.0,
+            median_half_window_s: 2.0,
+            max_step_s: 1.0,
+            solver: PairSolver::default(),
+        }
+    }
+}
+
+impl LfeConfig {
+    fn validate(&self) -> Result<(), Error> {
+        let ok = |v: f64| v.is_finite() && v >= 0.0;
+        if !(ok(self.mean_half_window_s) && ok(self.median_half_window_s))
+            || !(self.max_step_s.is_finite() && self.max_step_s > 0.0)
+        {
+            return Err(Error::InvalidParameter(format!(
+                "LFE windows must be finite and non-negative and max_step_s positive: {self:?}"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The extracted LFE: one row per epoch where all sensors were valid and u is known.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LfeSeries {
+    pub t: Vec<Instant>,
+    pub arg_lat_deg: Vec<f64>,
+    /// Ascending-node crossings since the first row: groups rows by orbit for
+    /// cross-validation.
+    pub orbit: Vec<u32>,
+    /// Contiguous runs of rows (no gap or outage inside).
+    pub runs: Vec<Range<usize>>,
+    /// `D_p` as yaw, roll, pitch (arcsec) before filtering.
+    pub raw: PerModelPair<Vec<YawRollPitch>>,
+    /// After the median filter and the sliding mean: the LFE the models are fitted to.
+    pub smoothed: PerModelPair<Vec<YawRollPitch>>,
+    /// Eq (1): smoothed angle between the pair's measured boresights minus its
+    /// installed value, arcsec — the monitoring signal of the paper's Fig. 2–4.
+    pub boresight_angle_arcsec: PerPair<Vec<f64>>,
+}
+
+impl LfeSeries {
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+}
+
+/// The three pairs' geometries under one set of installations.
+#[derive(Debug, Clone, Copy)]
+pub struct PairGeometries(PerPair<PairGeometry>);
+
+impl PairGeometries {
+    pub fn new(installations: &Installations, solver: PairSolver) -> Result<Self, Error> {
+        let geometry = |pair: Pair| {
+            let (a, b) = pair.sensors();
+            PairGeometry::from_installations(solver, installations.get(a), installations.get(b))
+        };
+        Ok(Self(PerPair {
+            ss12: geometry(Pair::Ss12)?,
+            ss13: geometry(Pair::Ss13)?,
+            ss23: geometry(Pair::Ss23)?,
+        }))
+    }
+
+    pub fn get(&self, pair: Pair) -> &PairGeometry {
+        self.0.get(pair)
+    }
+}
+
+/// Extract the LFE of ss12 and ss13 relative to ss23 (eq 7), and the eq (1) signal.
+pub fn extract_lfe(
+    telemetry: &AlignedTelemetry,
+    installations: &Installations,
+    orbit: &OrbitTrack,
+    config: &LfeConfig,
+) -> Result<LfeSeries, Error> {
+    config.validate()?;
+    let geometries = PairGeometries::new(installations, config.solver)?;
+    let nominal_angle = PerPair::from_fn(|pair| {
+        let (a, b) = pair.sensors();
+        angle_between(
+            &boresight(installations.get(a)),
+            &boresight(installations.get(b)),
+        )
+    });
+
+    let mut series = LfeSeries::default();
+    let mut angle_raw = PerPair::<Vec<f64>>::default();
+    let mut unwrapped_u_deg = 0.0;
+    let mut previous: Option<(Instant, f64)> = None; // (t, u rate in deg/s)
+    for i in (0..telemetry.len()).filter(|&i| telemetry.all_valid(i)) {
+        let t = telemetry.t[i];
+        let Ok((position_m, velocity_mps)) = orbit.state_at(t) else {
+            continue;
+        };
+        let Ok(u) = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps) else {
+            continue;
+        };
+        let z = telemetry
+            .q_j2000_from_sensor
+            .map(|_, q| boresight(&q[i].to_rotation_matrix()));
+        let solve = |pair: Pair| {
+            let (a, b) = pair.sensors();
+            geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))
+        };
+        let (Ok(r12), Ok(r13), Ok(r23)) = (solve(Pair::Ss12), solve(Pair::Ss13), solve(Pair::Ss23))
+        else {
+            continue; // parallel boresights: this epoch carries no attitude
+        };
+        let mode_difference = |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
+
+        // Orbit count: unwrap u against the motion predicted from the last row.
+        let rate_deg_s =
+            (position_m.cross(&velocity_mps).norm() / position_m.norm_squared()).to_degrees();
+        unwrapped_u_deg = match previous {
+            None => u,
+            Some((t_prev, rate_prev)) => {
+                let predicted = unwrapped_u_deg + rate_prev * t.seconds_since(t_prev);
+                predicted + (u - predicted + 180.0).rem_euclid(360.0) - 180.0
+            }
+        };
+        let orbit_index = (unwrapped_u_deg / 360.0).floor().max(0.0) as u32;
+        if let Some((t_prev, _)) = previous
+            && t.seconds_since(t_prev) <= config.max_step_s
+        {
+            if let Some(run) = series.runs.last_mut() {
+                run.end += 1;
+            }
+        } else {
+            series.runs.push(series.t.len()..series.t.len() + 1);
+        }
+        previous = Some((t, rate_deg_s));
+
+        series.t.push(t);
+        series.arg_lat_deg.push(u);
+        series.orbit.push(orbit_index);
+        series.raw.ss12.push(mode_difference(r12));
+        series.raw.ss13.push(mode_difference(r13));
+        for pair in Pair::ALL {
+            let (a, b) = pair.sensors();
+            let measured = angle_between(z.get(a), z.get(b));
+            angle_raw.get_mut(pair).push((measured - nominal_angle.get(pair)) / ARCSEC);
+        }
+    }
+    if series.is_empty() {
+        return Err(Error::InsufficientData(
+            "no epoch with all three sensors valid inside the orbit ephemeris".into(),
+        ));
+    }
+
+    let t_s: Vec<f64> = series.t.iter().map(|t| t.seconds_since(series.t[0])).collect();
+    let smoother = Smoother {
+        t_s: &t_s,
+        runs: &series.runs,
+        median_half_window_s: config.median_half_window_s,
+        mean_half_window_s: config.mean_half_window_s,
+    };
+    series.smoothed = PerModelPair {
+        ss12: smoother.smooth_angles(&series.raw.ss12),
+        ss13: smoother.smooth_angles(&series.raw.ss13),
+    };
+    series.boresight_angle_arcsec = PerPair::from_fn(|pair| smoother.smooth(angle_raw.get(pair)));
+    Ok(series)
+}
+
+/// Median filter then sliding mean, each over a window that is symmetric about the
+/// row and truncated symmetrically at run edges.
+struct Smoother<'a> {
+    t_s: &'a [f64],
+    runs: &'a [Range<usize>],
+    median_half_window_s: f64,
+    mean_half_window_s: f64,
+}
+
+impl Smoother<'_> {
+    fn smooth_angles(&self, values: &[YawRollPitch]) -> Vec<YawRollPitch> {
+        let channels = [0, 1, 2].map(|k| {
+            let x: Vec<f64> = values.iter().map(|v| v.to_array()[k]).collect();
+            self.smooth(&x)
+        });
+        (0..values.len())
+            .map(|i| YawRollPitch::from_array([channels[0][i], channels[1][i], channels[2][i]]))
+            .collect()
+    }
+
+    fn smooth(&self, x: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; x.len()];
+        let mut window = Vec::new();
+        let mut medians = Vec::new();
+        let mut prefix = Vec::new();
+        for run in self.runs {
+            let t = &self.t_s[run.clone()];
+            let xr = &x[run.clone()];
+            medians.clear();
+            for i in 0..t.len() {
+                let w = symmetric_window(t, i, self.median_half_window_s);
+                window.clear();
+                window.extend_from_slice(&xr[w]);
+                let mid = window.len() / 2;
+                let (_, median, _) = window.select_nth_unstable_by(mid, f64::total_cmp);
+                medians.push(*median);
+            }
+            // Prefix sums about the run's first value keep the sums small.
+            let origin = medians[0];
+            prefix.clear();
+            prefix.push(0.0);
+            let mut acc = 0.0;
+            for m in &medians {
+                acc += m - origin;
+                prefix.push(acc);
+            }
+            for i in 0..t.len() {
+                let w = symmetric_window(t, i, self.mean_half_window_s);
+                let n = (w.end - w.start) as f64;
+                out[run.start + i] = origin + (prefix[w.end] - prefix[w.start]) / n;
+            }
+        }
+        out
+    }
+}
+
+/// Indices of the rows within ±h of row i, with h shrunk so the window stays
+/// inside the run on both sides.
+fn symmetric_window(t: &[f64], i: usize, half_window_s: f64) -> Range<usize> {
+    let h = half_window_s
+        .min(t[i] - t[0])
+        .min(t[t.len() - 1] - t[i]);
+    // A tiny slack admits rows exactly at ±h despite rounding.
+    let slack = 1e-9;
+    let lo = t[..i].partition_point(|&s| s < t[i] - h - slack);
+    let hi = i + 1 + t[i + 1..].partition_point(|&s| s <= t[i] + h + slack);
+    lo..hi
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn symmetric_window_shrinks_at_run_edges() {
+        let t: Vec<f64> = (0..100).map(|k| k as f64 * 0.25).collect();
+        assert_eq!(symmetric_window(&t, 0, 2.0), 0..1);
+        assert_eq!(symmetric_window(&t, 2, 2.0), 0..5);
+        assert_eq!(symmetric_window(&t, 50, 2.0), 42..59);
+        assert_eq!(symmetric_window(&t, 99, 2.0), 99..100);
+    }
+
+    fn smoother_over<'a>(t: &'a [f64], runs: &'a [Range<usize>]) -> Smoother<'a> {
+        Smoother {
+            t_s: t,
+            runs,
+            median_half_window_s: 2.0,
+            mean_half_window_s: 30.0,
+        }
+    }
+
+    #[test]
+    fn a_linear_trend_passes_unbiased_and_an_outlier_is_removed() {
+        let t: Vec<f64> = (0..2000).map(|k| k as f64 * 0.25).collect();
+        let mut x: Vec<f64> = t.iter().map(|&s| 0.01 * s - 3.0).collect();
+        x[700] += 100.0;
+        let runs = [0..2000];
+        let y = smoother_over(&t, &runs).smooth(&x);
+        for (i, (&yi, &ti)) in y.iter().zip(&t).enumerate() {
+            let truth = 0.01 * ti - 3.0;
+            // Near the outlier the median shifts by one rank (one step of the trend,
+            // 0.0025); a plain mean would carry 100/241 ≈ 0.4 of it.
+            let tolerance = if i.abs_diff(700) <= 130 { 1e-3 } else { 1e-9 };
+            assert!((yi - truth).abs() < tolerance, "row {i}: {yi} vs {truth}");
+        }
+    }
+
+    #[test]
+    fn windows_do_not_cross_runs() {
+        let t: Vec<f64> = (0..400).map(|k| k as f64 * 0.25).collect();
+        let x: Vec<f64> = (0..400).map(|k| if k < 200 { 0.0 } else { 10.0 }).collect();
+        let runs = [0..200, 200..400];
+        let y = smoother_over(&t, &runs).smooth(&x);
+        assert!(y[..200].iter().all(|&v| v == 0.0));
+        assert!(y[200..].iter().all(|&v| v == 10.0));
+    }
+}
