@@ -1,4 +1,6 @@
 //! alfe: removes the attitude low-frequency error (ALFE) of a multi-star-sensor
 //! Earth-observation satellite. See README.md for the service around this library.
 
+pub mod config;
 pub mod domain;
+pub mod wire;

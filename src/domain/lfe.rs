@@ -46,7 +46,7 @@ impl Default for LfeConfig {
 }
 
 impl LfeConfig {
-    fn validate(&self) -> Result<(), Error> {
+    pub fn validate(&self) -> Result<(), Error> {
         let ok = |v: f64| v.is_finite() && v >= 0.0;
         if !(ok(self.mean_half_window_s) && ok(self.median_half_window_s))
             || !(self.max_step_s.is_finite() && self.max_step_s > 0.0)
@@ -150,7 +150,8 @@ pub fn extract_lfe(
         else {
             continue; // parallel boresights: this epoch carries no attitude
         };
-        let mode_difference = |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
+        let mode_difference =
+            |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
 
         // Orbit count: unwrap u against the motion predicted from the last row.
         let rate_deg_s =
@@ -182,7 +183,9 @@ pub fn extract_lfe(
         for pair in Pair::ALL {
             let (a, b) = pair.sensors();
             let measured = angle_between(z.get(a), z.get(b));
-            angle_raw.get_mut(pair).push((measured - nominal_angle.get(pair)) / ARCSEC);
+            angle_raw
+                .get_mut(pair)
+                .push((measured - nominal_angle.get(pair)) / ARCSEC);
         }
     }
     if series.is_empty() {
@@ -191,7 +194,11 @@ pub fn extract_lfe(
         ));
     }
 
-    let t_s: Vec<f64> = series.t.iter().map(|t| t.seconds_since(series.t[0])).collect();
+    let t_s: Vec<f64> = series
+        .t
+        .iter()
+        .map(|t| t.seconds_since(series.t[0]))
+        .collect();
     let smoother = Smoother {
         t_s: &t_s,
         runs: &series.runs,
@@ -265,9 +272,7 @@ impl Smoother<'_> {
 /// Indices of the rows within ±h of row i, with h shrunk so the window stays
 /// inside the run on both sides.
 fn symmetric_window(t: &[f64], i: usize, half_window_s: f64) -> Range<usize> {
-    let h = half_window_s
-        .min(t[i] - t[0])
-        .min(t[t.len() - 1] - t[i]);
+    let h = half_window_s.min(t[i] - t[0]).min(t[t.len() - 1] - t[i]);
     // A tiny slack admits rows exactly at ±h despite rounding.
     let slack = 1e-9;
     let lo = t[..i].partition_point(|&s| s < t[i] - h - slack);

@@ -1,0 +1,357 @@
+//! The configuration file of CONTRACT.md, parsed and validated at the edge.
+//!
+//! The TOML shape is CONTRACT's; keys beyond it (`[calibration]` tuning, the
+//! satellite's altitude) have defaults, so a contract-only file is complete.
+
+use nalgebra::UnitQuaternion;
+use serde::{Deserialize, Serialize};
+
+use crate::domain::attitude::PairSolver;
+use crate::domain::installation::Installations;
+use crate::domain::lfe::LfeConfig;
+use crate::domain::versions::VersionPolicy;
+use crate::domain::{Error, PerSensor};
+use crate::wire::QuaternionDto;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub server: ServerConfig,
+    pub database: DatabaseConfig,
+    pub auth: AuthConfig,
+    pub satellite: SatelliteConfig,
+    pub calibration: CalibrationConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServerConfig {
+    pub listen: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DatabaseConfig {
+    pub url: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AuthConfig {
+    pub admin_token: String,
+    pub read_token: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SatelliteConfig {
+    pub name: String,
+    pub inclination_deg: f64,
+    /// Mean altitude, m: the height used to map a sub-satellite latitude to u.
+    pub altitude_m: f64,
+    pub sensors: PerSensor<SensorConfig>,
+    pub camera: CameraConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SensorConfig {
+    pub q_body_from_sensor: QuaternionDto,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    pub q_body_from_camera: QuaternionDto,
+    pub focal_length_m: f64,
+    pub pixel_pitch_m: f64,
+    pub samples: u32,
+    pub center_sample: f64,
+}
+
+/// Which spatial model a calibration stores for compensation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelFamily {
+    /// The paper's K × J piecewise Fourier series (eq 8–13).
+    PiecewiseFourier,
+    /// A periodic cubic B-spline over u whose knot count is chosen by cross-validation.
+    #[default]
+    PeriodicSpline,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// K, the segments of the piecewise Fourier model.
+    pub segments: usize,
+    /// J, its harmonics per segment.
+    pub harmonics: usize,
+    /// The model used for compensation; both are always fitted and reported.
+    pub model: ModelFamily,
+    /// T_LFE, half-width of the sliding mean, seconds (eq 7).
+    pub lfe_half_window_s: f64,
+    /// Half-width of the median filter before it, seconds.
+    pub median_half_window_s: f64,
+    pub solver: PairSolver,
+    pub version_policy: VersionPolicy,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            listen: "127.0.0.1:8080".into(),
+        }
+    }
+}
+
+impl Default for DatabaseConfig {
+    fn default() -> Self {
+        Self {
+            url: "sqlite://alfe.db?mode=rwc".into(),
+        }
+    }
+}
+
+const IDENTITY: QuaternionDto = QuaternionDto {
+    w: 1.0,
+    x: 0.0,
+    y: 0.0,
+    z: 0.0,
+};
+
+impl Default for SensorConfig {
+    fn default() -> Self {
+        Self {
+            q_body_from_sensor: IDENTITY,
+        }
+    }
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            q_body_from_camera: IDENTITY,
+            focal_length_m: 0.7,
+            pixel_pitch_m: 2.0e-5,
+            samples: 3000,
+            center_sample: 1499.5,
+        }
+    }
+}
+
+impl Default for SatelliteConfig {
+    fn default() -> Self {
+        Self {
+            name: "GF-5B".into(),
+            inclination_deg: 98.203,
+            altitude_m: 705_000.0,
+            sensors: PerSensor::default(),
+            camera: CameraConfig::default(),
+        }
+    }
+}
+
+impl Default for CalibrationConfig {
+    fn default() -> Self {
+        let lfe = LfeConfig::default();
+        Self {
+            segments: 20,
+            harmonics: 8,
+            model: ModelFamily::default(),
+            lfe_half_window_s: lfe.mean_half_window_s,
+            median_half_window_s: lfe.median_half_window_s,
+            solver: lfe.solver,
+            version_policy: VersionPolicy::default(),
+        }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            server: ServerConfig::default(),
+            database: DatabaseConfig::default(),
+            auth: AuthConfig::default(),
+            satellite: SatelliteConfig::default(),
+            calibration: CalibrationConfig::default(),
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot parse the configuration: {0}")]
+    Parse(#[from] toml::de::Error),
+    #[error("invalid configuration: {key}: {reason}")]
+    Invalid { key: String, reason: String },
+}
+
+fn invalid(key: &str, reason: impl ToString) -> ConfigError {
+    ConfigError::Invalid {
+        key: key.to_owned(),
+        reason: reason.to_string(),
+    }
+}
+
+impl Config {
+    /// Parse and validate TOML text.
+    pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
+        let config: Self = toml::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("configuration serialises")
+    }
+
+    /// Everything that can be checked without touching the network or disk.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.ground_installations()?;
+        self.camera_rotation()?;
+        let s = &self.satellite;
+        if !(s.inclination_deg.is_finite() && s.inclination_deg > 0.0 && s.inclination_deg < 180.0)
+        {
+            return Err(invalid("satellite.inclination_deg", "must be in (0, 180)"));
+        }
+        if !(s.altitude_m.is_finite() && s.altitude_m > 0.0) {
+            return Err(invalid("satellite.altitude_m", "must be positive"));
+        }
+        let c = &s.camera;
+        if !(c.focal_length_m > 0.0 && c.pixel_pitch_m > 0.0 && c.samples > 0)
+            || !c.center_sample.is_finite()
+        {
+            return Err(invalid(
+                "satellite.camera",
+                "focal_length_m, pixel_pitch_m and samples must be positive",
+            ));
+        }
+        let cal = &self.calibration;
+        if !(1..=360).contains(&cal.segments) {
+            return Err(invalid("calibration.segments", "must be 1 to 360"));
+        }
+        if cal.harmonics > 64 {
+            return Err(invalid("calibration.harmonics", "must be at most 64"));
+        }
+        self.lfe()
+            .validate()
+            .map_err(|e| invalid("calibration", e))?;
+        if self.server.listen.parse::<std::net::SocketAddr>().is_err() {
+            return Err(invalid(
+                "server.listen",
+                "must be an address like 127.0.0.1:8080",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The ground-calibrated `R_body_from_sensor` of each sensor.
+    pub fn ground_installations(&self) -> Result<Installations, ConfigError> {
+        let mut err = None;
+        let q = self.satellite.sensors.map(|s, c| {
+            UnitQuaternion::try_from(c.q_body_from_sensor).unwrap_or_else(|e: Error| {
+                err = Some(invalid(
+                    &format!("satellite.sensors.{s}.q_body_from_sensor"),
+                    e,
+                ));
+                UnitQuaternion::identity()
+            })
+        });
+        match err {
+            Some(e) => Err(e),
+            None => Ok(q.map(|_, q| q.to_rotation_matrix())),
+        }
+    }
+
+    pub fn camera_rotation(&self) -> Result<UnitQuaternion<f64>, ConfigError> {
+        UnitQuaternion::try_from(self.satellite.camera.q_body_from_camera)
+            .map_err(|e| invalid("satellite.camera.q_body_from_camera", e))
+    }
+
+    pub fn lfe(&self) -> LfeConfig {
+        LfeConfig {
+            mean_half_window_s: self.calibration.lfe_half_window_s,
+            median_half_window_s: self.calibration.median_half_window_s,
+            solver: self.calibration.solver,
+            ..LfeConfig::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CONTRACT_EXAMPLE: &str = r#"
+[server]
+listen = "127.0.0.1:8080"
+[database]
+url = "sqlite://alfe.db?mode=rwc"
+[auth]
+admin_token = "change-me"
+read_token = ""
+[satellite]
+name = "GF-5B"
+inclination_deg = 98.203
+[satellite.sensors.ss1]
+q_body_from_sensor = { w = 1.0, x = 0.0, y = 0.0, z = 0.0 }
+[satellite.sensors.ss2]
+q_body_from_sensor = { w = 0.0, x = 1.0, y = 0.0, z = 0.0 }
+[satellite.sensors.ss3]
+q_body_from_sensor = { w = 0.0, x = 0.0, y = 1.0, z = 0.0 }
+[satellite.camera]
+q_body_from_camera = { w = 1.0, x = 0.0, y = 0.0, z = 0.0 }
+focal_length_m = 0.7
+pixel_pitch_m = 2.0e-5
+samples = 3000
+center_sample = 1499.5
+[calibration]
+segments = 20
+harmonics = 8
+"#;
+
+    #[test]
+    fn the_contract_example_parses_and_round_trips() {
+        let config = Config::from_toml(CONTRACT_EXAMPLE).unwrap();
+        assert_eq!(config.auth.admin_token, "change-me");
+        assert_eq!(config.calibration.segments, 20);
+        assert_eq!(Config::from_toml(&config.to_toml()).unwrap(), config);
+    }
+
+    #[test]
+    fn bad_configs_are_refused_with_the_key() {
+        let non_unit = CONTRACT_EXAMPLE.replace(
+            "[satellite.sensors.ss1]\nq_body_from_sensor = { w = 1.0",
+            "[satellite.sensors.ss1]\nq_body_from_sensor = { w = 2.0",
+        );
+        let err = Config::from_toml(&non_unit).unwrap_err().to_string();
+        assert!(
+            err.contains("satellite.sensors.ss1.q_body_from_sensor"),
+            "{err}"
+        );
+        let unknown_sensor = CONTRACT_EXAMPLE.replace("sensors.ss1]", "sensors.ss4]");
+        assert!(matches!(
+            Config::from_toml(&unknown_sensor),
+            Err(ConfigError::Parse(_))
+        ));
+        // CONTRACT writes "ss2, ss3 alike": a missing installation is an error, not identity.
+        let missing = CONTRACT_EXAMPLE.replace(
+            "[satellite.sensors.ss3]\nq_body_from_sensor = { w = 0.0, x = 0.0, y = 1.0, z = 0.0 }\n",
+            "",
+        );
+        assert_ne!(missing, CONTRACT_EXAMPLE);
+        assert!(matches!(
+            Config::from_toml(&missing),
+            Err(ConfigError::Parse(_))
+        ));
+        let zero_segments = CONTRACT_EXAMPLE.replace("segments = 20", "segments = 0");
+        assert!(
+            Config::from_toml(&zero_segments)
+                .unwrap_err()
+                .to_string()
+                .contains("segments")
+        );
+    }
+}

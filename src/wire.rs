@@ -1,0 +1,224 @@
+//! The JSON shapes of CONTRACT.md and their parsing into validated domain values.
+//!
+//! Fields that can be wrong per sample (names, times, quaternions) arrive as loose
+//! types so one bad sample yields an indexed reason instead of failing the whole
+//! document; `TryFrom` turns each into a domain value at this boundary.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::domain::rotation::checked_unit_quaternion;
+use crate::domain::{Error, Instant, OrbitSample, Sensor, StarSample};
+
+/// `{"w", "x", "y", "z"}`, Hamilton, scalar first.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct QuaternionDto {
+    pub w: f64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl TryFrom<QuaternionDto> for UnitQuaternion<f64> {
+    type Error = Error;
+    fn try_from(q: QuaternionDto) -> Result<Self, Error> {
+        checked_unit_quaternion(q.w, q.x, q.y, q.z)
+    }
+}
+
+impl From<UnitQuaternion<f64>> for QuaternionDto {
+    fn from(q: UnitQuaternion<f64>) -> Self {
+        let q = q.quaternion();
+        Self {
+            w: q.w,
+            x: q.i,
+            y: q.j,
+            z: q.k,
+        }
+    }
+}
+
+/// Why one sample of a batch was refused (CONTRACT's 422 `details`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SampleError {
+    pub index: usize,
+    pub field: String,
+    pub reason: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StarSampleDto {
+    pub sensor: String,
+    pub t: String,
+    pub q_j2000_from_sensor: QuaternionDto,
+    pub valid: bool,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StarBatchDto {
+    pub batch_id: String,
+    pub samples: Vec<StarSampleDto>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OrbitSampleDto {
+    pub t: String,
+    pub position_m: [f64; 3],
+    pub velocity_mps: [f64; 3],
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct OrbitBatchDto {
+    pub batch_id: String,
+    pub frame: String,
+    pub samples: Vec<OrbitSampleDto>,
+}
+
+fn refuse(index: usize, field: &str, reason: impl ToString) -> SampleError {
+    SampleError {
+        index,
+        field: field.to_owned(),
+        reason: reason.to_string(),
+    }
+}
+
+impl From<&StarSample> for StarSampleDto {
+    fn from(s: &StarSample) -> Self {
+        Self {
+            sensor: s.sensor.to_string(),
+            t: s.t.to_string(),
+            q_j2000_from_sensor: s.q_j2000_from_sensor.into(),
+            valid: s.valid,
+        }
+    }
+}
+
+impl From<&OrbitSample> for OrbitSampleDto {
+    fn from(s: &OrbitSample) -> Self {
+        Self {
+            t: s.t.to_string(),
+            position_m: s.position_m.into(),
+            velocity_mps: s.velocity_mps.into(),
+        }
+    }
+}
+
+/// Every sample of a star-sensor batch, or every reason to refuse one.
+pub fn parse_star_samples(samples: &[StarSampleDto]) -> Result<Vec<StarSample>, Vec<SampleError>> {
+    let mut errors = Vec::new();
+    let mut out = Vec::with_capacity(samples.len());
+    for (index, dto) in samples.iter().enumerate() {
+        let sensor = dto
+            .sensor
+            .parse::<Sensor>()
+            .map_err(|e| errors.push(refuse(index, "sensor", e)));
+        let t = dto
+            .t
+            .parse::<Instant>()
+            .map_err(|e| errors.push(refuse(index, "t", e)));
+        let q = UnitQuaternion::try_from(dto.q_j2000_from_sensor)
+            .map_err(|e| errors.push(refuse(index, "q_j2000_from_sensor", e)));
+        if let (Ok(sensor), Ok(t), Ok(q_j2000_from_sensor)) = (sensor, t, q) {
+            out.push(StarSample {
+                sensor,
+                t,
+                q_j2000_from_sensor,
+                valid: dto.valid,
+            });
+        }
+    }
+    if errors.is_empty() {
+        Ok(out)
+    } else {
+        Err(errors)
+    }
+}
+
+/// Every sample of an orbit batch (as given, in its frame), or every reason to refuse one.
+pub fn parse_orbit_samples(
+    samples: &[OrbitSampleDto],
+) -> Result<Vec<OrbitSample>, Vec<SampleError>> {
+    let mut errors = Vec::new();
+    let mut out = Vec::with_capacity(samples.len());
+    for (index, dto) in samples.iter().enumerate() {
+        let t = dto
+            .t
+            .parse::<Instant>()
+            .map_err(|e| errors.push(refuse(index, "t", e)));
+        let finite = |field: &str, v: [f64; 3], errors: &mut Vec<SampleError>| {
+            if v.iter().all(|c| c.is_finite()) {
+                Some(Vector3::from(v))
+            } else {
+                errors.push(refuse(index, field, "components must be finite numbers"));
+                None
+            }
+        };
+        let position_m = finite("position_m", dto.position_m, &mut errors);
+        let velocity_mps = finite("velocity_mps", dto.velocity_mps, &mut errors);
+        if let (Ok(t), Some(position_m), Some(velocity_mps)) = (t, position_m, velocity_mps) {
+            if position_m.norm() < 6.0e6 {
+                errors.push(refuse(index, "position_m", "position is inside the Earth"));
+            } else {
+                out.push(OrbitSample {
+                    t,
+                    position_m,
+                    velocity_mps,
+                });
+            }
+        }
+    }
+    if errors.is_empty() {
+        Ok(out)
+    } else {
+        Err(errors)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_bad_sample_is_reported_with_its_index_and_field() {
+        let good = StarSampleDto {
+            sensor: "ss1".into(),
+            t: "2022-01-01T00:00:00Z".into(),
+            q_j2000_from_sensor: QuaternionDto {
+                w: 1.0,
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+            },
+            valid: true,
+        };
+        let mut bad_name = good.clone();
+        bad_name.sensor = "ss4".into();
+        let mut bad_both = good.clone();
+        bad_both.t = "yesterday".into();
+        bad_both.q_j2000_from_sensor.w = 2.0;
+        let errors = parse_star_samples(&[good.clone(), bad_name, bad_both]).unwrap_err();
+        let summary: Vec<(usize, &str)> =
+            errors.iter().map(|e| (e.index, e.field.as_str())).collect();
+        assert_eq!(
+            summary,
+            [(1, "sensor"), (2, "t"), (2, "q_j2000_from_sensor")]
+        );
+        assert_eq!(parse_star_samples(&[good]).unwrap().len(), 1);
+    }
+
+    #[test]
+    fn orbit_samples_must_be_finite_and_outside_the_earth() {
+        let dto = |x: f64| OrbitSampleDto {
+            t: "2022-01-01T00:00:00Z".into(),
+            position_m: [x, 0.0, 0.0],
+            velocity_mps: [0.0, 7.5e3, 0.0],
+        };
+        assert!(parse_orbit_samples(&[dto(7.0e6)]).is_ok());
+        let errors = parse_orbit_samples(&[dto(f64::NAN), dto(1.0)]).unwrap_err();
+        assert_eq!(errors.len(), 2);
+        assert_eq!(
+            (errors[1].index, errors[1].field.as_str()),
+            (1, "position_m")
+        );
+    }
+}
