@@ -4,14 +4,20 @@
 //! layers call into it with validated values and get plain data back.
 
 pub mod attitude;
+pub mod compensation;
 pub mod installation;
+pub mod lfe;
+pub mod model;
+pub mod orbit;
 pub mod rotation;
 pub mod sensor;
+pub mod simulator;
 pub mod telemetry;
 pub mod time;
+pub mod versions;
 
 pub use rotation::YawRollPitch;
-pub use sensor::{Pair, PerModelPair, PerSensor, Sensor};
+pub use sensor::{Pair, PerModelPair, PerPair, PerSensor, Sensor};
 pub use telemetry::{OrbitSample, StarSample};
 pub use time::Instant;
 

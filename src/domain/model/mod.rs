@@ -1,0 +1,1 @@
+//! Spatial models of the LFE over the argument of latitude (being written).

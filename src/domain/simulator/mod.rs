@@ -1,0 +1,1 @@
+//! GF-5B-like simulator (being written).
