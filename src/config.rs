@@ -7,6 +7,7 @@ use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::attitude::PairSolver;
+use crate::domain::calibration::ModelFamily;
 use crate::domain::installation::Installations;
 use crate::domain::lfe::LfeConfig;
 use crate::domain::versions::VersionPolicy;
@@ -67,17 +68,6 @@ pub struct CameraConfig {
     pub pixel_pitch_m: f64,
     pub samples: u32,
     pub center_sample: f64,
-}
-
-/// Which spatial model a calibration stores for compensation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum ModelFamily {
-    /// The paper's K × J piecewise Fourier series (eq 8–13).
-    PiecewiseFourier,
-    /// A periodic cubic B-spline over u whose knot count is chosen by cross-validation.
-    #[default]
-    PeriodicSpline,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -3,4 +3,6 @@
 
 pub mod config;
 pub mod domain;
+pub mod files;
+pub mod report;
 pub mod wire;

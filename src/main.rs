@@ -1,3 +1,82 @@
-fn main() {
-    println!("alfe");
+//! The `alfe` command line: a thin shell over the library.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+use alfe::domain::Instant;
+use alfe::domain::simulator::SimulatorConfig;
+use alfe::report;
+
+#[derive(Debug, Parser)]
+#[command(
+    version,
+    about = "Attitude low-frequency error removal for multi-star-sensor satellites"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Simulate GF-5B-like telemetry into CONTRACT-shaped JSON batches and a matching config.
+    Simulate {
+        /// First epoch (RFC 3339, UTC, `Z`).
+        #[arg(long, default_value = "2022-01-01T00:00:00Z")]
+        start: Instant,
+        /// Hours of telemetry.
+        #[arg(long, default_value_t = 24.0)]
+        hours: f64,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Random seed (the same seed gives the same files).
+        #[arg(long, default_value_t = SimulatorConfig::default().seed)]
+        seed: u64,
+    },
+    /// Calibrate offline from a directory of batches and print the report (Tables 3–5).
+    Calibrate {
+        /// Directory written by `alfe simulate` (or holding the same files).
+        dir: PathBuf,
+        /// Hours from the start used for calibration; the rest is the hold-out.
+        #[arg(long, default_value_t = 24.0)]
+        calibration_hours: f64,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Simulate {
+            start,
+            hours,
+            out,
+            seed,
+        } => {
+            anyhow::ensure!(hours > 0.0 && hours.is_finite(), "--hours must be positive");
+            let config = SimulatorConfig {
+                seed,
+                ..SimulatorConfig::default()
+            };
+            let summary = report::simulate_to_dir(&out, start, hours, config)
+                .with_context(|| format!("simulating into {}", out.display()))?;
+            println!("{summary}");
+        }
+        Command::Calibrate {
+            dir,
+            calibration_hours,
+        } => {
+            let report = report::offline_report(&dir, calibration_hours)
+                .with_context(|| format!("calibrating {}", dir.display()))?;
+            print!("{report}");
+        }
+    }
+    Ok(())
 }

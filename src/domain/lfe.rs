@@ -164,15 +164,6 @@ pub fn extract_lfe(
             }
         };
         let orbit_index = (unwrapped_u_deg / 360.0).floor().max(0.0) as u32;
-        if let Some((t_prev, _)) = previous
-            && t.seconds_since(t_prev) <= config.max_step_s
-        {
-            if let Some(run) = series.runs.last_mut() {
-                run.end += 1;
-            }
-        } else {
-            series.runs.push(series.t.len()..series.t.len() + 1);
-        }
         previous = Some((t, rate_deg_s));
 
         series.t.push(t);
@@ -211,6 +202,36 @@ pub fn extract_lfe(
     };
     series.boresight_angle_arcsec = PerPair::from_fn(|pair| smoother.smooth(angle_raw.get(pair)));
     Ok(series)
+}
+
+/// Contiguous runs of a sorted time series: a step longer than `max_step_s` starts a new run.
+pub fn runs_of(t: &[Instant], max_step_s: f64) -> Vec<Range<usize>> {
+    let mut runs: Vec<Range<usize>> = Vec::new();
+    for i in 0..t.len() {
+        match runs.last_mut() {
+            Some(run) if t[i].seconds_since(t[i - 1]) <= max_step_s => run.end = i + 1,
+            _ => runs.push(i..i + 1),
+        }
+    }
+    runs
+}
+
+/// Eq (7)'s filter on one channel: a median over ±`median_half_window_s`, then a mean
+/// over ±`mean_half_window_s`, never across a run boundary. `t_s` is in seconds.
+pub fn smooth_channel(
+    t_s: &[f64],
+    runs: &[Range<usize>],
+    x: &[f64],
+    median_half_window_s: f64,
+    mean_half_window_s: f64,
+) -> Vec<f64> {
+    Smoother {
+        t_s,
+        runs,
+        median_half_window_s,
+        mean_half_window_s,
+    }
+    .smooth(x)
 }
 
 /// Median filter then sliding mean, each over a window that is symmetric about the

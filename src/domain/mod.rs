@@ -4,7 +4,9 @@
 //! layers call into it with validated values and get plain data back.
 
 pub mod attitude;
+pub mod calibration;
 pub mod compensation;
+pub mod evaluation;
 pub mod installation;
 pub mod lfe;
 pub mod model;

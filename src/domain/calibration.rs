@@ -1,0 +1,193 @@
+//! One calibration, end to end: installation (eq 2–6), LFE extraction (eq 7) and the
+//! spatial models (eq 8–13) of both non-reference pairs, from one window of telemetry.
+
+use super::installation::{InstallationCalibration, Installations, calibrate_installations};
+use super::lfe::{LfeConfig, LfeSeries, PairGeometries, extract_lfe};
+use super::model::{
+    CvReport, FourierConfig, PerAngle, PeriodicSpline, PiecewiseFourier, ResidualStats,
+    SpatialModel, SplineConfig,
+};
+use super::orbit::OrbitTrack;
+use super::rotation::{YawRollPitch, boresight};
+use super::telemetry::{AlignedTelemetry, OrbitSample, StarSample};
+use super::{Error, Instant, Pair, PerModelPair};
+
+/// Which spatial model a calibration hands to compensation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelFamily {
+    /// The paper's K × J piecewise Fourier series (eq 8–13).
+    PiecewiseFourier,
+    /// A periodic cubic B-spline over u, knots chosen by cross-validation.
+    #[default]
+    PeriodicSpline,
+}
+
+/// Everything a calibration can be tuned by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationParams {
+    pub lfe: LfeConfig,
+    pub fourier: FourierConfig,
+    pub spline: SplineConfig,
+    pub family: ModelFamily,
+    /// Epochs with all sensors valid that the installation calibration needs.
+    pub min_installation_epochs: usize,
+    /// Longest orbit-ephemeris gap interpolated across, seconds.
+    pub orbit_max_gap_s: f64,
+    /// Fit on every n-th row of the smoothed LFE. After a ±30 s mean the 4 Hz series
+    /// is oversampled a hundredfold; fitting every 8th row (2 s) loses nothing and
+    /// makes the fits, cross-validation included, eight times cheaper.
+    pub fit_stride: usize,
+}
+
+impl Default for CalibrationParams {
+    fn default() -> Self {
+        Self {
+            lfe: LfeConfig::default(),
+            fourier: FourierConfig::default(),
+            spline: SplineConfig::default(),
+            family: ModelFamily::default(),
+            min_installation_epochs: 4 * 3600,
+            orbit_max_gap_s: 60.0,
+            fit_stride: 8,
+        }
+    }
+}
+
+/// Both models of one non-reference pair, with their statistics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairModels {
+    pub fourier: PiecewiseFourier,
+    pub spline: PeriodicSpline,
+    pub spline_cv: CvReport,
+    /// Residuals (smoothed LFE − model) over every smoothed row, arcsec (Table 3).
+    pub fourier_residuals: PerAngle<ResidualStats>,
+    pub spline_residuals: PerAngle<ResidualStats>,
+}
+
+impl PairModels {
+    /// The model compensation uses under `family`.
+    pub fn chosen(&self, family: ModelFamily) -> SpatialModel {
+        match family {
+            ModelFamily::PiecewiseFourier => SpatialModel::PiecewiseFourier(self.fourier.clone()),
+            ModelFamily::PeriodicSpline => SpatialModel::PeriodicSpline(self.spline.clone()),
+        }
+    }
+}
+
+/// The outcome of one calibration window.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calibration {
+    pub window_start: Instant,
+    pub window_end: Instant,
+    /// The version's epoch: the middle of the telemetry actually used.
+    pub epoch: Instant,
+    pub installation: InstallationCalibration,
+    pub models: PerModelPair<PairModels>,
+    pub lfe: LfeSeries,
+}
+
+/// Calibrate from raw samples over one window.
+pub fn calibrate(
+    star_samples: &[StarSample],
+    orbit_samples: &[OrbitSample],
+    ground: &Installations,
+    params: &CalibrationParams,
+) -> Result<Calibration, Error> {
+    if params.fit_stride == 0 {
+        return Err(Error::InvalidParameter(
+            "fit_stride must be at least 1".into(),
+        ));
+    }
+    let telemetry = AlignedTelemetry::from_samples(star_samples);
+    if telemetry.is_empty() {
+        return Err(Error::InsufficientData("no star-sensor samples".into()));
+    }
+    let orbit = OrbitTrack::new(orbit_samples, params.orbit_max_gap_s)?;
+    let installation = calibrate_installations(&telemetry, ground, params.min_installation_epochs)?;
+    let lfe = extract_lfe(&telemetry, &installation.installations, &orbit, &params.lfe)?;
+
+    let rows: Vec<usize> = (0..lfe.len()).step_by(params.fit_stride).collect();
+    let u: Vec<f64> = rows.iter().map(|&i| lfe.arg_lat_deg[i]).collect();
+    let orbit_index: Vec<u32> = rows.iter().map(|&i| lfe.orbit[i]).collect();
+    let fit_pair = |smoothed: &[YawRollPitch]| -> Result<PairModels, Error> {
+        let values: Vec<YawRollPitch> = rows.iter().map(|&i| smoothed[i]).collect();
+        let fourier = PiecewiseFourier::fit(&u, &values, &params.fourier)?;
+        let (spline, spline_cv) =
+            PeriodicSpline::fit_cv(&u, &values, &orbit_index, &params.spline)?;
+        Ok(PairModels {
+            fourier_residuals: fourier.residuals(&lfe.arg_lat_deg, smoothed)?,
+            spline_residuals: spline.residuals(&lfe.arg_lat_deg, smoothed)?,
+            fourier,
+            spline,
+            spline_cv,
+        })
+    };
+    let models = PerModelPair {
+        ss12: fit_pair(&lfe.smoothed.ss12)?,
+        ss13: fit_pair(&lfe.smoothed.ss13)?,
+    };
+    let (first, last) = (lfe.t[0], lfe.t[lfe.len() - 1]);
+    Ok(Calibration {
+        window_start: telemetry.t[0],
+        window_end: telemetry.t[telemetry.len() - 1],
+        epoch: first.plus_seconds(0.5 * last.seconds_since(first)),
+        installation,
+        models,
+        lfe,
+    })
+}
+
+/// RMS of each angle of the raw mode differences `D_p` (eq 7, unsmoothed) over the
+/// epochs where all sensors are valid: the paper's Table 5 rows. With `models`, each
+/// `D_p` is first compensated by its pair's model at the epoch's u (eq 14), so what
+/// remains is what compensation leaves.
+pub fn mode_difference_rms(
+    telemetry: &AlignedTelemetry,
+    orbit: &OrbitTrack,
+    installations: &Installations,
+    lfe: &LfeConfig,
+    models: Option<&PerModelPair<SpatialModel>>,
+) -> Result<PerModelPair<YawRollPitch>, Error> {
+    let geometries = PairGeometries::new(installations, lfe.solver)?;
+    let mut sums = PerModelPair::<[f64; 3]>::default();
+    let mut n = 0usize;
+    for i in (0..telemetry.len()).filter(|&i| telemetry.all_valid(i)) {
+        let Ok(u) = orbit.arg_lat_deg_at(telemetry.t[i]) else {
+            continue;
+        };
+        let z = telemetry
+            .q_j2000_from_sensor
+            .map(|_, q| boresight(&q[i].to_rotation_matrix()));
+        let solve = |pair: Pair| {
+            let (a, b) = pair.sensors();
+            geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))
+        };
+        let Ok(r23) = solve(Pair::Ss23) else { continue };
+        for pair in Pair::NON_REFERENCE {
+            let Ok(mut r_p) = solve(pair) else { continue };
+            if let Some(model) = models.and_then(|m| m.get(pair)) {
+                r_p = super::compensation::compensate(&r_p, model.eval(u));
+            }
+            let d = YawRollPitch::from_rotation(&(r_p.inverse() * r23)).to_array();
+            let sum = match pair {
+                Pair::Ss13 => &mut sums.ss13,
+                _ => &mut sums.ss12,
+            };
+            for k in 0..3 {
+                sum[k] += d[k] * d[k];
+            }
+        }
+        n += 1;
+    }
+    if n == 0 {
+        return Err(Error::InsufficientData(
+            "no epoch with all three sensors valid inside the orbit ephemeris".into(),
+        ));
+    }
+    let rms = |s: [f64; 3]| YawRollPitch::from_array(s.map(|v| (v / n as f64).sqrt()));
+    Ok(PerModelPair {
+        ss12: rms(sums.ss12),
+        ss13: rms(sums.ss13),
+    })
+}
