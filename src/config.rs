@@ -14,7 +14,7 @@ use crate::domain::versions::VersionPolicy;
 use crate::domain::{Error, PerSensor};
 use crate::wire::QuaternionDto;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub server: ServerConfig,
@@ -157,18 +157,6 @@ impl Default for CalibrationConfig {
     }
 }
 
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            server: ServerConfig::default(),
-            database: DatabaseConfig::default(),
-            auth: AuthConfig::default(),
-            satellite: SatelliteConfig::default(),
-            calibration: CalibrationConfig::default(),
-        }
-    }
-}
-
 /// Why a configuration was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -210,8 +198,10 @@ impl Config {
             return Err(invalid("satellite.altitude_m", "must be positive"));
         }
         let c = &s.camera;
-        if !(c.focal_length_m > 0.0 && c.pixel_pitch_m > 0.0 && c.samples > 0)
-            || !c.center_sample.is_finite()
+        if !(c.focal_length_m > 0.0
+            && c.pixel_pitch_m > 0.0
+            && c.samples > 0
+            && c.center_sample.is_finite())
         {
             return Err(invalid(
                 "satellite.camera",

@@ -198,7 +198,7 @@ pub fn report_from_samples(
             .filter_map(|segments| {
                 let fourier = FourierConfig {
                     segments,
-                    ..params.fourier.clone()
+                    ..params.fourier
                 };
                 PiecewiseFourier::fit(&calibration.lfe.arg_lat_deg, smoothed, &fourier)
                     .and_then(|m| m.residuals(&calibration.lfe.arg_lat_deg, smoothed))
@@ -291,7 +291,7 @@ fn score_against_truth(
         .iter()
         .filter(|e| !e.in_gap)
         .partition(|e| e.t < split);
-    let cal_truth_owned: Vec<EpochTruth> = cal_truth.iter().map(|e| (*e).clone()).collect();
+    let cal_truth_owned: Vec<EpochTruth> = cal_truth.iter().map(|e| **e).collect();
     let expected = simulator
         .expected_installations(&cal_truth_owned)
         .map(|_, q| q.to_rotation_matrix());

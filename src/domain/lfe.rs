@@ -48,8 +48,10 @@ impl Default for LfeConfig {
 impl LfeConfig {
     pub fn validate(&self) -> Result<(), Error> {
         let ok = |v: f64| v.is_finite() && v >= 0.0;
-        if !(ok(self.mean_half_window_s) && ok(self.median_half_window_s))
-            || !(self.max_step_s.is_finite() && self.max_step_s > 0.0)
+        if !(ok(self.mean_half_window_s)
+            && ok(self.median_half_window_s)
+            && self.max_step_s.is_finite()
+            && self.max_step_s > 0.0)
         {
             return Err(Error::InvalidParameter(format!(
                 "LFE windows must be finite and non-negative and max_step_s positive: {self:?}"
@@ -314,6 +316,10 @@ mod tests {
         assert_eq!(symmetric_window(&t, 99, 2.0), 99..100);
     }
 
+    fn runs_of_one(n: usize) -> Vec<Range<usize>> {
+        std::iter::once(0..n).collect()
+    }
+
     fn smoother_over<'a>(t: &'a [f64], runs: &'a [Range<usize>]) -> Smoother<'a> {
         Smoother {
             t_s: t,
@@ -328,7 +334,7 @@ mod tests {
         let t: Vec<f64> = (0..2000).map(|k| k as f64 * 0.25).collect();
         let mut x: Vec<f64> = t.iter().map(|&s| 0.01 * s - 3.0).collect();
         x[700] += 100.0;
-        let runs = [0..2000];
+        let runs = runs_of_one(2000);
         let y = smoother_over(&t, &runs).smooth(&x);
         for (i, (&yi, &ti)) in y.iter().zip(&t).enumerate() {
             let truth = 0.01 * ti - 3.0;
