@@ -86,7 +86,15 @@ fn compensated_non_reference_modes_match_the_reference_mode_on_the_hold_out_day(
     let reference = stats("ss23").low_frequency_rms_arcsec;
     for pair in ["ss12", "ss13"] {
         let initial = stats(&format!("{pair} initial")).low_frequency_rms_arcsec;
-        let compensated = stats(&format!("{pair} compensated ({family})")).low_frequency_rms_arcsec;
+        let compensated_stats = stats(&format!("{pair} compensated ({family})"));
+        let compensated = compensated_stats.low_frequency_rms_arcsec;
+        // Per sample too (noise included): ss1 is the noisier sensor, yet within 1.15×.
+        assert!(
+            compensated_stats.rms_arcsec <= 1.15 * stats("ss23").rms_arcsec,
+            "{pair}: per-sample {:.3}″ vs reference {:.3}″",
+            compensated_stats.rms_arcsec,
+            stats("ss23").rms_arcsec
+        );
         assert!(
             compensated <= 1.15 * reference,
             "{pair}: compensated {compensated:.3}″ vs reference {reference:.3}″"

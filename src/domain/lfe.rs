@@ -187,6 +187,7 @@ pub fn extract_lfe(
         ));
     }
 
+    series.runs = runs_of(&series.t, config.max_step_s);
     let t_s: Vec<f64> = series
         .t
         .iter()

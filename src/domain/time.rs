@@ -101,6 +101,16 @@ impl Instant {
             .map(Self)
     }
 
+    /// From a Unix time (UTC seconds since 1970 without leap seconds) and nanoseconds.
+    pub fn from_unix(seconds: i64, nanos: u32) -> Option<Self> {
+        // 1900-01-01 → 1970-01-01 is 25 567 days.
+        let naive = seconds.checked_add(25_567 * 86_400)?;
+        (naive + tai_minus_utc_at_naive(naive))
+            .checked_mul(1_000_000_000)?
+            .checked_add(i64::from(nanos))
+            .map(Self)
+    }
+
     /// Calendar UTC fields `(year, month, day, hour, minute, second, nanos)`; `second` is 60
     /// inside a leap second.
     pub fn to_utc(self) -> (i32, u8, u8, u8, u8, u8, u32) {
@@ -327,6 +337,12 @@ mod tests {
         assert_eq!(t.plus_seconds(1.0).to_string(), "2016-12-31T23:59:60.5Z");
         assert_eq!(t.plus_seconds(2.0).to_string(), "2017-01-01T00:00:00.5Z");
         assert!(Instant::from_utc(2017, 12, 31, 23, 59, 60, 0).is_none());
+    }
+
+    #[test]
+    fn unix_time_maps_to_utc() {
+        let t = Instant::from_unix(1_640_995_200, 500_000_000).unwrap();
+        assert_eq!(t.to_string(), "2022-01-01T00:00:00.5Z");
     }
 
     #[test]
