@@ -68,7 +68,9 @@ pub fn arg_lat_deg_from_state(
         ));
     }
     let (h_hat, n_hat) = (h / h_norm, node / node_norm);
-    let u = h_hat.dot(&n_hat.cross(position_m)).atan2(n_hat.dot(position_m));
+    let u = h_hat
+        .dot(&n_hat.cross(position_m))
+        .atan2(n_hat.dot(position_m));
     Ok(wrap_deg(u.to_degrees()))
 }
 
@@ -112,7 +114,10 @@ pub fn arg_lat_deg_from_latitude(
             "lat_deg {lat_deg} is beyond the orbit's reach (|lat| ≤ {max_lat_deg:.3}° geocentric)"
         )));
     }
-    let u_north = (phi_c.to_radians().sin() / sin_i).clamp(-1.0, 1.0).asin().to_degrees();
+    let u_north = (phi_c.to_radians().sin() / sin_i)
+        .clamp(-1.0, 1.0)
+        .asin()
+        .to_degrees();
     Ok(wrap_deg(match pass {
         Pass::Ascending => u_north,
         Pass::Descending => 180.0 - u_north,
@@ -251,7 +256,9 @@ mod tests {
     #[test]
     fn latitude_and_pass_round_trip_through_geocentric_latitude() {
         let inc = 98.203;
-        for u in [0.0, 20.0, 60.0, 89.0, 91.0, 150.0, 200.0, 260.0, 300.0, 350.0] {
+        for u in [
+            0.0, 20.0, 60.0, 89.0, 91.0, 150.0, 200.0, 260.0, 300.0, 350.0,
+        ] {
             let (r, _) = circular_state(inc, 10.0, u);
             let phi_c = (r.z / r.norm()).asin().to_degrees();
             // Invert geocentric → geodetic at the satellite's height by bisection.
