@@ -20,7 +20,7 @@ use crate::domain::model::{
     FourierConfig, PerAngle, PiecewiseFourier, ResidualStats, SpatialModel,
 };
 use crate::domain::orbit::OrbitTrack;
-use crate::domain::rotation::{YawRollPitch, boresight};
+use crate::domain::rotation::{YawRollPitch, boresight_of};
 use crate::domain::simulator::{EpochTruth, SimulatedSpan, Simulator, SimulatorConfig};
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, OrbitSample, Pair, PerModelPair, Sensor, StarSample};
@@ -306,11 +306,7 @@ fn score_against_truth(
         .filter(|e| e.valid.ss1 && e.valid.ss2 && e.valid.ss3)
     {
         let z = crate::domain::PerSensor::from_fn(|s| {
-            boresight(
-                &simulator
-                    .noise_free_q_j2000_from_sensor(e, s)
-                    .to_rotation_matrix(),
-            )
+            boresight_of(&simulator.noise_free_q_j2000_from_sensor(e, s))
         });
         let solve = |pair: Pair| {
             let (a, b) = pair.sensors();

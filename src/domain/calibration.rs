@@ -8,7 +8,7 @@ use super::model::{
     SpatialModel, SplineConfig,
 };
 use super::orbit::OrbitTrack;
-use super::rotation::{YawRollPitch, boresight};
+use super::rotation::{YawRollPitch, boresight_of};
 use super::telemetry::{AlignedTelemetry, OrbitSample, StarSample};
 use super::{Error, Instant, Pair, PerModelPair};
 
@@ -158,7 +158,7 @@ pub fn mode_difference_rms(
         };
         let z = telemetry
             .q_j2000_from_sensor
-            .map(|_, q| boresight(&q[i].to_rotation_matrix()));
+            .map(|_, q| boresight_of(&q[i]));
         let solve = |pair: Pair| {
             let (a, b) = pair.sensors();
             geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))

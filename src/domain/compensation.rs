@@ -8,7 +8,7 @@ use nalgebra::{Rotation3, UnitQuaternion};
 use super::attitude::PairSolver;
 use super::installation::Installations;
 use super::lfe::PairGeometries;
-use super::rotation::{YawRollPitch, boresight};
+use super::rotation::{YawRollPitch, boresight_of};
 use super::{Error, Pair};
 
 /// Eq (14): the initial attitude of a pair corrected by its LFE at this orbit position.
@@ -38,8 +38,8 @@ impl PairAttitude {
         q_j2000_from_second: &UnitQuaternion<f64>,
     ) -> Result<Rotation3<f64>, Error> {
         self.geometries.get(pair).r_j2000_from_body(
-            &boresight(&q_j2000_from_first.to_rotation_matrix()),
-            &boresight(&q_j2000_from_second.to_rotation_matrix()),
+            &boresight_of(q_j2000_from_first),
+            &boresight_of(q_j2000_from_second),
         )
     }
 }

@@ -16,7 +16,7 @@ use nalgebra::Rotation3;
 use super::attitude::{PairGeometry, PairSolver};
 use super::installation::Installations;
 use super::orbit::OrbitTrack;
-use super::rotation::{ARCSEC, YawRollPitch, angle_between, boresight};
+use super::rotation::{ARCSEC, YawRollPitch, angle_between, boresight, boresight_of};
 use super::telemetry::AlignedTelemetry;
 use super::{Error, Instant, Pair, PerModelPair, PerPair};
 
@@ -143,7 +143,7 @@ pub fn extract_lfe(
         };
         let z = telemetry
             .q_j2000_from_sensor
-            .map(|_, q| boresight(&q[i].to_rotation_matrix()));
+            .map(|_, q| boresight_of(&q[i]));
         let solve = |pair: Pair| {
             let (a, b) = pair.sensors();
             geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))
@@ -193,12 +193,12 @@ pub fn extract_lfe(
         .iter()
         .map(|t| t.seconds_since(series.t[0]))
         .collect();
-    let smoother = Smoother {
-        t_s: &t_s,
-        runs: &series.runs,
-        median_half_window_s: config.median_half_window_s,
-        mean_half_window_s: config.mean_half_window_s,
-    };
+    let smoother = Smoother::new(
+        &t_s,
+        &series.runs,
+        config.median_half_window_s,
+        config.mean_half_window_s,
+    );
     series.smoothed = PerModelPair {
         ss12: smoother.smooth_angles(&series.raw.ss12),
         ss13: smoother.smooth_angles(&series.raw.ss13),
@@ -228,25 +228,71 @@ pub fn smooth_channel(
     median_half_window_s: f64,
     mean_half_window_s: f64,
 ) -> Vec<f64> {
-    Smoother {
-        t_s,
-        runs,
-        median_half_window_s,
-        mean_half_window_s,
-    }
-    .smooth(x)
+    Smoother::new(t_s, runs, median_half_window_s, mean_half_window_s).smooth(x)
 }
 
 /// Median filter then sliding mean, each over a window that is symmetric about the
-/// row and truncated symmetrically at run edges.
-struct Smoother<'a> {
-    t_s: &'a [f64],
-    runs: &'a [Range<usize>],
-    median_half_window_s: f64,
-    mean_half_window_s: f64,
+/// row and truncated symmetrically at run edges. The windows depend on the times
+/// only, so they are found once and shared by every channel.
+struct Smoother {
+    /// Per row, the rows of its median window and of its mean window (absolute indices).
+    median_windows: Vec<Range<usize>>,
+    mean_windows: Vec<Range<usize>>,
+    runs: Vec<Range<usize>>,
 }
 
-impl Smoother<'_> {
+impl Smoother {
+    fn new(
+        t_s: &[f64],
+        runs: &[Range<usize>],
+        median_half_window_s: f64,
+        mean_half_window_s: f64,
+    ) -> Self {
+        let windows = |half_window_s: f64| {
+            let mut out = Vec::with_capacity(t_s.len());
+            for run in runs {
+                let t = &t_s[run.clone()];
+                out.extend((0..t.len()).map(|i| {
+                    let w = symmetric_window(t, i, half_window_s);
+                    run.start + w.start..run.start + w.end
+                }));
+            }
+            out
+        };
+        Self {
+            median_windows: windows(median_half_window_s),
+            mean_windows: windows(mean_half_window_s),
+            runs: runs.to_vec(),
+        }
+    }
+
+    /// The median of every row's window. Both ends of the windows only move forward
+    /// (the symmetric truncation grows or shrinks them by two rows a step), so one
+    /// sorted buffer slides along the series.
+    fn running_medians(&self, x: &[f64]) -> Vec<f64> {
+        let mut sorted: Vec<f64> = Vec::new();
+        let mut held = 0..0;
+        self.median_windows
+            .iter()
+            .map(|w| {
+                if w.start >= held.end {
+                    sorted.clear();
+                    held = w.start..w.start;
+                }
+                for &v in &x[held.end..w.end] {
+                    let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
+                    sorted.insert(at, v);
+                }
+                for &v in &x[held.start..w.start] {
+                    let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
+                    sorted.remove(at);
+                }
+                held = w.clone();
+                sorted[sorted.len() / 2]
+            })
+            .collect()
+    }
+
     fn smooth_angles(&self, values: &[YawRollPitch]) -> Vec<YawRollPitch> {
         let channels = [0, 1, 2].map(|k| {
             let x: Vec<f64> = values.iter().map(|v| v.to_array()[k]).collect();
@@ -258,35 +304,23 @@ impl Smoother<'_> {
     }
 
     fn smooth(&self, x: &[f64]) -> Vec<f64> {
+        let medians = self.running_medians(x);
         let mut out = vec![0.0; x.len()];
-        let mut window = Vec::new();
-        let mut medians = Vec::new();
         let mut prefix = Vec::new();
-        for run in self.runs {
-            let t = &self.t_s[run.clone()];
-            let xr = &x[run.clone()];
-            medians.clear();
-            for i in 0..t.len() {
-                let w = symmetric_window(t, i, self.median_half_window_s);
-                window.clear();
-                window.extend_from_slice(&xr[w]);
-                let mid = window.len() / 2;
-                let (_, median, _) = window.select_nth_unstable_by(mid, f64::total_cmp);
-                medians.push(*median);
-            }
+        for run in &self.runs {
             // Prefix sums about the run's first value keep the sums small.
-            let origin = medians[0];
+            let origin = medians[run.start];
             prefix.clear();
             prefix.push(0.0);
             let mut acc = 0.0;
-            for m in &medians {
+            for m in &medians[run.clone()] {
                 acc += m - origin;
                 prefix.push(acc);
             }
-            for i in 0..t.len() {
-                let w = symmetric_window(t, i, self.mean_half_window_s);
-                let n = (w.end - w.start) as f64;
-                out[run.start + i] = origin + (prefix[w.end] - prefix[w.start]) / n;
+            for i in run.clone() {
+                let w = &self.mean_windows[i];
+                let (lo, hi) = (w.start - run.start, w.end - run.start);
+                out[i] = origin + (prefix[hi] - prefix[lo]) / (hi - lo) as f64;
             }
         }
         out
@@ -321,13 +355,8 @@ mod tests {
         std::iter::once(0..n).collect()
     }
 
-    fn smoother_over<'a>(t: &'a [f64], runs: &'a [Range<usize>]) -> Smoother<'a> {
-        Smoother {
-            t_s: t,
-            runs,
-            median_half_window_s: 2.0,
-            mean_half_window_s: 30.0,
-        }
+    fn smoother_over(t: &[f64], runs: &[Range<usize>]) -> Smoother {
+        Smoother::new(t, runs, 2.0, 30.0)
     }
 
     #[test]
@@ -343,6 +372,22 @@ mod tests {
             // 0.0025); a plain mean would carry 100/241 ≈ 0.4 of it.
             let tolerance = if i.abs_diff(700) <= 130 { 1e-3 } else { 1e-9 };
             assert!((yi - truth).abs() < tolerance, "row {i}: {yi} vs {truth}");
+        }
+    }
+
+    #[test]
+    fn running_medians_equal_medians_by_sorting() {
+        let t: Vec<f64> = (0..300).map(|k| k as f64 * 0.25).collect();
+        let x: Vec<f64> = (0..300u64)
+            .map(|k| ((k * 7919) % 101) as f64 - 50.0)
+            .collect();
+        let runs = vec![0..120, 120..121, 121..300];
+        let smoother = Smoother::new(&t, &runs, 2.0, 30.0);
+        let fast = smoother.running_medians(&x);
+        for (i, w) in smoother.median_windows.iter().enumerate() {
+            let mut window = x[w.clone()].to_vec();
+            window.sort_by(f64::total_cmp);
+            assert_eq!(fast[i], window[window.len() / 2], "row {i}");
         }
     }
 

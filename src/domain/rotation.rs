@@ -105,6 +105,18 @@ pub fn boresight(r_outer_from_sensor: &Rotation3<f64>) -> Vector3<f64> {
     r_outer_from_sensor.matrix().column(2).into_owned()
 }
 
+/// The boresight (+Z) of a sensor whose attitude is `q_outer_from_sensor`: the third
+/// column of its matrix, computed without forming the other two.
+pub fn boresight_of(q_outer_from_sensor: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let q = q_outer_from_sensor.quaternion();
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    Vector3::new(
+        2.0 * (x * z + w * y),
+        2.0 * (y * z - w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    )
+}
+
 /// Parse a quaternion given as `w, x, y, z`: finite and within
 /// [`QUATERNION_NORM_TOLERANCE`] of unit norm, then normalised.
 ///
@@ -212,6 +224,13 @@ mod tests {
         let (p, roll, y) = decompose_pitch_roll_yaw(&r);
         assert_relative_eq!(roll, std::f64::consts::FRAC_PI_2, epsilon = 1e-7);
         assert_relative_eq!(compose_pitch_roll_yaw(p, roll, y), r, epsilon = 1e-7);
+    }
+
+    #[test]
+    fn boresight_of_quaternion_is_the_third_matrix_column() {
+        let q = UnitQuaternion::from_euler_angles(0.3, -1.2, 2.5);
+        let third = boresight(&q.to_rotation_matrix());
+        assert!((boresight_of(&q) - third).norm() < 1e-15);
     }
 
     #[test]

@@ -35,10 +35,13 @@ pub struct AlignedTelemetry {
 
 impl AlignedTelemetry {
     /// Join samples on exact timestamps (the sensors of one satellite share its clock).
-    /// Samples may come in any order; a repeated `(sensor, t)` keeps the first one.
+    /// Samples may come in any order; of a repeated `(sensor, t)` the first valid one is kept.
     pub fn from_samples(samples: &[StarSample]) -> Self {
         let mut order: Vec<usize> = (0..samples.len()).collect();
-        order.sort_by_key(|&i| (samples[i].t, samples[i].sensor));
+        // Stores and the simulator deliver samples already in this order.
+        if !samples.is_sorted_by_key(|s| (s.t, s.sensor)) {
+            order.sort_by_key(|&i| (samples[i].t, samples[i].sensor));
+        }
         let mut out = Self::default();
         for i in order {
             let s = &samples[i];
