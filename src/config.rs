@@ -22,12 +22,73 @@ pub struct Config {
     pub auth: AuthConfig,
     pub satellite: SatelliteConfig,
     pub calibration: CalibrationConfig,
+    pub compensation: CompensationConfig,
+    pub jobs: JobsConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ServerConfig {
     pub listen: String,
+    /// Largest request body, bytes (413 above).
+    pub max_body_bytes: usize,
+    /// Most samples in one ingest batch (413 above).
+    pub max_batch_samples: usize,
+    /// Most items in one batch compensation (413 above).
+    pub max_compensation_items: usize,
+    /// A request taking longer is answered 503.
+    pub request_timeout_s: f64,
+}
+
+/// How compensation finds what a request leaves out.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CompensationConfig {
+    /// Largest distance from `t` to the stored samples a quaternion is interpolated
+    /// between (SLERP), seconds; beyond it the request is refused (422).
+    pub max_telemetry_gap_s: f64,
+    /// Largest orbit-ephemeris step interpolated across, seconds.
+    pub max_orbit_gap_s: f64,
+    /// How often the in-memory model catalog checks the database for new versions, seconds.
+    pub catalog_refresh_s: f64,
+}
+
+/// The in-process recalibration worker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct JobsConfig {
+    /// Run a worker in this process.
+    pub worker: bool,
+    /// A claimed job is this worker's for this long unless renewed, seconds.
+    pub lease_s: f64,
+    /// Claims before a job is given up as failed.
+    pub max_attempts: u32,
+    /// How often an idle worker looks for work, seconds.
+    pub poll_interval_s: f64,
+    /// Queue a recalibration for each complete UTC day of telemetry not yet calibrated.
+    pub schedule_daily: bool,
+}
+
+impl Default for CompensationConfig {
+    fn default() -> Self {
+        Self {
+            max_telemetry_gap_s: 2.0,
+            max_orbit_gap_s: 60.0,
+            catalog_refresh_s: 5.0,
+        }
+    }
+}
+
+impl Default for JobsConfig {
+    fn default() -> Self {
+        Self {
+            worker: true,
+            lease_s: 600.0,
+            max_attempts: 3,
+            poll_interval_s: 2.0,
+            schedule_daily: false,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,6 +152,10 @@ impl Default for ServerConfig {
     fn default() -> Self {
         Self {
             listen: "127.0.0.1:8080".into(),
+            max_body_bytes: 64 << 20,
+            max_batch_samples: 100_000,
+            max_compensation_items: 100_000,
+            request_timeout_s: 60.0,
         }
     }
 }
@@ -173,12 +238,43 @@ fn invalid(key: &str, reason: impl ToString) -> ConfigError {
     }
 }
 
+/// The GF-5B-like profile alfe ships (`config/gf5b.toml`): what `serve` runs with
+/// when no configuration file is given.
+pub const SHIPPED_PROFILE: &str = include_str!("../config/gf5b.toml");
+
 impl Config {
+    /// The shipped profile, parsed.
+    pub fn shipped() -> Self {
+        Self::from_toml(SHIPPED_PROFILE).expect("the shipped profile is valid")
+    }
+
     /// Parse and validate TOML text.
     pub fn from_toml(text: &str) -> Result<Self, ConfigError> {
         let config: Self = toml::from_str(text)?;
         config.validate()?;
         Ok(config)
+    }
+
+    /// Apply CONTRACT's environment overrides (`ALFE_DATABASE_URL`, `ALFE_LISTEN`,
+    /// `ALFE_ADMIN_TOKEN`, `ALFE_READ_TOKEN`) through `get`, then validate again.
+    pub fn with_overrides(
+        mut self,
+        get: impl Fn(&str) -> Option<String>,
+    ) -> Result<Self, ConfigError> {
+        if let Some(v) = get("ALFE_DATABASE_URL") {
+            self.database.url = v;
+        }
+        if let Some(v) = get("ALFE_LISTEN") {
+            self.server.listen = v;
+        }
+        if let Some(v) = get("ALFE_ADMIN_TOKEN") {
+            self.auth.admin_token = v;
+        }
+        if let Some(v) = get("ALFE_READ_TOKEN") {
+            self.auth.read_token = v;
+        }
+        self.validate()?;
+        Ok(self)
     }
 
     pub fn to_toml(&self) -> String {
@@ -218,6 +314,34 @@ impl Config {
         self.lfe()
             .validate()
             .map_err(|e| invalid("calibration", e))?;
+        let positive = |v: f64| v.is_finite() && v > 0.0;
+        if !(positive(self.server.request_timeout_s)
+            && self.server.max_body_bytes > 0
+            && self.server.max_batch_samples > 0
+            && self.server.max_compensation_items > 0)
+        {
+            return Err(invalid(
+                "server",
+                "limits and request_timeout_s must be positive",
+            ));
+        }
+        let c = &self.compensation;
+        if !(positive(c.max_telemetry_gap_s)
+            && positive(c.max_orbit_gap_s)
+            && positive(c.catalog_refresh_s))
+        {
+            return Err(invalid(
+                "compensation",
+                "gaps and catalog_refresh_s must be positive",
+            ));
+        }
+        let j = &self.jobs;
+        if !(positive(j.lease_s) && positive(j.poll_interval_s) && j.max_attempts > 0) {
+            return Err(invalid(
+                "jobs",
+                "lease_s, poll_interval_s and max_attempts must be positive",
+            ));
+        }
         if self.server.listen.parse::<std::net::SocketAddr>().is_err() {
             return Err(invalid(
                 "server.listen",
@@ -298,6 +422,32 @@ harmonics = 8
         assert_eq!(config.auth.admin_token, "change-me");
         assert_eq!(config.calibration.segments, 20);
         assert_eq!(Config::from_toml(&config.to_toml()).unwrap(), config);
+    }
+
+    #[test]
+    fn the_shipped_profile_is_valid_and_has_distinct_sensors() {
+        let config = Config::shipped();
+        let ground = config.ground_installations().unwrap();
+        assert!(ground.ss2.angle_to(&ground.ss3) > 0.1);
+        assert_eq!(config.database.url, "sqlite://alfe.db?mode=rwc");
+    }
+
+    #[test]
+    fn environment_overrides_the_common_keys() {
+        let config = Config::from_toml(CONTRACT_EXAMPLE)
+            .unwrap()
+            .with_overrides(|key| match key {
+                "ALFE_LISTEN" => Some("0.0.0.0:9000".into()),
+                "ALFE_ADMIN_TOKEN" => Some("s3cret".into()),
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(config.server.listen, "0.0.0.0:9000");
+        assert_eq!(config.auth.admin_token, "s3cret");
+        assert_eq!(config.database.url, "sqlite://alfe.db?mode=rwc");
+        let bad =
+            Config::default().with_overrides(|k| (k == "ALFE_LISTEN").then(|| "nowhere".into()));
+        assert!(bad.is_err());
     }
 
     #[test]

@@ -21,6 +21,17 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the HTTP service (embedded SQLite and the shipped GF-5B profile by default).
+    Serve {
+        /// Configuration file (TOML, CONTRACT.md); the shipped profile when absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+    /// Apply the database migrations and exit.
+    Migrate {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Simulate GF-5B-like telemetry into CONTRACT-shaped JSON batches and a matching config.
     Simulate {
         /// First epoch (RFC 3339, UTC, `Z`).
@@ -46,6 +57,20 @@ enum Command {
     },
 }
 
+/// The configuration from a file or the shipped profile, with environment overrides.
+fn load_config(path: Option<&std::path::Path>) -> anyhow::Result<alfe::config::Config> {
+    let config = match path {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            alfe::config::Config::from_toml(&text)
+                .with_context(|| format!("in {}", path.display()))?
+        }
+        None => alfe::config::Config::shipped(),
+    };
+    Ok(config.with_overrides(|key| std::env::var(key).ok())?)
+}
+
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -54,6 +79,23 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Serve { config } => {
+            let config = load_config(config.as_deref())?;
+            tokio::runtime::Runtime::new()
+                .context("starting the async runtime")?
+                .block_on(alfe::serve::serve(config))?;
+        }
+        Command::Migrate { config } => {
+            let config = load_config(config.as_deref())?;
+            tokio::runtime::Runtime::new()
+                .context("starting the async runtime")?
+                .block_on(async {
+                    alfe::storage::connect(&config.database.url)
+                        .await
+                        .with_context(|| format!("migrating {}", config.database.url))
+                })?;
+            println!("migrations applied to {}", config.database.url);
+        }
         Command::Simulate {
             start,
             hours,

@@ -11,7 +11,7 @@ use crate::domain::rotation::checked_unit_quaternion;
 use crate::domain::{Error, Instant, OrbitSample, Sensor, StarSample};
 
 /// `{"w", "x", "y", "z"}`, Hamilton, scalar first.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct QuaternionDto {
     pub w: f64,
     pub x: f64,
@@ -39,37 +39,43 @@ impl From<UnitQuaternion<f64>> for QuaternionDto {
 }
 
 /// Why one sample of a batch was refused (CONTRACT's 422 `details`).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SampleError {
     pub index: usize,
     pub field: String,
     pub reason: String,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct StarSampleDto {
+    /// `ss1`, `ss2` or `ss3`.
+    #[schema(example = "ss1")]
     pub sensor: String,
+    /// RFC 3339 UTC with `Z`.
+    #[schema(example = "2022-01-02T03:46:10.25Z")]
     pub t: String,
     pub q_j2000_from_sensor: QuaternionDto,
     pub valid: bool,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct StarBatchDto {
     pub batch_id: String,
     pub samples: Vec<StarSampleDto>,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OrbitSampleDto {
     pub t: String,
     pub position_m: [f64; 3],
     pub velocity_mps: [f64; 3],
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OrbitBatchDto {
     pub batch_id: String,
+    /// `J2000` (or `WGS84`).
+    #[schema(example = "J2000")]
     pub frame: String,
     pub samples: Vec<OrbitSampleDto>,
 }

@@ -1,0 +1,179 @@
+//! `/v1/admin/recalibrations`: queue a recalibration (202 + job id) and follow it.
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use serde::{Deserialize, Serialize};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::error::ErrorBody;
+use super::extract::ApiJson;
+use super::{ApiError, ApiResult, AppState};
+use crate::domain::Instant;
+use crate::storage::{Job, JobRequest, JobStatus};
+
+/// The longest window one recalibration may cover.
+const MAX_WINDOW_DAYS: f64 = 7.0;
+
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(request_recalibration, list_recalibrations))
+        .routes(routes!(get_recalibration))
+}
+
+#[derive(Debug, Clone, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct RecalibrationRequestDto {
+    #[schema(example = "2022-01-01T00:00:00Z")]
+    pub start: String,
+    #[schema(example = "2022-01-02T00:00:00Z")]
+    pub end: String,
+    /// K; the configured value when absent.
+    pub segments: Option<u32>,
+    /// J; the configured value when absent.
+    pub harmonics: Option<u32>,
+}
+
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct JobDto {
+    pub job_id: String,
+    #[schema(value_type = String, example = "queued")]
+    pub status: JobStatus,
+    pub installation_version: Option<String>,
+    pub model_versions: Vec<String>,
+    pub error: Option<String>,
+    #[schema(value_type = String)]
+    pub start: Instant,
+    #[schema(value_type = String)]
+    pub end: Instant,
+    pub segments: u32,
+    pub harmonics: u32,
+    pub attempts: u32,
+    #[schema(value_type = String)]
+    pub created_at: Instant,
+    #[schema(value_type = String)]
+    pub updated_at: Instant,
+}
+
+impl From<Job> for JobDto {
+    fn from(job: Job) -> Self {
+        Self {
+            job_id: job.id,
+            status: job.status,
+            installation_version: job.installation_id,
+            model_versions: job.model_ids,
+            error: job.error,
+            start: job.request.start,
+            end: job.request.end,
+            segments: job.request.segments,
+            harmonics: job.request.harmonics,
+            attempts: job.attempts,
+            created_at: job.created_at,
+            updated_at: job.updated_at,
+        }
+    }
+}
+
+fn parse_request(state: &AppState, dto: &RecalibrationRequestDto) -> ApiResult<JobRequest> {
+    let time = |field: &str, s: &str| {
+        s.parse::<Instant>()
+            .map_err(|e| ApiError::unprocessable("invalid_time", format!("{field}: {e}")))
+    };
+    let (start, end) = (time("start", &dto.start)?, time("end", &dto.end)?);
+    let span_days = end.seconds_since(start) / 86_400.0;
+    if !(span_days > 0.0 && span_days <= MAX_WINDOW_DAYS) {
+        return Err(ApiError::unprocessable(
+            "invalid_window",
+            format!("end must be after start and at most {MAX_WINDOW_DAYS} days later"),
+        ));
+    }
+    let segments = dto
+        .segments
+        .unwrap_or(state.config.calibration.segments as u32);
+    let harmonics = dto
+        .harmonics
+        .unwrap_or(state.config.calibration.harmonics as u32);
+    if !(1..=360).contains(&segments) || harmonics > 64 {
+        return Err(ApiError::unprocessable(
+            "invalid_model",
+            "segments must be 1 to 360 and harmonics 0 to 64",
+        ));
+    }
+    Ok(JobRequest {
+        start,
+        end,
+        segments,
+        harmonics,
+    })
+}
+
+/// Queue a recalibration of a window; an identical pending request returns its job.
+#[utoipa::path(
+    post,
+    path = "/v1/admin/recalibrations",
+    tag = "admin",
+    request_body = RecalibrationRequestDto,
+    responses(
+        (status = 202, description = "Queued (or the identical pending job)", body = JobDto),
+        (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody),
+        (status = 422, body = ErrorBody),
+        (status = 503, body = ErrorBody),
+    ),
+    security(("bearer" = []))
+)]
+async fn request_recalibration(
+    State(state): State<AppState>,
+    ApiJson(dto): ApiJson<RecalibrationRequestDto>,
+) -> ApiResult<(StatusCode, Json<JobDto>)> {
+    let request = parse_request(&state, &dto)?;
+    let (job, created) = state.store.enqueue_job(&request).await?;
+    if created {
+        state.jobs_queued.notify_one();
+    }
+    Ok((StatusCode::ACCEPTED, Json(job.into())))
+}
+
+/// Recent recalibration jobs, newest first.
+#[utoipa::path(
+    get,
+    path = "/v1/admin/recalibrations",
+    tag = "admin",
+    responses(
+        (status = 200, body = [JobDto]),
+        (status = 401, body = ErrorBody),
+        (status = 503, body = ErrorBody),
+    ),
+    security(("bearer" = []))
+)]
+async fn list_recalibrations(State(state): State<AppState>) -> ApiResult<Json<Vec<JobDto>>> {
+    let jobs = state.store.jobs(100).await?;
+    Ok(Json(jobs.into_iter().map(JobDto::from).collect()))
+}
+
+/// One recalibration job.
+#[utoipa::path(
+    get,
+    path = "/v1/admin/recalibrations/{job_id}",
+    tag = "admin",
+    params(("job_id" = String, Path, description = "Job id")),
+    responses(
+        (status = 200, body = JobDto),
+        (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody),
+        (status = 503, body = ErrorBody),
+    ),
+    security(("bearer" = []))
+)]
+async fn get_recalibration(
+    State(state): State<AppState>,
+    Path(job_id): Path<String>,
+) -> ApiResult<Json<JobDto>> {
+    let job = state
+        .store
+        .job(&job_id)
+        .await?
+        .ok_or_else(|| ApiError::not_found(format!("no recalibration job {job_id:?}")))?;
+    Ok(Json(job.into()))
+}

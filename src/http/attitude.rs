@@ -1,0 +1,543 @@
+//! `POST /v1/attitude/compensate`: one item, or `{"items": [..]}` up to the configured limit.
+//!
+//! What an item leaves out is found in storage: quaternions are SLERP-interpolated
+//! between the stored valid samples that bracket `t` (within `max_telemetry_gap_s`),
+//! u comes from the stored orbit (Hermite), and a missing `pass` is the orbit's.
+//! A batch loads the telemetry it needs once per cluster of nearby times.
+
+use axum::Json;
+use axum::extract::State;
+use axum::response::{IntoResponse, Response};
+use nalgebra::{Rotation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::error::ErrorBody;
+use super::extract::ApiJson;
+use super::{ApiError, ApiResult, AppState};
+use crate::catalog::{CatalogSnapshot, CompensationError};
+use crate::domain::orbit::{
+    OrbitTrack, Pass, arg_lat_deg_from_latitude, pass_of_arg_lat, wrap_deg,
+};
+use crate::domain::rotation::YawRollPitch;
+use crate::domain::versions::VersionPolicy;
+use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
+use crate::wire::{QuaternionDto, SampleError};
+
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new().routes(routes!(compensate))
+}
+
+/// Quaternions `q_j2000_from_sensor` of the pair's two sensors.
+#[derive(Debug, Clone, Copy, Default, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SensorQuaternionsDto {
+    pub ss1: Option<QuaternionDto>,
+    pub ss2: Option<QuaternionDto>,
+    pub ss3: Option<QuaternionDto>,
+}
+
+/// One compensation item (CONTRACT).
+#[derive(Debug, Clone, Default, Deserialize, utoipa::ToSchema)]
+pub struct CompensationItemDto {
+    #[schema(example = "ss12")]
+    pub pair: Option<String>,
+    #[schema(example = "2022-01-02T03:46:10.25Z")]
+    pub t: Option<String>,
+    /// Argument of latitude, degrees in [0, 360).
+    pub arg_lat_deg: Option<f64>,
+    /// Geodetic latitude of the sub-satellite point, with `pass`.
+    pub lat_deg: Option<f64>,
+    /// `ascending` or `descending`.
+    pub pass: Option<String>,
+    pub q_j2000_from_sensor: Option<SensorQuaternionsDto>,
+}
+
+/// A single item, or `{"items": [...]}`.
+#[derive(Debug, Clone, Default, Deserialize, utoipa::ToSchema)]
+pub struct CompensationRequestDto {
+    pub items: Option<Vec<CompensationItemDto>>,
+    #[serde(flatten)]
+    #[schema(inline)]
+    pub single: CompensationItemDto,
+}
+
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct BlendPart {
+    pub model_version: String,
+    pub weight: f64,
+}
+
+/// One compensated attitude (CONTRACT).
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct CompensationResultDto {
+    #[schema(value_type = String)]
+    pub t: Instant,
+    #[schema(value_type = String)]
+    pub pair: Pair,
+    pub q_j2000_from_body: QuaternionDto,
+    pub q_j2000_from_body_initial: QuaternionDto,
+    #[schema(value_type = Object)]
+    pub lfe_arcsec: YawRollPitch,
+    pub arg_lat_deg: f64,
+    /// The model version used; null for the reference pair ss23.
+    pub model_version: Option<String>,
+    /// The installation version that produced that model (or, for ss23, the nearest one).
+    pub installation_version: String,
+    /// With `version_policy = "interpolate"`: the two versions blended and their weights.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub blend: Option<Vec<BlendPart>>,
+}
+
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct CompensationBatchDto {
+    pub results: Vec<CompensationResultDto>,
+}
+
+/// Where an item's orbit position comes from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Position {
+    ArgLat(f64),
+    Latitude { lat_deg: f64, pass: Option<Pass> },
+    FromOrbit,
+}
+
+/// An item parsed at the boundary.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Item {
+    pair: Pair,
+    t: Instant,
+    position: Position,
+    quaternions: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
+}
+
+fn parse_item(
+    index: usize,
+    dto: &CompensationItemDto,
+    errors: &mut Vec<SampleError>,
+) -> Option<Item> {
+    let mut fail = |field: &str, reason: String| {
+        errors.push(SampleError {
+            index,
+            field: field.to_owned(),
+            reason,
+        })
+    };
+    let pair = match dto.pair.as_deref().map(str::parse::<Pair>) {
+        Some(Ok(p)) => Some(p),
+        Some(Err(e)) => {
+            fail("pair", e.to_string());
+            None
+        }
+        None => {
+            fail("pair", "required: ss12, ss13 or ss23".into());
+            None
+        }
+    };
+    let t = match dto.t.as_deref().map(str::parse::<Instant>) {
+        Some(Ok(t)) => Some(t),
+        Some(Err(e)) => {
+            fail("t", e.to_string());
+            None
+        }
+        None => {
+            fail("t", "required: an RFC 3339 UTC time".into());
+            None
+        }
+    };
+    let position = match (dto.arg_lat_deg, dto.lat_deg, dto.pass.as_deref()) {
+        (Some(u), None, None) if u.is_finite() && (0.0..360.0).contains(&u) => {
+            Some(Position::ArgLat(u))
+        }
+        (Some(u), None, None) => {
+            fail(
+                "arg_lat_deg",
+                format!("must be a number in [0, 360), got {u}"),
+            );
+            None
+        }
+        (Some(_), _, _) => {
+            fail(
+                "arg_lat_deg",
+                "give arg_lat_deg or lat_deg + pass, not both".into(),
+            );
+            None
+        }
+        (None, Some(lat), pass) if lat.is_finite() && (-90.0..=90.0).contains(&lat) => {
+            match pass.map(str::parse::<Pass>).transpose() {
+                Ok(pass) => Some(Position::Latitude { lat_deg: lat, pass }),
+                Err(e) => {
+                    fail("pass", e.to_string());
+                    None
+                }
+            }
+        }
+        (None, Some(lat), _) => {
+            fail(
+                "lat_deg",
+                format!("must be a number in [-90, 90], got {lat}"),
+            );
+            None
+        }
+        (None, None, Some(_)) => {
+            fail("pass", "pass needs lat_deg".into());
+            None
+        }
+        (None, None, None) => Some(Position::FromOrbit),
+    };
+    let quaternions = match (&dto.q_j2000_from_sensor, pair) {
+        (None, _) => Some(None),
+        (Some(_), None) => None,
+        (Some(q), Some(pair)) => {
+            let given = PerSensor {
+                ss1: q.ss1,
+                ss2: q.ss2,
+                ss3: q.ss3,
+            };
+            let (a, b) = pair.sensors();
+            let mut parse = |s: Sensor| match given.get(s) {
+                None => {
+                    fail(
+                        "q_j2000_from_sensor",
+                        format!("{pair} needs {a} and {b}; {s} is missing"),
+                    );
+                    None
+                }
+                Some(q) => UnitQuaternion::try_from(*q)
+                    .map_err(|e| fail("q_j2000_from_sensor", format!("{s}: {e}")))
+                    .ok(),
+            };
+            match (parse(a), parse(b)) {
+                (Some(qa), Some(qb)) => Some(Some((qa, qb))),
+                _ => None,
+            }
+        }
+    };
+    Some(Item {
+        pair: pair?,
+        t: t?,
+        position: position?,
+        quaternions: quaternions?,
+    })
+}
+
+/// The stored telemetry and orbit around a batch's times.
+#[derive(Debug, Default)]
+struct Context {
+    /// Valid samples per sensor, sorted by time.
+    star: PerSensor<Vec<(Instant, UnitQuaternion<f64>)>>,
+    orbit: Vec<OrbitSample>,
+}
+
+/// Gap between item times that starts a new storage query.
+const CLUSTER_GAP_S: f64 = 600.0;
+
+async fn load_context(state: &AppState, items: &[Item]) -> ApiResult<Context> {
+    let mut context = Context::default();
+    let max_gap = state.config.compensation.max_telemetry_gap_s;
+    let orbit_margin = state.config.compensation.max_orbit_gap_s;
+    for (need_star, margin) in [(true, max_gap), (false, orbit_margin)] {
+        let mut times: Vec<Instant> = items
+            .iter()
+            .filter(|i| {
+                if need_star {
+                    i.quaternions.is_none()
+                } else {
+                    matches!(
+                        i.position,
+                        Position::FromOrbit | Position::Latitude { pass: None, .. }
+                    )
+                }
+            })
+            .map(|i| i.t)
+            .collect();
+        times.sort();
+        let mut start = 0;
+        while start < times.len() {
+            let mut end = start;
+            while end + 1 < times.len() && times[end + 1].seconds_since(times[end]) <= CLUSTER_GAP_S
+            {
+                end += 1;
+            }
+            let (from, to) = (
+                times[start].plus_seconds(-margin),
+                times[end].plus_seconds(margin),
+            );
+            if need_star {
+                let samples: Vec<StarSample> = state.store.star_samples(from, to).await?;
+                for s in samples.into_iter().filter(|s| s.valid) {
+                    context
+                        .star
+                        .get_mut(s.sensor)
+                        .push((s.t, s.q_j2000_from_sensor));
+                }
+            } else {
+                context
+                    .orbit
+                    .extend(state.store.orbit_samples(from, to).await?);
+            }
+            start = end + 1;
+        }
+    }
+    Ok(context)
+}
+
+/// SLERP between the valid samples bracketing `t`, each within `max_gap_s`.
+fn interpolate(
+    samples: &[(Instant, UnitQuaternion<f64>)],
+    t: Instant,
+    max_gap_s: f64,
+) -> Result<UnitQuaternion<f64>, String> {
+    let i = samples.partition_point(|(ts, _)| *ts < t);
+    if let Some((ts, q)) = samples.get(i)
+        && *ts == t
+    {
+        return Ok(*q);
+    }
+    let before = i.checked_sub(1).map(|k| samples[k]);
+    let after = samples.get(i).copied();
+    match (before, after) {
+        (Some((t0, q0)), Some((t1, q1)))
+            if t.seconds_since(t0) <= max_gap_s && t1.seconds_since(t) <= max_gap_s =>
+        {
+            let s = t.seconds_since(t0) / t1.seconds_since(t0);
+            q0.try_slerp(&q1, s, 1e-12)
+                .ok_or_else(|| "the bracketing samples are opposite rotations".to_owned())
+        }
+        _ => Err(format!(
+            "no valid stored samples within {max_gap_s} s on both sides of {t}: send q_j2000_from_sensor"
+        )),
+    }
+}
+
+fn to_dto(r: &Rotation3<f64>) -> QuaternionDto {
+    UnitQuaternion::from_rotation_matrix(r).into()
+}
+
+/// The configuration compensation reads.
+#[derive(Debug, Clone, Copy)]
+struct Settings {
+    policy: VersionPolicy,
+    inclination_deg: f64,
+    altitude_m: f64,
+    max_telemetry_gap_s: f64,
+    max_orbit_gap_s: f64,
+}
+
+impl Settings {
+    fn of(state: &AppState) -> Self {
+        let c = &state.config;
+        Self {
+            policy: c.calibration.version_policy,
+            inclination_deg: c.satellite.inclination_deg,
+            altitude_m: c.satellite.altitude_m,
+            max_telemetry_gap_s: c.compensation.max_telemetry_gap_s,
+            max_orbit_gap_s: c.compensation.max_orbit_gap_s,
+        }
+    }
+}
+
+/// Compensate every item against one catalog snapshot. Pure CPU: run on a blocking
+/// thread for large batches.
+fn compute(
+    items: &[Item],
+    context: &Context,
+    snapshot: &CatalogSnapshot,
+    settings: Settings,
+) -> Result<Vec<CompensationResultDto>, ApiError> {
+    let Settings {
+        policy,
+        inclination_deg,
+        altitude_m,
+        max_telemetry_gap_s,
+        max_orbit_gap_s,
+    } = settings;
+    let track = if context.orbit.is_empty() {
+        None
+    } else {
+        OrbitTrack::new(&context.orbit, max_orbit_gap_s).ok()
+    };
+    let mut errors = Vec::new();
+    let mut results = Vec::with_capacity(items.len());
+    let mut no_model = None;
+    for (index, item) in items.iter().enumerate() {
+        let mut fail = |field: &str, reason: String| {
+            errors.push(SampleError {
+                index,
+                field: field.to_owned(),
+                reason,
+            });
+        };
+        let orbit_u = || -> Result<f64, String> {
+            let track = track
+                .as_ref()
+                .ok_or_else(|| format!("no stored orbit around {}", item.t))?;
+            track.arg_lat_deg_at(item.t).map_err(|e| e.to_string())
+        };
+        let u = match item.position {
+            Position::ArgLat(u) => Ok(u),
+            Position::Latitude {
+                lat_deg,
+                pass: Some(pass),
+            } => arg_lat_deg_from_latitude(lat_deg, pass, inclination_deg, altitude_m)
+                .map_err(|e| e.to_string()),
+            Position::Latitude {
+                lat_deg,
+                pass: None,
+            } => orbit_u()
+                .map_err(|e| {
+                    format!("pass is missing and cannot be taken from the orbit ({e}): send pass")
+                })
+                .and_then(|u| {
+                    arg_lat_deg_from_latitude(
+                        lat_deg,
+                        pass_of_arg_lat(u),
+                        inclination_deg,
+                        altitude_m,
+                    )
+                    .map_err(|e| e.to_string())
+                }),
+            Position::FromOrbit => orbit_u().map_err(|e| {
+                format!("{e}: send arg_lat_deg or lat_deg + pass, or ingest the orbit")
+            }),
+        };
+        let u = match u {
+            Ok(u) => wrap_deg(u),
+            Err(reason) => {
+                fail("arg_lat_deg", reason);
+                continue;
+            }
+        };
+        let (a, b) = item.pair.sensors();
+        let quaternions = match item.quaternions {
+            Some(q) => Ok(q),
+            None => interpolate(context.star.get(a), item.t, max_telemetry_gap_s)
+                .map_err(|e| format!("{a}: {e}"))
+                .and_then(|qa| {
+                    interpolate(context.star.get(b), item.t, max_telemetry_gap_s)
+                        .map(|qb| (qa, qb))
+                        .map_err(|e| format!("{b}: {e}"))
+                }),
+        };
+        let (qa, qb) = match quaternions {
+            Ok(q) => q,
+            Err(reason) => {
+                fail("q_j2000_from_sensor", reason);
+                continue;
+            }
+        };
+        match snapshot.compensate(item.pair, item.t, &qa, &qb, u, policy) {
+            Ok(c) => results.push(CompensationResultDto {
+                t: item.t,
+                pair: item.pair,
+                q_j2000_from_body: to_dto(&c.r_j2000_from_body),
+                q_j2000_from_body_initial: to_dto(&c.r_j2000_from_body_initial),
+                lfe_arcsec: c.lfe_arcsec,
+                arg_lat_deg: u,
+                model_version: c.model_version,
+                installation_version: c.installation_version,
+                blend: c.blend.map(|parts| {
+                    parts
+                        .into_iter()
+                        .map(|(model_version, weight)| BlendPart {
+                            model_version,
+                            weight,
+                        })
+                        .collect()
+                }),
+            }),
+            Err(e @ (CompensationError::NoModel(_) | CompensationError::NoInstallation)) => {
+                no_model.get_or_insert(e.to_string());
+            }
+            Err(e) => fail("pair", e.to_string()),
+        }
+    }
+    if let Some(message) = no_model {
+        return Err(ApiError::new(
+            axum::http::StatusCode::CONFLICT,
+            "no_model",
+            message,
+        ));
+    }
+    if !errors.is_empty() {
+        return Err(ApiError::unprocessable(
+            "invalid_items",
+            format!("{} items cannot be compensated", errors.len()),
+        )
+        .with_details(errors));
+    }
+    Ok(results)
+}
+
+/// Batches at least this large are computed on a blocking thread.
+const BLOCKING_THRESHOLD: usize = 256;
+
+/// Compensated attitude for one item or a batch.
+#[utoipa::path(
+    post,
+    path = "/v1/attitude/compensate",
+    tag = "attitude",
+    request_body = CompensationRequestDto,
+    responses(
+        (status = 200, description = "One result for one item; `{\"results\": [..]}` in request order for a batch", body = CompensationResultDto),
+        (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody),
+        (status = 409, description = "No model version yet", body = ErrorBody),
+        (status = 413, body = ErrorBody),
+        (status = 422, description = "Items that cannot be compensated, with index and reason", body = ErrorBody),
+        (status = 503, body = ErrorBody),
+    ),
+    security((), ("bearer" = []))
+)]
+async fn compensate(
+    State(state): State<AppState>,
+    ApiJson(request): ApiJson<CompensationRequestDto>,
+) -> ApiResult<Response> {
+    let (dtos, single) = match request.items {
+        Some(items) => (items, false),
+        None => (vec![request.single], true),
+    };
+    let max = state.config.server.max_compensation_items;
+    if dtos.len() > max {
+        return Err(ApiError::too_large(format!(
+            "at most {max} items per request, got {}",
+            dtos.len()
+        )));
+    }
+    let mut errors = Vec::new();
+    let items: Vec<Item> = dtos
+        .iter()
+        .enumerate()
+        .filter_map(|(i, dto)| parse_item(i, dto, &mut errors))
+        .collect();
+    if !errors.is_empty() {
+        return Err(ApiError::unprocessable(
+            "invalid_items",
+            format!("{} invalid fields in the request", errors.len()),
+        )
+        .with_details(errors));
+    }
+    let context = load_context(&state, &items).await?;
+    let snapshot = state.catalog.snapshot();
+    let settings = Settings::of(&state);
+    let results = if items.len() >= BLOCKING_THRESHOLD {
+        tokio::task::spawn_blocking(move || compute(&items, &context, &snapshot, settings))
+            .await
+            .map_err(|e| ApiError::internal(format!("compensation task failed: {e}")))??
+    } else {
+        compute(&items, &context, &snapshot, settings)?
+    };
+    metrics::counter!("alfe_compensations_total").increment(results.len() as u64);
+    Ok(if single {
+        Json(
+            results
+                .into_iter()
+                .next()
+                .expect("one item gives one result"),
+        )
+        .into_response()
+    } else {
+        Json(CompensationBatchDto { results }).into_response()
+    })
+}

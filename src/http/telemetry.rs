@@ -1,0 +1,156 @@
+//! Ingest: `POST /v1/telemetry/star-sensors` and `POST /v1/telemetry/orbit`.
+//!
+//! Every sample is validated first; any bad one refuses the whole batch (422 with
+//! each bad sample's index and reason), so a batch is stored entirely or not at all.
+
+use axum::Json;
+use axum::extract::State;
+use serde::{Deserialize, Serialize};
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use super::error::ErrorBody;
+use super::extract::ApiJson;
+use super::{ApiError, ApiResult, AppState};
+use crate::storage::IngestOutcome;
+use crate::wire::{
+    OrbitBatchDto, SampleError, StarBatchDto, parse_orbit_samples, parse_star_samples,
+};
+
+/// CONTRACT's answer to an ingest.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct IngestResponse {
+    pub batch_id: String,
+    /// Samples newly stored (0 on a replay).
+    pub accepted: u64,
+    /// Samples already stored (or repeated in the batch).
+    pub duplicates: u64,
+    /// The batch id had been stored before: nothing new was written.
+    pub replayed: bool,
+}
+
+const MAX_BATCH_ID_LEN: usize = 200;
+
+pub fn router() -> OpenApiRouter<AppState> {
+    OpenApiRouter::new()
+        .routes(routes!(ingest_star_sensors))
+        .routes(routes!(ingest_orbit))
+}
+
+fn check_batch(state: &AppState, batch_id: &str, samples: usize) -> ApiResult<()> {
+    if batch_id.is_empty() || batch_id.len() > MAX_BATCH_ID_LEN {
+        return Err(ApiError::unprocessable(
+            "invalid_batch_id",
+            format!("batch_id must be 1 to {MAX_BATCH_ID_LEN} characters"),
+        ));
+    }
+    let max = state.config.server.max_batch_samples;
+    if samples > max {
+        return Err(ApiError::too_large(format!(
+            "a batch holds at most {max} samples, this one has {samples}; split it"
+        )));
+    }
+    if samples == 0 {
+        return Err(ApiError::unprocessable(
+            "empty_batch",
+            "a batch needs at least one sample",
+        ));
+    }
+    Ok(())
+}
+
+fn refused(errors: Vec<SampleError>) -> ApiError {
+    ApiError::unprocessable(
+        "invalid_samples",
+        format!(
+            "{} invalid samples: nothing of this batch was stored",
+            errors.len()
+        ),
+    )
+    .with_details(errors)
+}
+
+fn answer(batch_id: String, kind: &'static str, outcome: IngestOutcome) -> Json<IngestResponse> {
+    metrics::counter!("alfe_samples_ingested_total", "kind" => kind).increment(outcome.accepted);
+    metrics::counter!("alfe_samples_duplicate_total", "kind" => kind).increment(outcome.duplicates);
+    Json(IngestResponse {
+        batch_id,
+        accepted: outcome.accepted,
+        duplicates: outcome.duplicates,
+        replayed: outcome.replayed,
+    })
+}
+
+/// Store a batch of star-sensor quaternions (all or nothing; idempotent by `batch_id`).
+#[utoipa::path(
+    post,
+    path = "/v1/telemetry/star-sensors",
+    tag = "telemetry",
+    request_body = StarBatchDto,
+    responses(
+        (status = 200, description = "Stored, or replayed", body = IngestResponse),
+        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 401, description = "Missing or wrong token", body = ErrorBody),
+        (status = 413, description = "Too many samples or too large a body", body = ErrorBody),
+        (status = 422, description = "Invalid samples, with index and reason", body = ErrorBody),
+        (status = 503, description = "Database unavailable", body = ErrorBody),
+    ),
+    security((), ("bearer" = []))
+)]
+async fn ingest_star_sensors(
+    State(state): State<AppState>,
+    ApiJson(batch): ApiJson<StarBatchDto>,
+) -> ApiResult<Json<IngestResponse>> {
+    check_batch(&state, &batch.batch_id, batch.samples.len())?;
+    let samples = parse_star_samples(&batch.samples).map_err(refused)?;
+    let outcome = state
+        .store
+        .ingest_star_batch(&batch.batch_id, &samples)
+        .await?;
+    Ok(answer(batch.batch_id, "star", outcome))
+}
+
+/// Store a batch of orbit ephemeris samples (all or nothing; idempotent by `batch_id`).
+#[utoipa::path(
+    post,
+    path = "/v1/telemetry/orbit",
+    tag = "telemetry",
+    request_body = OrbitBatchDto,
+    responses(
+        (status = 200, description = "Stored, or replayed", body = IngestResponse),
+        (status = 400, description = "Malformed JSON", body = ErrorBody),
+        (status = 401, description = "Missing or wrong token", body = ErrorBody),
+        (status = 413, description = "Too many samples or too large a body", body = ErrorBody),
+        (status = 422, description = "Invalid samples or frame", body = ErrorBody),
+        (status = 503, description = "Database unavailable", body = ErrorBody),
+    ),
+    security((), ("bearer" = []))
+)]
+async fn ingest_orbit(
+    State(state): State<AppState>,
+    ApiJson(batch): ApiJson<OrbitBatchDto>,
+) -> ApiResult<Json<IngestResponse>> {
+    check_batch(&state, &batch.batch_id, batch.samples.len())?;
+    match batch.frame.as_str() {
+        "J2000" => {}
+        "WGS84" => {
+            return Err(ApiError::unprocessable(
+                "unsupported_frame",
+                "WGS84 orbit samples need the IERS frame transformation, which this version \
+                 does not have yet; send J2000",
+            ));
+        }
+        other => {
+            return Err(ApiError::unprocessable(
+                "unknown_frame",
+                format!("frame must be J2000 or WGS84, got {other:?}"),
+            ));
+        }
+    }
+    let samples = parse_orbit_samples(&batch.samples).map_err(refused)?;
+    let outcome = state
+        .store
+        .ingest_orbit_batch(&batch.batch_id, &samples)
+        .await?;
+    Ok(answer(batch.batch_id, "orbit", outcome))
+}

@@ -1,0 +1,1007 @@
+//! The production backend: PostgreSQL, shared by any number of service replicas.
+//!
+//! * **Sizing.** `star_samples` is range-partitioned by UTC day on `t`; the reasons and the
+//!   numbers are at the top of `migrations/postgres/0001_init.sql` and in `docs/storage.md`.
+//!   A day's partition is created on demand before the first batch that reaches it, in its
+//!   own short transaction under an advisory lock: `CREATE TABLE … PARTITION OF` locks the
+//!   parent exclusively, and doing it apart keeps that lock to milliseconds instead of the
+//!   whole ingest transaction (an empty partition left by a failed batch holds no data).
+//! * **Bulk ingest.** A batch is one transaction: the batch row (its primary key makes a replay,
+//!   even a concurrent one, write nothing), then the samples through `INSERT … SELECT FROM
+//!   UNNEST(arrays)`: a plain insert of the keys not stored yet, falling back to `ON CONFLICT
+//!   DO NOTHING` when a concurrent batch raced it (see [`insert_new_star_rows`]), and the
+//!   per-day coverage counts.
+//! * **Jobs.** Claimed with `FOR UPDATE SKIP LOCKED` under a lease; times are the service's
+//!   clock in TAI nanoseconds, so replicas need synchronised clocks (NTP), as any lease does.
+
+use std::collections::HashSet;
+use std::str::FromStr;
+use std::sync::Mutex;
+use std::time::Duration;
+
+use async_trait::async_trait;
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
+use sqlx::{PgPool, Postgres, Transaction};
+
+use super::shared::{
+    self, CoverageDelta, INSTALLATION_COLUMNS, InstallationRow, JobRow, ModelJson, ModelRow,
+    StarPlan, gap_nanos, installation_numbers, nanos_after, parse_id, plan_coverage,
+    plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
+};
+use super::{
+    DailyCoverage, IngestOutcome, InstallationVersion, Job, JobRequest, ModelVersion,
+    NewCalibration, SavedCalibration, Store, StoreError, now,
+};
+use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
+
+static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/postgres");
+
+/// Serialises partition creation across replicas (`pg_advisory_xact_lock`).
+const PARTITION_LOCK: i64 = 0x616c_6665_7061_7274; // "alfepart"
+
+const MODEL_COLUMNS: &str = "id, pair, epoch, window_start, window_end, segments, harmonics, \
+    family, model::text AS model, residual_arcsec::text AS residual_arcsec, \
+    fourier::text AS fourier, fourier_residual_arcsec::text AS fourier_residual_arcsec, \
+    installation_id, created_at";
+
+const JOB_COLUMNS: &str = "id, window_start, window_end, segments, harmonics, status, attempts, \
+    worker, lease_until, installation_id, model_ids::text AS model_ids, error, created_at, \
+    updated_at";
+
+/// The PostgreSQL backend.
+#[derive(Debug)]
+pub struct PgStore {
+    pool: PgPool,
+    /// Day partitions known to exist (by the TAI instant of their UTC midnight), so the
+    /// steady state asks the catalogue nothing.
+    partitions: Mutex<HashSet<i64>>,
+}
+
+impl PgStore {
+    /// Connect a pool to a `postgres://` URL and migrate the database.
+    pub async fn connect(url: &str) -> Result<Self, StoreError> {
+        let options = PgConnectOptions::from_str(url)
+            .map_err(|e| StoreError::Other(format!("bad PostgreSQL URL: {e}")))?
+            .application_name("alfe");
+        let pool = PgPoolOptions::new()
+            .max_connections(10)
+            .acquire_timeout(Duration::from_secs(10))
+            .connect_with(options)
+            .await
+            .map_err(map_err)?;
+        MIGRATOR.run(&pool).await.map_err(map_migrate_err)?;
+        Ok(Self {
+            pool,
+            partitions: Mutex::new(HashSet::new()),
+        })
+    }
+
+    /// Close the pool, waiting for connections in use to be returned.
+    pub async fn close(&self) {
+        self.pool.close().await;
+    }
+
+    fn known_partitions(&self) -> std::sync::MutexGuard<'_, HashSet<i64>> {
+        // The set is only a cache: a panic elsewhere cannot leave it wrong, only incomplete.
+        self.partitions
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Make sure the day partitions for `days` exist.
+    async fn ensure_partitions(&self, days: &[(i64, i64)]) -> Result<(), StoreError> {
+        let missing: Vec<(i64, i64)> = {
+            let known = self.known_partitions();
+            days.iter()
+                .copied()
+                .filter(|d| !known.contains(&d.0))
+                .collect()
+        };
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let names = missing
+            .iter()
+            .map(|&(start, _)| partition_name(start))
+            .collect::<Vec<_>>();
+        // Existing partitions (after a restart, or created by another replica) need no DDL.
+        let absent: Vec<String> = sqlx::query_scalar(
+            "SELECT name FROM UNNEST($1::text[]) AS name WHERE to_regclass(name) IS NULL",
+        )
+        .bind(&names)
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        if !absent.is_empty() {
+            let mut tx = self.pool.begin().await.map_err(map_err)?;
+            sqlx::query("SELECT pg_advisory_xact_lock($1)")
+                .bind(PARTITION_LOCK)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+            for (name, &(start, end)) in names.iter().zip(&missing) {
+                if absent.contains(name) {
+                    // Only integers and a name built from a date go into this statement.
+                    let ddl = format!(
+                        "CREATE TABLE IF NOT EXISTS {name} PARTITION OF star_samples \
+                         FOR VALUES FROM ({start}) TO ({end})"
+                    );
+                    sqlx::query(sqlx::AssertSqlSafe(ddl))
+                        .execute(&mut *tx)
+                        .await
+                        .map_err(map_err)?;
+                }
+            }
+            tx.commit().await.map_err(map_err)?;
+        }
+        self.known_partitions()
+            .extend(missing.iter().map(|&(start, _)| start));
+        Ok(())
+    }
+
+    /// One attempt at a star batch. Errors stay sqlx errors so the caller can recognise a
+    /// partition dropped behind the cache's back.
+    async fn ingest_star_once(
+        &self,
+        batch_id: &str,
+        count: usize,
+        plan: &StarPlan<'_>,
+    ) -> Result<IngestOutcome, sqlx::Error> {
+        let mut tx = self.pool.begin().await?;
+        let Some(seq) = open_batch(&mut tx, "star", batch_id, count).await? else {
+            tx.rollback().await?;
+            return Ok(replayed());
+        };
+        let coverage = match insert_new_star_rows(&mut tx, seq, plan).await? {
+            Some(coverage) => coverage,
+            None => insert_star_rows_on_conflict(&mut tx, seq, plan).await?,
+        };
+        let accepted = coverage.total_samples();
+        if !coverage.is_empty() {
+            let (mut days, mut sensors, mut counts, mut valid) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            for (day, sensor, n, v) in coverage.rows() {
+                days.push(day);
+                sensors.push(sensor);
+                counts.push(n);
+                valid.push(v);
+            }
+            sqlx::query(
+                "INSERT INTO star_coverage AS c (day, sensor, samples, valid) \
+                 SELECT * FROM UNNEST($1::bigint[], $2::smallint[], $3::bigint[], $4::bigint[]) \
+                 ON CONFLICT (day, sensor) DO UPDATE \
+                 SET samples = c.samples + EXCLUDED.samples, valid = c.valid + EXCLUDED.valid",
+            )
+            .bind(&days)
+            .bind(&sensors)
+            .bind(&counts)
+            .bind(&valid)
+            .execute(&mut *tx)
+            .await?;
+        }
+        let outcome = IngestOutcome {
+            accepted,
+            duplicates: count as u64 - accepted,
+            replayed: false,
+        };
+        close_batch(&mut tx, seq, &outcome).await?;
+        tx.commit().await?;
+        Ok(outcome)
+    }
+
+    async fn insert_calibration(
+        tx: &mut Transaction<'static, Postgres>,
+        calibration: &NewCalibration,
+    ) -> Result<(i64, SavedCalibration), StoreError> {
+        let created_at = now().tai_nanos();
+        let installation = &calibration.installation;
+        let mut query = sqlx::query_scalar(
+            "INSERT INTO installation_versions (epoch, window_start, window_end, \
+             ss1_qw, ss1_qx, ss1_qy, ss1_qz, ss2_qw, ss2_qx, ss2_qy, ss2_qz, \
+             ss3_qw, ss3_qx, ss3_qy, ss3_qz, \
+             ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at) \
+             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
+             $18, $19) RETURNING id",
+        )
+        .bind(installation.epoch.tai_nanos())
+        .bind(installation.window_start.tai_nanos())
+        .bind(installation.window_end.tai_nanos());
+        for number in installation_numbers(installation) {
+            query = query.bind(number);
+        }
+        let installation_id: i64 = query
+            .bind(created_at)
+            .fetch_one(&mut **tx)
+            .await
+            .map_err(map_err)?;
+        let mut model_ids = Vec::with_capacity(calibration.models.len());
+        for model in &calibration.models {
+            let json = ModelJson::of(model)?;
+            let id: i64 = sqlx::query_scalar(
+                "INSERT INTO model_versions (pair, epoch, window_start, window_end, segments, \
+                 harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
+                 installation_id, created_at) \
+                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8::json, $9::json, $10::json, $11::json, \
+                 $12, $13) RETURNING id",
+            )
+            .bind(model.pair.as_str())
+            .bind(model.epoch.tai_nanos())
+            .bind(model.window_start.tai_nanos())
+            .bind(model.window_end.tai_nanos())
+            .bind(i64::from(model.segments))
+            .bind(i64::from(model.harmonics))
+            .bind(json.family)
+            .bind(json.model)
+            .bind(json.residual_arcsec)
+            .bind(json.fourier)
+            .bind(json.fourier_residual_arcsec)
+            .bind(installation_id)
+            .bind(created_at)
+            .fetch_one(&mut **tx)
+            .await
+            .map_err(map_err)?;
+            model_ids.push(id.to_string());
+        }
+        Ok((
+            installation_id,
+            SavedCalibration {
+                installation_id: installation_id.to_string(),
+                model_ids,
+            },
+        ))
+    }
+}
+
+/// Star rows as the column arrays `UNNEST` takes.
+#[derive(Debug, Default)]
+struct StarArrays {
+    t: Vec<i64>,
+    q: [Vec<f64>; 4],
+    sensor: Vec<i16>,
+    valid: Vec<bool>,
+}
+
+impl StarArrays {
+    fn push(&mut self, sample: &StarSample) {
+        self.t.push(sample.t.tai_nanos());
+        for (column, value) in self
+            .q
+            .iter_mut()
+            .zip(shared::quaternion_parts(&sample.q_j2000_from_sensor))
+        {
+            column.push(value);
+        }
+        self.sensor.push(sensor_code(sample.sensor));
+        self.valid.push(sample.valid);
+    }
+}
+
+/// The fast path: learn which keys are stored already, then insert only the new rows with a
+/// plain `INSERT`. `ON CONFLICT DO NOTHING` makes every row a speculative insertion, which on
+/// this machine doubles the server's cost (35 ms instead of 18 ms for 10 000 rows).
+///
+/// Each run's stored keys are read with one index range scan (capped: a run whose range is
+/// dense with other stored samples is left to the slow path). The insert runs under a
+/// savepoint: if a concurrent batch committed one of the same keys in the meantime, it fails
+/// with a unique violation, is rolled back to the savepoint, and `None` sends the caller to
+/// the slow path; the same for a range too dense to read. `Some` is the coverage of what was
+/// inserted.
+async fn insert_new_star_rows(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    plan: &StarPlan<'_>,
+) -> Result<Option<CoverageDelta>, sqlx::Error> {
+    if plan.runs.is_empty() {
+        return Ok(Some(CoverageDelta::default()));
+    }
+    let (mut sensors, mut lows, mut highs, mut caps) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for run in &plan.runs {
+        sensors.push(sensor_code(run.sensor));
+        // Runs are sorted by t and never empty.
+        lows.push(run.samples.first().map_or(0, |s| s.t.tai_nanos()));
+        highs.push(run.samples.last().map_or(0, |s| s.t.tai_nanos()));
+        caps.push(2 * run.samples.len() as i64 + 1);
+    }
+    let stored: Vec<(i64, i64)> = sqlx::query_as(
+        "SELECT r.run, s.t FROM UNNEST($1::smallint[], $2::bigint[], $3::bigint[], $4::bigint[]) \
+           WITH ORDINALITY AS r(sensor, lo, hi, cap, run) \
+         CROSS JOIN LATERAL (SELECT t FROM star_samples \
+           WHERE sensor = r.sensor AND t >= r.lo AND t <= r.hi ORDER BY t LIMIT r.cap) AS s",
+    )
+    .bind(&sensors)
+    .bind(&lows)
+    .bind(&highs)
+    .bind(&caps)
+    .fetch_all(&mut **tx)
+    .await?;
+    let mut stored_by_run: Vec<HashSet<i64>> = vec![HashSet::new(); plan.runs.len()];
+    for (run, t) in stored {
+        if let Some(set) = usize::try_from(run - 1)
+            .ok()
+            .and_then(|i| stored_by_run.get_mut(i))
+        {
+            set.insert(t);
+        }
+    }
+    let mut rows = StarArrays::default();
+    let mut coverage = CoverageDelta::default();
+    for ((run, stored), cap) in plan.runs.iter().zip(&stored_by_run).zip(&caps) {
+        if stored.len() as i64 >= *cap {
+            return Ok(None);
+        }
+        let (mut new, mut new_valid) = (0, 0);
+        for sample in run
+            .samples
+            .iter()
+            .filter(|s| !stored.contains(&s.t.tai_nanos()))
+        {
+            rows.push(sample);
+            new += 1;
+            new_valid += u64::from(sample.valid);
+        }
+        coverage.add(run.day.0, run.sensor, new, new_valid);
+    }
+    if rows.t.is_empty() {
+        return Ok(Some(coverage));
+    }
+    sqlx::query("SAVEPOINT alfe_new_rows")
+        .execute(&mut **tx)
+        .await?;
+    let [qw, qx, qy, qz] = &rows.q;
+    let inserted = sqlx::query(
+        "INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
+         SELECT t, qw, qx, qy, qz, $8, sensor, valid \
+         FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
+                     $6::smallint[], $7::bool[]) AS u(t, qw, qx, qy, qz, sensor, valid)",
+    )
+    .bind(&rows.t)
+    .bind(qw)
+    .bind(qx)
+    .bind(qy)
+    .bind(qz)
+    .bind(&rows.sensor)
+    .bind(&rows.valid)
+    .bind(batch)
+    .execute(&mut **tx)
+    .await;
+    match inserted {
+        Ok(_) => {
+            sqlx::query("RELEASE SAVEPOINT alfe_new_rows")
+                .execute(&mut **tx)
+                .await?;
+            Ok(Some(coverage))
+        }
+        Err(sqlx::Error::Database(db)) if db.kind() == sqlx::error::ErrorKind::UniqueViolation => {
+            sqlx::query("ROLLBACK TO SAVEPOINT alfe_new_rows")
+                .execute(&mut **tx)
+                .await?;
+            Ok(None)
+        }
+        Err(other) => Err(other),
+    }
+}
+
+/// The slow path, correct under any concurrency: one `INSERT … ON CONFLICT DO NOTHING` per
+/// run, whose `RETURNING` rows are counted server-side. Rows go in `(sensor, t)` order, so two
+/// overlapping batches wait on each other's keys in the same order and cannot deadlock.
+async fn insert_star_rows_on_conflict(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    plan: &StarPlan<'_>,
+) -> Result<CoverageDelta, sqlx::Error> {
+    let mut coverage = CoverageDelta::default();
+    for run in &plan.runs {
+        let mut rows = StarArrays::default();
+        for sample in &run.samples {
+            rows.push(sample);
+        }
+        let [qw, qx, qy, qz] = &rows.q;
+        let (new, new_valid): (i64, i64) = sqlx::query_as(
+            "WITH new AS ( \
+               INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
+               SELECT t, qw, qx, qy, qz, $7, $8, valid \
+               FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], \
+                           $5::float8[], $6::bool[]) AS u(t, qw, qx, qy, qz, valid) \
+               ON CONFLICT DO NOTHING \
+               RETURNING valid) \
+             SELECT count(*), count(*) FILTER (WHERE valid) FROM new",
+        )
+        .bind(&rows.t)
+        .bind(qw)
+        .bind(qx)
+        .bind(qy)
+        .bind(qz)
+        .bind(&rows.valid)
+        .bind(batch)
+        .bind(sensor_code(run.sensor))
+        .fetch_one(&mut **tx)
+        .await?;
+        coverage.add(run.day.0, run.sensor, new as u64, new_valid as u64);
+    }
+    Ok(coverage)
+}
+
+/// `star_samples_pYYYYMMDD`, the partition of the UTC day starting at `day_start`.
+fn partition_name(day_start: i64) -> String {
+    let (year, month, day, ..) = Instant::from_tai_nanos(day_start).to_utc();
+    format!("star_samples_p{year:04}{month:02}{day:02}")
+}
+
+fn replayed() -> IngestOutcome {
+    IngestOutcome {
+        accepted: 0,
+        duplicates: 0,
+        replayed: true,
+    }
+}
+
+/// Record a new batch; `None` when `(kind, batch_id)` is already stored. A concurrent
+/// transaction inserting the same key makes this wait for it: if it commits, this is a replay.
+async fn open_batch(
+    tx: &mut Transaction<'static, Postgres>,
+    kind: &str,
+    batch_id: &str,
+    samples: usize,
+) -> Result<Option<i32>, sqlx::Error> {
+    sqlx::query_scalar(
+        "INSERT INTO batches (kind, batch_id, samples, received_at) VALUES ($1, $2, $3, $4) \
+         ON CONFLICT (kind, batch_id) DO NOTHING RETURNING seq",
+    )
+    .bind(kind)
+    .bind(batch_id)
+    .bind(i32::try_from(samples).unwrap_or(i32::MAX))
+    .bind(now().tai_nanos())
+    .fetch_optional(&mut **tx)
+    .await
+}
+
+async fn close_batch(
+    tx: &mut Transaction<'static, Postgres>,
+    seq: i32,
+    outcome: &IngestOutcome,
+) -> Result<(), sqlx::Error> {
+    sqlx::query("UPDATE batches SET accepted = $1, duplicates = $2 WHERE seq = $3")
+        .bind(i32::try_from(outcome.accepted).unwrap_or(i32::MAX))
+        .bind(i32::try_from(outcome.duplicates).unwrap_or(i32::MAX))
+        .bind(seq)
+        .execute(&mut **tx)
+        .await?;
+    Ok(())
+}
+
+/// A row routed to a day with no partition: the partition was dropped (retention) after this
+/// process cached it.
+fn is_missing_partition(error: &sqlx::Error) -> bool {
+    matches!(error, sqlx::Error::Database(db)
+        if db.code().as_deref() == Some("23514") && db.message().contains("no partition"))
+}
+
+/// SQLSTATEs that mean "cannot serve now, retry": connection exceptions (08), insufficient
+/// resources (53), operator intervention (57: shutdown, cancel), serialization failure and
+/// deadlock (40001, 40P01), lock not available (55P03).
+fn is_unavailable_state(code: &str) -> bool {
+    code.starts_with("08")
+        || code.starts_with("53")
+        || code.starts_with("57")
+        || matches!(code, "40001" | "40P01" | "55P03")
+}
+
+fn map_err(error: sqlx::Error) -> StoreError {
+    if let sqlx::Error::Database(db) = &error {
+        let code = db.code().unwrap_or_default();
+        if is_unavailable_state(&code) {
+            return StoreError::Unavailable(db.to_string());
+        }
+        if db.kind() == sqlx::error::ErrorKind::UniqueViolation {
+            return StoreError::Conflict(db.to_string());
+        }
+        return StoreError::Other(db.to_string());
+    }
+    shared::map_generic(error)
+}
+
+fn map_migrate_err(error: sqlx::migrate::MigrateError) -> StoreError {
+    match error {
+        sqlx::migrate::MigrateError::Execute(e) => map_err(e),
+        other => StoreError::Other(format!("migrating the PostgreSQL database: {other}")),
+    }
+}
+
+type StarColumns = (i16, i64, f64, f64, f64, f64, bool);
+type OrbitColumns = (i64, f64, f64, f64, f64, f64, f64);
+
+fn star_from_columns(
+    (sensor, t, w, x, y, z, valid): StarColumns,
+) -> Result<StarSample, StoreError> {
+    star_sample(i64::from(sensor), t, (w, x, y, z), valid)
+}
+
+#[async_trait]
+impl Store for PgStore {
+    async fn ping(&self) -> Result<(), StoreError> {
+        sqlx::query("SELECT 1")
+            .execute(&self.pool)
+            .await
+            .map_err(map_err)?;
+        Ok(())
+    }
+
+    async fn ingest_star_batch(
+        &self,
+        batch_id: &str,
+        samples: &[StarSample],
+    ) -> Result<IngestOutcome, StoreError> {
+        let plan = plan_star_batch(samples)?;
+        self.ensure_partitions(&plan.days).await?;
+        match self.ingest_star_once(batch_id, samples.len(), &plan).await {
+            Err(error) if is_missing_partition(&error) => {
+                {
+                    let mut known = self.known_partitions();
+                    for (start, _) in &plan.days {
+                        known.remove(start);
+                    }
+                }
+                self.ensure_partitions(&plan.days).await?;
+                self.ingest_star_once(batch_id, samples.len(), &plan)
+                    .await
+                    .map_err(map_err)
+            }
+            other => other.map_err(map_err),
+        }
+    }
+
+    async fn ingest_orbit_batch(
+        &self,
+        batch_id: &str,
+        samples: &[OrbitSample],
+    ) -> Result<IngestOutcome, StoreError> {
+        let rows = plan_orbit_batch(samples);
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        let Some(seq) = open_batch(&mut tx, "orbit", batch_id, samples.len())
+            .await
+            .map_err(map_err)?
+        else {
+            tx.rollback().await.map_err(map_err)?;
+            return Ok(replayed());
+        };
+        let t: Vec<i64> = rows.iter().map(|s| s.t.tai_nanos()).collect();
+        let column = |f: fn(&OrbitSample) -> f64| rows.iter().map(|s| f(s)).collect::<Vec<f64>>();
+        let accepted = sqlx::query(
+            "INSERT INTO orbit_samples (t, x, y, z, vx, vy, vz, batch) \
+             SELECT t, x, y, z, vx, vy, vz, $8 \
+             FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
+                         $6::float8[], $7::float8[]) AS u(t, x, y, z, vx, vy, vz) \
+             ON CONFLICT DO NOTHING",
+        )
+        .bind(&t)
+        .bind(column(|s| s.position_m.x))
+        .bind(column(|s| s.position_m.y))
+        .bind(column(|s| s.position_m.z))
+        .bind(column(|s| s.velocity_mps.x))
+        .bind(column(|s| s.velocity_mps.y))
+        .bind(column(|s| s.velocity_mps.z))
+        .bind(seq)
+        .execute(&mut *tx)
+        .await
+        .map_err(map_err)?
+        .rows_affected();
+        let outcome = IngestOutcome {
+            accepted,
+            duplicates: samples.len() as u64 - accepted,
+            replayed: false,
+        };
+        close_batch(&mut tx, seq, &outcome).await.map_err(map_err)?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(outcome)
+    }
+
+    async fn star_samples(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<StarSample>, StoreError> {
+        let rows: Vec<StarColumns> = sqlx::query_as(
+            "SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+             WHERE t >= $1 AND t <= $2 ORDER BY t, sensor",
+        )
+        .bind(start.tai_nanos())
+        .bind(end.tai_nanos())
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        rows.into_iter().map(star_from_columns).collect()
+    }
+
+    async fn orbit_samples(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<OrbitSample>, StoreError> {
+        let rows: Vec<OrbitColumns> = sqlx::query_as(
+            "SELECT t, x, y, z, vx, vy, vz FROM orbit_samples WHERE t >= $1 AND t <= $2 ORDER BY t",
+        )
+        .bind(start.tai_nanos())
+        .bind(end.tai_nanos())
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(rows.into_iter().map(shared::orbit_sample).collect())
+    }
+
+    async fn star_samples_around(
+        &self,
+        sensor: Sensor,
+        t: Instant,
+        max_gap_s: f64,
+    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError> {
+        let gap = gap_nanos(max_gap_s);
+        let t = t.tai_nanos();
+        let rows: Vec<(i32, i16, i64, f64, f64, f64, f64, bool)> = sqlx::query_as(
+            "(SELECT 0, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+               WHERE sensor = $1 AND t <= $2 AND t >= $3 AND valid ORDER BY t DESC LIMIT 1) \
+             UNION ALL \
+             (SELECT 1, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+               WHERE sensor = $1 AND t >= $2 AND t <= $4 AND valid ORDER BY t LIMIT 1)",
+        )
+        .bind(sensor_code(sensor))
+        .bind(t)
+        .bind(t.saturating_sub(gap))
+        .bind(t.saturating_add(gap))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        let (mut before, mut after) = (None, None);
+        for (side, sensor, t, w, x, y, z, valid) in rows {
+            let sample = Some(star_from_columns((sensor, t, w, x, y, z, valid))?);
+            if side == 0 {
+                before = sample;
+            } else {
+                after = sample;
+            }
+        }
+        Ok((before, after))
+    }
+
+    async fn orbit_samples_around(
+        &self,
+        t: Instant,
+        n: u32,
+        max_gap_s: f64,
+    ) -> Result<Vec<OrbitSample>, StoreError> {
+        let gap = gap_nanos(max_gap_s);
+        let t = t.tai_nanos();
+        let rows: Vec<OrbitColumns> = sqlx::query_as(
+            "(SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
+               WHERE t <= $1 AND t >= $2 ORDER BY t DESC LIMIT $4) \
+             UNION ALL \
+             (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
+               WHERE t > $1 AND t <= $3 ORDER BY t LIMIT $4) \
+             ORDER BY t",
+        )
+        .bind(t)
+        .bind(t.saturating_sub(gap))
+        .bind(t.saturating_add(gap))
+        .bind(i64::from(n))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(rows.into_iter().map(shared::orbit_sample).collect())
+    }
+
+    async fn coverage(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<DailyCoverage>, StoreError> {
+        let plan = plan_coverage(start, end)?;
+        let mut rows: Vec<(i64, i64, i64, i64)> = Vec::new();
+        if let Some((from, to)) = plan.whole_days {
+            let whole: Vec<(i64, i16, i64, i64)> = sqlx::query_as(
+                "SELECT day, sensor, samples, valid FROM star_coverage \
+                 WHERE day >= $1 AND day < $2",
+            )
+            .bind(from)
+            .bind(to)
+            .fetch_all(&self.pool)
+            .await
+            .map_err(map_err)?;
+            rows.extend(
+                whole
+                    .into_iter()
+                    .map(|(day, sensor, n, valid)| (day, i64::from(sensor), n, valid)),
+            );
+        }
+        for &(day, from, to) in &plan.partial {
+            let counted: Vec<(i16, i64, i64)> = sqlx::query_as(
+                "SELECT sensor, count(*), count(*) FILTER (WHERE valid) FROM star_samples \
+                 WHERE t >= $1 AND t < $2 GROUP BY sensor",
+            )
+            .bind(from)
+            .bind(to)
+            .fetch_all(&self.pool)
+            .await
+            .map_err(map_err)?;
+            rows.extend(
+                counted
+                    .into_iter()
+                    .map(|(sensor, n, valid)| (day, i64::from(sensor), n, valid)),
+            );
+        }
+        shared::coverage_rows(rows)
+    }
+
+    async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError> {
+        let rows: Vec<ModelRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {MODEL_COLUMNS} FROM model_versions WHERE $1::text IS NULL OR pair = $1 \
+             ORDER BY epoch DESC, created_at DESC, id DESC"
+        )))
+        .bind(pair.map(Pair::as_str))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        rows.into_iter().map(ModelRow::into_version).collect()
+    }
+
+    async fn model(&self, id: &str) -> Result<Option<ModelVersion>, StoreError> {
+        let Some(id) = parse_id(id) else {
+            return Ok(None);
+        };
+        let row: Option<ModelRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {MODEL_COLUMNS} FROM model_versions WHERE id = $1"
+        )))
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(map_err)?;
+        row.map(ModelRow::into_version).transpose()
+    }
+
+    async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
+        let rows: Vec<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {INSTALLATION_COLUMNS} FROM installation_versions \
+             ORDER BY epoch DESC, created_at DESC, id DESC"
+        )))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(rows
+            .into_iter()
+            .map(InstallationRow::into_version)
+            .collect())
+    }
+
+    async fn installation(&self, id: &str) -> Result<Option<InstallationVersion>, StoreError> {
+        let Some(id) = parse_id(id) else {
+            return Ok(None);
+        };
+        let row: Option<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {INSTALLATION_COLUMNS} FROM installation_versions WHERE id = $1"
+        )))
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(row.map(InstallationRow::into_version))
+    }
+
+    async fn enqueue_job(&self, request: &JobRequest) -> Result<(Job, bool), StoreError> {
+        // Race-safe without a transaction: a concurrent identical insert makes ours wait on
+        // the partial unique index and then do nothing; the read that follows (a fresh
+        // snapshot under READ COMMITTED) sees the winner. Only if that job finished in
+        // between is there nothing to read, and the loop inserts again.
+        for _ in 0..8 {
+            let at = now().tai_nanos();
+            let inserted: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+                "INSERT INTO recalibration_jobs (window_start, window_end, segments, harmonics, \
+                 status, created_at, updated_at) VALUES ($1, $2, $3, $4, 'queued', $5, $5) \
+                 ON CONFLICT (window_start, window_end, segments, harmonics) \
+                 WHERE status IN ('queued', 'running') DO NOTHING RETURNING {JOB_COLUMNS}"
+            )))
+            .bind(request.start.tai_nanos())
+            .bind(request.end.tai_nanos())
+            .bind(i64::from(request.segments))
+            .bind(i64::from(request.harmonics))
+            .bind(at)
+            .fetch_optional(&self.pool)
+            .await
+            .map_err(map_err)?;
+            if let Some(row) = inserted {
+                return Ok((row.into_job()?, true));
+            }
+            let pending: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+                "SELECT {JOB_COLUMNS} FROM recalibration_jobs WHERE window_start = $1 \
+                 AND window_end = $2 AND segments = $3 AND harmonics = $4 \
+                 AND status IN ('queued', 'running')"
+            )))
+            .bind(request.start.tai_nanos())
+            .bind(request.end.tai_nanos())
+            .bind(i64::from(request.segments))
+            .bind(i64::from(request.harmonics))
+            .fetch_optional(&self.pool)
+            .await
+            .map_err(map_err)?;
+            if let Some(row) = pending {
+                return Ok((row.into_job()?, false));
+            }
+        }
+        Err(StoreError::Unavailable(
+            "identical jobs kept finishing while enqueuing; retry".into(),
+        ))
+    }
+
+    async fn claim_job(
+        &self,
+        worker: &str,
+        lease_s: f64,
+        max_attempts: u32,
+    ) -> Result<Option<Job>, StoreError> {
+        let at = now();
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        loop {
+            // SKIP LOCKED: a job another replica is claiming right now is passed over, not
+            // waited for; the row is re-checked against the WHERE clause once locked.
+            let candidate: Option<(i64, i64)> = sqlx::query_as(
+                "SELECT id, attempts FROM recalibration_jobs \
+                 WHERE status = 'queued' OR (status = 'running' AND lease_until < $1) \
+                 ORDER BY id LIMIT 1 FOR UPDATE SKIP LOCKED",
+            )
+            .bind(at.tai_nanos())
+            .fetch_optional(&mut *tx)
+            .await
+            .map_err(map_err)?;
+            let Some((id, attempts)) = candidate else {
+                tx.commit().await.map_err(map_err)?;
+                return Ok(None);
+            };
+            if attempts >= i64::from(max_attempts) {
+                sqlx::query(
+                    "UPDATE recalibration_jobs SET status = 'failed', error = $1, \
+                     lease_until = NULL, updated_at = $2 WHERE id = $3",
+                )
+                .bind(shared::exhausted_message(attempts))
+                .bind(at.tai_nanos())
+                .bind(id)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+                continue;
+            }
+            let row: JobRow = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+                "UPDATE recalibration_jobs SET status = 'running', attempts = attempts + 1, \
+                 worker = $1, lease_until = $2, updated_at = $3 WHERE id = $4 \
+                 RETURNING {JOB_COLUMNS}"
+            )))
+            .bind(worker)
+            .bind(nanos_after(at, lease_s))
+            .bind(at.tai_nanos())
+            .bind(id)
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(map_err)?;
+            tx.commit().await.map_err(map_err)?;
+            return row.into_job().map(Some);
+        }
+    }
+
+    async fn renew_lease(
+        &self,
+        job_id: &str,
+        worker: &str,
+        lease_s: f64,
+    ) -> Result<bool, StoreError> {
+        let Some(id) = parse_id(job_id) else {
+            return Ok(false);
+        };
+        let at = now();
+        let renewed = sqlx::query(
+            "UPDATE recalibration_jobs SET lease_until = $1, updated_at = $2 \
+             WHERE id = $3 AND worker = $4 AND status = 'running'",
+        )
+        .bind(nanos_after(at, lease_s))
+        .bind(at.tai_nanos())
+        .bind(id)
+        .bind(worker)
+        .execute(&self.pool)
+        .await
+        .map_err(map_err)?
+        .rows_affected();
+        Ok(renewed == 1)
+    }
+
+    async fn complete_job(
+        &self,
+        job_id: &str,
+        worker: &str,
+        calibration: &NewCalibration,
+    ) -> Result<Option<SavedCalibration>, StoreError> {
+        let Some(id) = parse_id(job_id) else {
+            return Ok(None);
+        };
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        // The row lock orders this against a concurrent reclaim: whichever comes second sees
+        // the other's outcome (job taken by another worker, or already succeeded).
+        let held: Option<i64> = sqlx::query_scalar(
+            "SELECT id FROM recalibration_jobs \
+             WHERE id = $1 AND worker = $2 AND status = 'running' FOR UPDATE",
+        )
+        .bind(id)
+        .bind(worker)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(map_err)?;
+        if held.is_none() {
+            tx.rollback().await.map_err(map_err)?;
+            return Ok(None);
+        }
+        let (installation_id, saved) = Self::insert_calibration(&mut tx, calibration).await?;
+        sqlx::query(
+            "UPDATE recalibration_jobs SET status = 'succeeded', installation_id = $1, \
+             model_ids = $2::json, lease_until = NULL, error = NULL, updated_at = $3 \
+             WHERE id = $4",
+        )
+        .bind(installation_id)
+        .bind(shared::to_json(&saved.model_ids, "model ids")?)
+        .bind(now().tai_nanos())
+        .bind(id)
+        .execute(&mut *tx)
+        .await
+        .map_err(map_err)?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(Some(saved))
+    }
+
+    async fn fail_job(&self, job_id: &str, worker: &str, error: &str) -> Result<bool, StoreError> {
+        let Some(id) = parse_id(job_id) else {
+            return Ok(false);
+        };
+        let failed = sqlx::query(
+            "UPDATE recalibration_jobs SET status = 'failed', error = $1, lease_until = NULL, \
+             updated_at = $2 WHERE id = $3 AND worker = $4 AND status = 'running'",
+        )
+        .bind(error)
+        .bind(now().tai_nanos())
+        .bind(id)
+        .bind(worker)
+        .execute(&self.pool)
+        .await
+        .map_err(map_err)?
+        .rows_affected();
+        Ok(failed == 1)
+    }
+
+    async fn job(&self, id: &str) -> Result<Option<Job>, StoreError> {
+        let Some(id) = parse_id(id) else {
+            return Ok(None);
+        };
+        let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {JOB_COLUMNS} FROM recalibration_jobs WHERE id = $1"
+        )))
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await
+        .map_err(map_err)?;
+        row.map(JobRow::into_job).transpose()
+    }
+
+    async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError> {
+        let rows: Vec<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {JOB_COLUMNS} FROM recalibration_jobs ORDER BY id DESC LIMIT $1"
+        )))
+        .bind(i64::from(limit))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        rows.into_iter().map(JobRow::into_job).collect()
+    }
+
+    async fn save_calibration(
+        &self,
+        calibration: &NewCalibration,
+    ) -> Result<SavedCalibration, StoreError> {
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        let (_, saved) = Self::insert_calibration(&mut tx, calibration).await?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(saved)
+    }
+}

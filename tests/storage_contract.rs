@@ -1,0 +1,1304 @@
+//! The storage contract (`alfe::storage::Store`), written once and run against both backends.
+//!
+//! Each `check_*` function takes a `&dyn Store` and states one part of the contract; the
+//! `contract!` macro instantiates every check for SQLite (a fresh temporary file) and for
+//! PostgreSQL (a fresh schema in the database `ALFE_TEST_POSTGRES_URL` names, default
+//! `postgres://postgres@127.0.0.1:5432/test`). The PostgreSQL half never skips: an unreachable
+//! server fails every test with a message saying so.
+//!
+//! `cargo test --test storage_contract -- --ignored --nocapture` also runs a rough ingest
+//! throughput measurement per backend.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use sqlx::Connection;
+
+use alfe::domain::calibration::ModelFamily;
+use alfe::domain::model::{FourierConfig, PiecewiseFourier, SpatialModel};
+use alfe::domain::rotation::YawRollPitch;
+use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
+use alfe::storage::{
+    InstallationVersion, JobRequest, JobStatus, ModelVersion, NewCalibration, PgStore, SqliteStore,
+    Store, StoreError,
+};
+
+// ---------------------------------------------------------------------------------------------
+// Backends
+
+const DEFAULT_POSTGRES_URL: &str = "postgres://postgres@127.0.0.1:5432/test";
+
+static UNIQUE: AtomicU64 = AtomicU64::new(0);
+
+/// A name no other test, run or concurrent process uses.
+fn unique_name(prefix: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_nanos();
+    format!(
+        "{prefix}_{}_{}_{}",
+        std::process::id(),
+        UNIQUE.fetch_add(1, Ordering::Relaxed),
+        nanos % 1_000_000_000
+    )
+}
+
+/// A store under test and what to remove when the test is done.
+enum Backend {
+    Sqlite(Arc<SqliteStore>, PathBuf),
+    Postgres(Arc<PgStore>, String, String),
+}
+
+impl Backend {
+    async fn sqlite() -> Self {
+        let path = std::env::temp_dir().join(format!("{}.db", unique_name("alfe_contract")));
+        let url = format!("sqlite://{}", path.display());
+        let store = SqliteStore::connect(&url)
+            .await
+            .unwrap_or_else(|e| panic!("opening {url}: {e}"));
+        Backend::Sqlite(Arc::new(store), path)
+    }
+
+    async fn postgres() -> Self {
+        let base = std::env::var("ALFE_TEST_POSTGRES_URL")
+            .unwrap_or_else(|_| DEFAULT_POSTGRES_URL.to_owned());
+        let schema = unique_name("alfe_contract");
+        let mut admin = sqlx::PgConnection::connect(&base)
+            .await
+            .unwrap_or_else(|e| {
+                panic!(
+                    "the storage contract runs against a real PostgreSQL, but {base} is \
+                 unreachable ({e}); start the server or point ALFE_TEST_POSTGRES_URL at one"
+                )
+            });
+        sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
+            .execute(&mut admin)
+            .await
+            .unwrap_or_else(|e| panic!("creating schema {schema}: {e}"));
+        let _ = admin.close().await;
+        let separator = if base.contains('?') { '&' } else { '?' };
+        let url = format!("{base}{separator}options=-c%20search_path%3D{schema}");
+        let store = PgStore::connect(&url)
+            .await
+            .unwrap_or_else(|e| panic!("connecting to {url}: {e}"));
+        Backend::Postgres(Arc::new(store), base, schema)
+    }
+
+    fn store(&self) -> Arc<dyn Store> {
+        match self {
+            Backend::Sqlite(store, _) => store.clone(),
+            Backend::Postgres(store, ..) => store.clone(),
+        }
+    }
+
+    async fn cleanup(self) {
+        match self {
+            Backend::Sqlite(store, path) => {
+                store.close().await;
+                for suffix in ["", "-wal", "-shm"] {
+                    let mut file = path.clone().into_os_string();
+                    file.push(suffix);
+                    let _ = std::fs::remove_file(file);
+                }
+            }
+            Backend::Postgres(store, base, schema) => {
+                store.close().await;
+                if let Ok(mut admin) = sqlx::PgConnection::connect(&base).await {
+                    let drop = format!("DROP SCHEMA IF EXISTS {schema} CASCADE");
+                    let _ = sqlx::raw_sql(sqlx::AssertSqlSafe(drop))
+                        .execute(&mut admin)
+                        .await;
+                    let _ = admin.close().await;
+                }
+            }
+        }
+    }
+}
+
+/// Run one check on a fresh store, clean up even when it panics, then report the panic.
+async fn run<F, Fut>(backend: Backend, check: F)
+where
+    F: FnOnce(Arc<dyn Store>) -> Fut,
+    Fut: std::future::Future<Output = ()> + Send + 'static,
+{
+    let outcome = tokio::spawn(check(backend.store())).await;
+    backend.cleanup().await;
+    if let Err(error) = outcome {
+        std::panic::resume_unwind(error.into_panic());
+    }
+}
+
+macro_rules! suite {
+    ($backend:ident: $($check:ident),* $(,)?) => {
+        mod $backend {
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $check() {
+                    let backend = super::Backend::$backend().await;
+                    super::run(backend, |store| async move { super::$check(&*store).await })
+                        .await;
+                }
+            )*
+        }
+    };
+}
+
+macro_rules! contract {
+    ($($check:ident),* $(,)?) => {
+        suite!(sqlite: $($check),*);
+        suite!(postgres: $($check),*);
+    };
+}
+
+contract!(
+    check_ping,
+    check_ingest_round_trip,
+    check_duplicates_counted,
+    check_replay_writes_nothing,
+    check_empty_batch,
+    check_batch_is_all_or_nothing,
+    check_concurrent_same_batch_id,
+    check_concurrent_overlapping_batches,
+    check_star_samples_around,
+    check_orbit_samples_around,
+    check_coverage_per_day,
+    check_models_and_installations,
+    check_unknown_ids,
+    check_enqueue_idempotent_while_pending,
+    check_claim_exclusive,
+    check_lease_expiry_reclaims,
+    check_max_attempts_fails_job,
+    check_lost_lease_completes_nothing,
+    check_fail_job,
+    check_jobs_listing,
+);
+
+// ---------------------------------------------------------------------------------------------
+// Data
+
+fn utc(text: &str) -> Instant {
+    text.parse()
+        .unwrap_or_else(|e| panic!("test time {text}: {e}"))
+}
+
+/// A deterministic unit quaternion for index `k` (normalised, as the service stores them).
+fn quaternion(k: usize) -> UnitQuaternion<f64> {
+    let k = k as f64;
+    UnitQuaternion::from_quaternion(Quaternion::new(
+        0.9 + 0.01 * (k * 0.37).sin(),
+        0.1 * (k * 0.11).cos(),
+        -0.2 + 0.003 * k.sqrt(),
+        0.3 * (k * 0.05).sin(),
+    ))
+}
+
+/// `count` samples of each sensor every `step_s` from `start`; every 7th sample is invalid.
+fn star_samples(start: Instant, count: usize, step_s: f64) -> Vec<StarSample> {
+    let mut samples = Vec::with_capacity(3 * count);
+    for i in 0..count {
+        for sensor in Sensor::ALL {
+            let k = 3 * i + sensor.index();
+            samples.push(StarSample {
+                sensor,
+                t: start.plus_seconds(i as f64 * step_s),
+                q_j2000_from_sensor: quaternion(k),
+                valid: k % 7 != 3,
+            });
+        }
+    }
+    samples
+}
+
+fn star(sensor: Sensor, t: Instant, valid: bool, k: usize) -> StarSample {
+    StarSample {
+        sensor,
+        t,
+        q_j2000_from_sensor: quaternion(k),
+        valid,
+    }
+}
+
+fn orbit_samples(start: Instant, count: usize, step_s: f64) -> Vec<OrbitSample> {
+    (0..count)
+        .map(|i| {
+            let phase = i as f64 * 1.1e-3;
+            OrbitSample {
+                t: start.plus_seconds(i as f64 * step_s),
+                position_m: Vector3::new(
+                    7.078e6 * phase.cos(),
+                    7.078e6 * phase.sin(),
+                    1.0e3 * phase,
+                ),
+                velocity_mps: Vector3::new(-7.5e3 * phase.sin(), 7.5e3 * phase.cos(), 0.5),
+            }
+        })
+        .collect()
+}
+
+fn sorted_star(mut samples: Vec<StarSample>) -> Vec<StarSample> {
+    samples.sort_by_key(|s| (s.t, s.sensor));
+    samples
+}
+
+fn fourier_model(scale: f64) -> SpatialModel {
+    let u: Vec<f64> = (0..2_000).map(|i| i as f64 * 0.18).collect();
+    let values: Vec<YawRollPitch> = u
+        .iter()
+        .map(|&u| {
+            let r = u.to_radians();
+            YawRollPitch {
+                yaw: scale * r.sin(),
+                roll: scale * 0.5 * (2.0 * r).cos() + 0.1,
+                pitch: -scale * 0.25 * (3.0 * r).sin(),
+            }
+        })
+        .collect();
+    let config = FourierConfig {
+        segments: 4,
+        harmonics: 2,
+        ..FourierConfig::default()
+    };
+    SpatialModel::from(
+        PiecewiseFourier::fit(&u, &values, &config).unwrap_or_else(|e| panic!("fit: {e}")),
+    )
+}
+
+fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
+    let window_start = epoch.plus_seconds(-43_200.0);
+    let window_end = epoch.plus_seconds(43_200.0);
+    let installation = InstallationVersion {
+        id: String::new(),
+        epoch,
+        window_start,
+        window_end,
+        q_body_from_sensor: PerSensor {
+            ss1: quaternion(1),
+            ss2: quaternion(2),
+            ss3: quaternion(3),
+        },
+        correction_arcsec: PerSensor {
+            ss1: 12.5 * scale,
+            ss2: 3.25,
+            ss3: 0.125,
+        },
+        created_at: epoch,
+    };
+    let models = Pair::NON_REFERENCE
+        .into_iter()
+        .enumerate()
+        .map(|(i, pair)| {
+            let model = fourier_model(scale * (1.0 + i as f64));
+            let fourier = fourier_model(scale * (1.0 + i as f64) + 0.5);
+            ModelVersion {
+                id: String::new(),
+                pair,
+                epoch,
+                window_start,
+                window_end,
+                segments: 4,
+                harmonics: 2,
+                family: ModelFamily::PiecewiseFourier,
+                residual_arcsec: *model.fit_residuals(),
+                fourier_residual_arcsec: *fourier.fit_residuals(),
+                model,
+                fourier,
+                installation_id: String::new(),
+                created_at: epoch,
+            }
+        })
+        .collect();
+    NewCalibration {
+        installation,
+        models,
+    }
+}
+
+fn request(day: &str) -> JobRequest {
+    let start = utc(day);
+    JobRequest {
+        start,
+        end: start.plus_seconds(86_400.0),
+        segments: 20,
+        harmonics: 8,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Ingest and reads
+
+async fn check_ping(store: &dyn Store) {
+    store.ping().await.expect("ping");
+}
+
+async fn check_ingest_round_trip(store: &dyn Store) {
+    let start = utc("2022-01-02T03:46:10.234Z");
+    let stars = star_samples(start, 240, 0.25);
+    let outcome = store.ingest_star_batch("s-1", &stars).await.unwrap();
+    assert_eq!(
+        (outcome.accepted, outcome.duplicates, outcome.replayed),
+        (720, 0, false)
+    );
+    let end = start.plus_seconds(239.0 * 0.25);
+    let back = store.star_samples(start, end).await.unwrap();
+    assert_eq!(
+        back,
+        sorted_star(stars.clone()),
+        "exact values, ordered by (t, sensor)"
+    );
+
+    // Both ends are inclusive.
+    let one = start.plus_seconds(10.0);
+    let at_one = store.star_samples(one, one).await.unwrap();
+    assert_eq!(at_one.len(), 3);
+    assert!(at_one.iter().all(|s| s.t == one));
+    assert!(
+        store
+            .star_samples(end.plus_seconds(1e-9), end.plus_seconds(60.0))
+            .await
+            .unwrap()
+            .is_empty()
+    );
+
+    let orbit = orbit_samples(start, 120, 1.0);
+    let outcome = store.ingest_orbit_batch("o-1", &orbit).await.unwrap();
+    assert_eq!((outcome.accepted, outcome.duplicates), (120, 0));
+    let back = store
+        .orbit_samples(start, start.plus_seconds(119.0))
+        .await
+        .unwrap();
+    assert_eq!(back, orbit);
+    let middle = store
+        .orbit_samples(start.plus_seconds(10.0), start.plus_seconds(12.0))
+        .await
+        .unwrap();
+    assert_eq!(middle, orbit[10..=12].to_vec());
+}
+
+async fn check_duplicates_counted(store: &dyn Store) {
+    let start = utc("2022-03-01T00:00:00Z");
+    let first: Vec<StarSample> = (0..10)
+        .map(|i| star(Sensor::Ss1, start.plus_seconds(i as f64), true, i))
+        .collect();
+    assert_eq!(
+        store
+            .ingest_star_batch("d-1", &first)
+            .await
+            .unwrap()
+            .accepted,
+        10
+    );
+
+    // 5 already stored, 5 new, one new key sent twice (the first copy wins), one stored key
+    // repeated: 5 new, 7 duplicates.
+    let mut second: Vec<StarSample> = first[5..].to_vec();
+    let fresh: Vec<StarSample> = (10..15)
+        .map(|i| star(Sensor::Ss1, start.plus_seconds(i as f64), true, i))
+        .collect();
+    second.extend(&fresh);
+    second.push(star(Sensor::Ss1, fresh[0].t, false, 999));
+    second.push(first[0]);
+    let outcome = store.ingest_star_batch("d-2", &second).await.unwrap();
+    assert_eq!(
+        (outcome.accepted, outcome.duplicates, outcome.replayed),
+        (5, 7, false)
+    );
+    let stored = store
+        .star_samples(start, start.plus_seconds(100.0))
+        .await
+        .unwrap();
+    assert_eq!(stored.len(), 15);
+    assert_eq!(
+        stored[10], fresh[0],
+        "the first copy of a repeated key is stored"
+    );
+
+    // The same time on another sensor is a different key.
+    let other = [star(Sensor::Ss2, start, true, 1)];
+    assert_eq!(
+        store
+            .ingest_star_batch("d-3", &other)
+            .await
+            .unwrap()
+            .accepted,
+        1
+    );
+
+    let orbit = orbit_samples(start, 10, 1.0);
+    store.ingest_orbit_batch("od-1", &orbit[..6]).await.unwrap();
+    let mut again = orbit[4..].to_vec();
+    again.push(orbit[9]);
+    let outcome = store.ingest_orbit_batch("od-2", &again).await.unwrap();
+    assert_eq!((outcome.accepted, outcome.duplicates), (4, 3));
+    assert_eq!(
+        store
+            .orbit_samples(start, start.plus_seconds(100.0))
+            .await
+            .unwrap(),
+        orbit
+    );
+}
+
+async fn check_replay_writes_nothing(store: &dyn Store) {
+    let start = utc("2022-03-02T00:00:00Z");
+    let batch = star_samples(start, 20, 1.0);
+    let first = store.ingest_star_batch("r-1", &batch).await.unwrap();
+    assert_eq!((first.accepted, first.replayed), (60, false));
+
+    // The same id with other samples: a replay stores nothing, not even the new samples.
+    let other = star_samples(start.plus_seconds(1_000.0), 20, 1.0);
+    let replay = store.ingest_star_batch("r-1", &other).await.unwrap();
+    assert_eq!(
+        (replay.accepted, replay.duplicates, replay.replayed),
+        (0, 0, true)
+    );
+    let stored = store
+        .star_samples(start, start.plus_seconds(5_000.0))
+        .await
+        .unwrap();
+    assert_eq!(stored, sorted_star(batch));
+
+    let orbit = orbit_samples(start, 5, 1.0);
+    assert!(
+        !store
+            .ingest_orbit_batch("or-1", &orbit)
+            .await
+            .unwrap()
+            .replayed
+    );
+    let replay = store
+        .ingest_orbit_batch("or-1", &orbit_samples(start.plus_seconds(100.0), 5, 1.0))
+        .await
+        .unwrap();
+    assert!(replay.replayed);
+    assert_eq!(replay.accepted, 0);
+    assert_eq!(
+        store
+            .orbit_samples(start, start.plus_seconds(1_000.0))
+            .await
+            .unwrap()
+            .len(),
+        5
+    );
+
+    // Batch ids are per kind: an orbit upload may reuse the id of its star upload.
+    let shared_id = store
+        .ingest_orbit_batch("r-1", &orbit_samples(start.plus_seconds(500.0), 5, 1.0))
+        .await
+        .unwrap();
+    assert_eq!((shared_id.accepted, shared_id.replayed), (5, false));
+}
+
+async fn check_empty_batch(store: &dyn Store) {
+    let outcome = store.ingest_star_batch("e-1", &[]).await.unwrap();
+    assert_eq!(
+        (outcome.accepted, outcome.duplicates, outcome.replayed),
+        (0, 0, false)
+    );
+    assert!(store.ingest_star_batch("e-1", &[]).await.unwrap().replayed);
+}
+
+async fn check_batch_is_all_or_nothing(store: &dyn Store) {
+    let start = utc("2022-03-03T00:00:00Z");
+    let good = star_samples(start, 1_000, 0.25);
+    let whole = (start, start.plus_seconds(1_000.0));
+
+    // A sample the database refuses (a quaternion far from unit) in the middle of the batch.
+    let mut bad = good.clone();
+    bad[1_500].q_j2000_from_sensor =
+        UnitQuaternion::new_unchecked(Quaternion::new(2.0, 0.0, 0.0, 0.0));
+    let error = store.ingest_star_batch("a-1", &bad).await;
+    assert!(
+        matches!(error, Err(StoreError::Other(_))),
+        "a refused sample fails the batch: {error:?}"
+    );
+    assert!(
+        store
+            .star_samples(whole.0, whole.1)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+    assert!(
+        store.coverage(whole.0, whole.1).await.unwrap().is_empty(),
+        "no coverage counted for a failed batch"
+    );
+
+    // A non-finite component fails the same way.
+    let mut nan = good.clone();
+    nan[2_999].q_j2000_from_sensor =
+        UnitQuaternion::new_unchecked(Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
+    assert!(store.ingest_star_batch("a-1", &nan).await.is_err());
+    assert!(
+        store
+            .star_samples(whole.0, whole.1)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+
+    // The batch id was not recorded: the corrected batch is stored in full.
+    let outcome = store.ingest_star_batch("a-1", &good).await.unwrap();
+    assert_eq!((outcome.accepted, outcome.replayed), (3_000, false));
+
+    let mut orbit = orbit_samples(start, 50, 1.0);
+    orbit[25].position_m.y = f64::INFINITY;
+    assert!(store.ingest_orbit_batch("ao-1", &orbit).await.is_err());
+    assert!(
+        store
+            .orbit_samples(whole.0, whole.1)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+    orbit[25].position_m.y = 1.0;
+    let outcome = store.ingest_orbit_batch("ao-1", &orbit).await.unwrap();
+    assert_eq!((outcome.accepted, outcome.replayed), (50, false));
+}
+
+async fn check_concurrent_same_batch_id(store: &dyn Store) {
+    let start = utc("2022-03-04T00:00:00Z");
+    for round in 0..5 {
+        let id = format!("race-{round}");
+        let batch = star_samples(start.plus_seconds(round as f64 * 10_000.0), 2_000, 0.25);
+        let (a, b) = tokio::join!(
+            store.ingest_star_batch(&id, &batch),
+            store.ingest_star_batch(&id, &batch)
+        );
+        let (a, b) = (a.unwrap(), b.unwrap());
+        assert!(
+            a.replayed != b.replayed,
+            "exactly one of two concurrent sends stores (round {round}): {a:?} {b:?}"
+        );
+        let stored = if a.replayed { b } else { a };
+        assert_eq!((stored.accepted, stored.duplicates), (6_000, 0));
+    }
+    let all = store
+        .star_samples(start, start.plus_seconds(60_000.0))
+        .await
+        .unwrap();
+    assert_eq!(all.len(), 5 * 6_000);
+}
+
+async fn check_concurrent_overlapping_batches(store: &dyn Store) {
+    // Two different batches with the same samples at once: no deadlock, each sample once.
+    let start = utc("2022-03-05T00:00:00Z");
+    let batch = star_samples(start, 3_000, 0.25);
+    let mut reversed = batch.clone();
+    reversed.reverse();
+    let (a, b) = tokio::join!(
+        store.ingest_star_batch("ov-1", &batch),
+        store.ingest_star_batch("ov-2", &reversed)
+    );
+    let (a, b) = (a.unwrap(), b.unwrap());
+    assert_eq!(a.accepted + b.accepted, 9_000);
+    assert_eq!(a.duplicates + b.duplicates, 9_000);
+    let coverage = store
+        .coverage(start, start.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    assert_eq!(coverage.iter().map(|c| c.samples).sum::<u64>(), 9_000);
+}
+
+async fn check_star_samples_around(store: &dyn Store) {
+    let t0 = utc("2022-04-01T12:00:00Z");
+    let at = |s: f64| t0.plus_seconds(s);
+    let mut samples: Vec<StarSample> = (0..=10)
+        .map(|k| star(Sensor::Ss1, at(k as f64), k != 5, k))
+        .collect();
+    // Other sensors close by must not be picked up for ss1.
+    samples.push(star(Sensor::Ss2, at(5.2), true, 100));
+    samples.push(star(Sensor::Ss3, at(4.8), true, 101));
+    store.ingest_star_batch("around", &samples).await.unwrap();
+
+    // The sample at 5 s is invalid: the neighbours are 4 s and 6 s.
+    let (before, after) = store
+        .star_samples_around(Sensor::Ss1, at(5.0), 2.0)
+        .await
+        .unwrap();
+    assert_eq!(before, Some(samples[4]));
+    assert_eq!(after, Some(samples[6]));
+
+    // Beyond the maximum gap there is nothing.
+    let (before, after) = store
+        .star_samples_around(Sensor::Ss1, at(5.0), 0.5)
+        .await
+        .unwrap();
+    assert_eq!((before, after), (None, None));
+    let (before, after) = store
+        .star_samples_around(Sensor::Ss1, at(5.0), 1.0)
+        .await
+        .unwrap();
+    assert_eq!((before, after), (Some(samples[4]), Some(samples[6])));
+
+    // A sample exactly at t is both "at or before" and "at or after".
+    let (before, after) = store
+        .star_samples_around(Sensor::Ss1, at(3.0), 0.1)
+        .await
+        .unwrap();
+    assert_eq!((before, after), (Some(samples[3]), Some(samples[3])));
+
+    // Past the end only the side with data answers.
+    let (before, after) = store
+        .star_samples_around(Sensor::Ss1, at(10.5), 5.0)
+        .await
+        .unwrap();
+    assert_eq!((before, after), (Some(samples[10]), None));
+    let (before, after) = store
+        .star_samples_around(Sensor::Ss2, at(5.0), 1.0)
+        .await
+        .unwrap();
+    assert_eq!((before, after), (None, Some(samples[11])));
+}
+
+async fn check_orbit_samples_around(store: &dyn Store) {
+    let t0 = utc("2022-04-02T00:00:00Z");
+    let orbit = orbit_samples(t0, 10, 10.0); // 0, 10, … 90 s
+    store.ingest_orbit_batch("oa", &orbit).await.unwrap();
+
+    let got = store
+        .orbit_samples_around(t0.plus_seconds(45.0), 2, 100.0)
+        .await
+        .unwrap();
+    assert_eq!(
+        got,
+        orbit[3..7].to_vec(),
+        "two before, two after, ordered by t"
+    );
+
+    // At a sample: it counts as "at or before".
+    let got = store
+        .orbit_samples_around(t0.plus_seconds(40.0), 2, 100.0)
+        .await
+        .unwrap();
+    assert_eq!(got, orbit[3..7].to_vec());
+
+    // The gap limits each side.
+    let got = store
+        .orbit_samples_around(t0.plus_seconds(45.0), 4, 12.0)
+        .await
+        .unwrap();
+    assert_eq!(got, orbit[4..6].to_vec());
+
+    // At the edge, fewer than n.
+    let got = store
+        .orbit_samples_around(t0.plus_seconds(5.0), 3, 1_000.0)
+        .await
+        .unwrap();
+    assert_eq!(got, orbit[0..4].to_vec());
+    assert!(
+        store
+            .orbit_samples_around(t0.plus_seconds(500.0), 3, 10.0)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+}
+
+async fn check_coverage_per_day(store: &dyn Store) {
+    let day1 = utc("2022-05-01T00:00:00Z");
+    let day2 = utc("2022-05-02T00:00:00Z");
+    // 60 s before midnight on ss1 (1 Hz), 30 s after it on ss1 and ss2.
+    let mut samples: Vec<StarSample> = (0..60)
+        .map(|i| {
+            star(
+                Sensor::Ss1,
+                utc("2022-05-01T23:59:00Z").plus_seconds(i as f64),
+                i % 6 != 0,
+                i,
+            )
+        })
+        .collect();
+    for i in 0..30 {
+        samples.push(star(Sensor::Ss1, day2.plus_seconds(i as f64), true, i));
+        samples.push(star(
+            Sensor::Ss2,
+            day2.plus_seconds(i as f64),
+            i % 2 == 0,
+            i,
+        ));
+    }
+    store.ingest_star_batch("c-1", &samples).await.unwrap();
+    // Duplicates must not inflate the counts.
+    store
+        .ingest_star_batch("c-2", &samples[50..70])
+        .await
+        .unwrap();
+
+    let whole = store
+        .coverage(day1, day2.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    let rows: Vec<(Instant, Sensor, u64, u64)> = whole
+        .iter()
+        .map(|c| (c.day, c.sensor, c.samples, c.valid))
+        .collect();
+    assert_eq!(
+        rows,
+        vec![
+            (day1, Sensor::Ss1, 60, 50),
+            (day2, Sensor::Ss1, 30, 30),
+            (day2, Sensor::Ss2, 30, 15),
+        ]
+    );
+
+    // Partial days at both edges count only the samples inside [start, end).
+    let partial = store
+        .coverage(utc("2022-05-01T23:59:30Z"), utc("2022-05-02T00:00:10Z"))
+        .await
+        .unwrap();
+    let rows: Vec<(Instant, Sensor, u64, u64)> = partial
+        .iter()
+        .map(|c| (c.day, c.sensor, c.samples, c.valid))
+        .collect();
+    assert_eq!(
+        rows,
+        vec![
+            (day1, Sensor::Ss1, 30, 25),
+            (day2, Sensor::Ss1, 10, 10),
+            (day2, Sensor::Ss2, 10, 5),
+        ]
+    );
+    // A whole day alone, and an empty range.
+    let one = store
+        .coverage(day2, day2.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    assert_eq!(one.len(), 2);
+    assert!(store.coverage(day2, day2).await.unwrap().is_empty());
+
+    // A leap-second day is 86 401 s long and its 23:59:60 belongs to it.
+    let leap_day = utc("2016-12-31T00:00:00Z");
+    let leap = [
+        star(Sensor::Ss3, utc("2016-12-31T23:59:60.5Z"), true, 1),
+        star(Sensor::Ss3, utc("2017-01-01T00:00:00Z"), true, 2),
+    ];
+    store.ingest_star_batch("c-leap", &leap).await.unwrap();
+    let rows = store
+        .coverage(leap_day, utc("2017-01-02T00:00:00Z"))
+        .await
+        .unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!((rows[0].day, rows[0].samples), (leap_day, 1));
+    assert_eq!(
+        (rows[1].day, rows[1].samples),
+        (utc("2017-01-01T00:00:00Z"), 1)
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Versions
+
+/// What the store returns for a saved part: the input with the assigned fields filled in.
+fn expected_model(input: &ModelVersion, stored: &ModelVersion) -> ModelVersion {
+    ModelVersion {
+        id: stored.id.clone(),
+        installation_id: stored.installation_id.clone(),
+        created_at: stored.created_at,
+        ..input.clone()
+    }
+}
+
+async fn check_models_and_installations(store: &dyn Store) {
+    assert!(store.models(None).await.unwrap().is_empty());
+    assert!(store.installations().await.unwrap().is_empty());
+
+    let old = calibration(utc("2022-06-01T12:00:00Z"), 1.0);
+    let new = calibration(utc("2022-06-02T12:00:00Z"), 2.0);
+    let saved_new = store.save_calibration(&new).await.unwrap();
+    let saved_old = store.save_calibration(&old).await.unwrap();
+    assert_eq!(saved_new.model_ids.len(), 2);
+    assert_ne!(saved_new.installation_id, saved_old.installation_id);
+
+    // Newest epoch first, whatever the order of saving.
+    let all = store.models(None).await.unwrap();
+    let ids: Vec<&str> = all.iter().map(|m| m.id.as_str()).collect();
+    assert_eq!(all.len(), 4);
+    assert!(all[..2].iter().all(|m| m.epoch == new.installation.epoch));
+    assert!(all[2..].iter().all(|m| m.epoch == old.installation.epoch));
+    for id in saved_new.model_ids.iter().chain(&saved_old.model_ids) {
+        assert!(ids.contains(&id.as_str()));
+    }
+
+    // The pair filter, and an exact JSON round trip of the models.
+    let ss13 = store.models(Some(Pair::Ss13)).await.unwrap();
+    assert_eq!(ss13.len(), 2);
+    assert!(ss13.iter().all(|m| m.pair == Pair::Ss13));
+    assert_eq!(ss13[0].epoch, new.installation.epoch);
+    assert_eq!(ss13[0], expected_model(&new.models[1], &ss13[0]));
+    assert_eq!(ss13[0].installation_id, saved_new.installation_id);
+    assert!(store.models(Some(Pair::Ss23)).await.unwrap().is_empty());
+
+    let one = store
+        .model(&saved_old.model_ids[0])
+        .await
+        .unwrap()
+        .expect("saved model");
+    assert_eq!(one, expected_model(&old.models[0], &one));
+    assert_eq!(one.installation_id, saved_old.installation_id);
+    assert_eq!(one.model.eval(123.4), old.models[0].model.eval(123.4));
+
+    let installations = store.installations().await.unwrap();
+    assert_eq!(installations.len(), 2);
+    assert_eq!(installations[0].id, saved_new.installation_id);
+    assert_eq!(installations[1].id, saved_old.installation_id);
+    let got = store
+        .installation(&saved_old.installation_id)
+        .await
+        .unwrap()
+        .expect("saved installation");
+    assert_eq!(
+        got,
+        InstallationVersion {
+            id: got.id.clone(),
+            created_at: got.created_at,
+            ..old.installation.clone()
+        }
+    );
+
+    // Ties on epoch: the newest created first.
+    let again = store.save_calibration(&old).await.unwrap();
+    let ss12 = store.models(Some(Pair::Ss12)).await.unwrap();
+    assert_eq!(ss12[1].id, again.model_ids[0]);
+    assert_eq!(ss12[2].id, saved_old.model_ids[0]);
+}
+
+async fn check_unknown_ids(store: &dyn Store) {
+    for id in [
+        "",
+        "nope",
+        "-1",
+        "999999",
+        "1 OR 1=1",
+        "99999999999999999999999",
+    ] {
+        assert!(store.model(id).await.unwrap().is_none(), "model {id:?}");
+        assert!(store.installation(id).await.unwrap().is_none());
+        assert!(store.job(id).await.unwrap().is_none());
+        assert!(!store.renew_lease(id, "w", 10.0).await.unwrap());
+        assert!(!store.fail_job(id, "w", "x").await.unwrap());
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Jobs
+
+async fn check_enqueue_idempotent_while_pending(store: &dyn Store) {
+    let r = request("2022-07-01T00:00:00Z");
+    let (job, created) = store.enqueue_job(&r).await.unwrap();
+    assert!(created);
+    assert_eq!(
+        (job.status, job.attempts, job.request),
+        (JobStatus::Queued, 0, r)
+    );
+    assert!(job.worker.is_none() && job.lease_until.is_none());
+
+    let (same, created) = store.enqueue_job(&r).await.unwrap();
+    assert!(!created);
+    assert_eq!(same.id, job.id);
+
+    // Concurrent identical requests: one job.
+    let (a, b) = tokio::join!(store.enqueue_job(&r), store.enqueue_job(&r));
+    assert_eq!(a.unwrap().0.id, job.id);
+    assert_eq!(b.unwrap().0.id, job.id);
+
+    // Any other parameter is another request.
+    let other = JobRequest { harmonics: 6, ..r };
+    let (different, created) = store.enqueue_job(&other).await.unwrap();
+    assert!(created);
+    assert_ne!(different.id, job.id);
+
+    // Still the same job while running; a new one once it finished.
+    let claimed = store
+        .claim_job("w1", 60.0, 3)
+        .await
+        .unwrap()
+        .expect("a job");
+    assert_eq!(claimed.id, job.id, "the oldest job first");
+    let (running, created) = store.enqueue_job(&r).await.unwrap();
+    assert!(!created);
+    assert_eq!(
+        (running.id.as_str(), running.status),
+        (job.id.as_str(), JobStatus::Running)
+    );
+    let saved = store
+        .complete_job(&job.id, "w1", &calibration(r.start, 1.0))
+        .await
+        .unwrap();
+    assert!(saved.is_some());
+    let (fresh, created) = store.enqueue_job(&r).await.unwrap();
+    assert!(created);
+    assert_ne!(fresh.id, job.id);
+    assert_eq!(fresh.status, JobStatus::Queued);
+}
+
+async fn check_claim_exclusive(store: &dyn Store) {
+    let (job, _) = store
+        .enqueue_job(&request("2022-07-02T00:00:00Z"))
+        .await
+        .unwrap();
+    let (a, b) = tokio::join!(store.claim_job("a", 60.0, 3), store.claim_job("b", 60.0, 3));
+    let (a, b) = (a.unwrap(), b.unwrap());
+    assert!(
+        a.is_some() != b.is_some(),
+        "one claimer gets the job: {a:?} {b:?}"
+    );
+    let claimed = a.or(b).expect("claimed");
+    assert_eq!(
+        (claimed.id.as_str(), claimed.status, claimed.attempts),
+        (job.id.as_str(), JobStatus::Running, 1)
+    );
+    assert!(claimed.lease_until.is_some());
+
+    let (x, _) = store
+        .enqueue_job(&request("2022-07-03T00:00:00Z"))
+        .await
+        .unwrap();
+    let (y, _) = store
+        .enqueue_job(&request("2022-07-04T00:00:00Z"))
+        .await
+        .unwrap();
+    let (c, d) = tokio::join!(store.claim_job("c", 60.0, 3), store.claim_job("d", 60.0, 3));
+    let (c, d) = (c.unwrap().expect("c"), d.unwrap().expect("d"));
+    assert_ne!(c.id, d.id);
+    let mut ids = [c.id.clone(), d.id.clone()];
+    ids.sort();
+    let mut expected = [x.id, y.id];
+    expected.sort();
+    assert_eq!(ids, expected);
+    assert!(
+        store.claim_job("e", 60.0, 3).await.unwrap().is_none(),
+        "every lease is live"
+    );
+}
+
+async fn check_lease_expiry_reclaims(store: &dyn Store) {
+    let (job, _) = store
+        .enqueue_job(&request("2022-07-05T00:00:00Z"))
+        .await
+        .unwrap();
+    let first = store.claim_job("a", 0.2, 3).await.unwrap().expect("claim");
+    assert_eq!((first.worker.as_deref(), first.attempts), (Some("a"), 1));
+    assert!(store.claim_job("b", 0.2, 3).await.unwrap().is_none());
+
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let second = store
+        .claim_job("b", 60.0, 3)
+        .await
+        .unwrap()
+        .expect("reclaim");
+    assert_eq!(second.id, job.id);
+    assert_eq!((second.worker.as_deref(), second.attempts), (Some("b"), 2));
+    assert!(second.lease_until > first.lease_until);
+
+    assert!(
+        !store.renew_lease(&job.id, "a", 60.0).await.unwrap(),
+        "a lost the job"
+    );
+    assert!(store.renew_lease(&job.id, "b", 120.0).await.unwrap());
+    let renewed = store.job(&job.id).await.unwrap().expect("job");
+    assert!(renewed.lease_until > second.lease_until);
+}
+
+async fn check_max_attempts_fails_job(store: &dyn Store) {
+    let (job, _) = store
+        .enqueue_job(&request("2022-07-06T00:00:00Z"))
+        .await
+        .unwrap();
+    assert_eq!(
+        store
+            .claim_job("a", 0.05, 2)
+            .await
+            .unwrap()
+            .expect("1st")
+            .attempts,
+        1
+    );
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert_eq!(
+        store
+            .claim_job("b", 0.05, 2)
+            .await
+            .unwrap()
+            .expect("2nd")
+            .attempts,
+        2
+    );
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert!(
+        store.claim_job("c", 0.05, 2).await.unwrap().is_none(),
+        "given up"
+    );
+    let failed = store.job(&job.id).await.unwrap().expect("job");
+    assert_eq!((failed.status, failed.attempts), (JobStatus::Failed, 2));
+    assert!(
+        failed
+            .error
+            .as_deref()
+            .is_some_and(|e| e.contains("2 attempts")),
+        "{failed:?}"
+    );
+    assert!(failed.lease_until.is_none());
+    assert!(store.claim_job("c", 60.0, 2).await.unwrap().is_none());
+
+    // The next queued job is still claimed by the same call that gives up on another.
+    let (stale, _) = store
+        .enqueue_job(&request("2022-07-07T00:00:00Z"))
+        .await
+        .unwrap();
+    let (next, _) = store
+        .enqueue_job(&request("2022-07-08T00:00:00Z"))
+        .await
+        .unwrap();
+    store
+        .claim_job("a", 0.05, 1)
+        .await
+        .unwrap()
+        .expect("stale claimed");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let got = store.claim_job("b", 60.0, 1).await.unwrap().expect("next");
+    assert_eq!(got.id, next.id);
+    assert_eq!(
+        store.job(&stale.id).await.unwrap().expect("stale").status,
+        JobStatus::Failed
+    );
+}
+
+async fn check_lost_lease_completes_nothing(store: &dyn Store) {
+    let r = request("2022-07-09T00:00:00Z");
+    let (job, _) = store.enqueue_job(&r).await.unwrap();
+    store
+        .claim_job("a", 0.05, 3)
+        .await
+        .unwrap()
+        .expect("a claims");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    store
+        .claim_job("b", 60.0, 3)
+        .await
+        .unwrap()
+        .expect("b reclaims");
+
+    let result = calibration(r.start, 1.0);
+    assert!(
+        store
+            .complete_job(&job.id, "a", &result)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    assert!(
+        store.installations().await.unwrap().is_empty(),
+        "nothing written"
+    );
+    assert!(store.models(None).await.unwrap().is_empty());
+    let still = store.job(&job.id).await.unwrap().expect("job");
+    assert_eq!(
+        (still.status, still.worker.as_deref()),
+        (JobStatus::Running, Some("b"))
+    );
+
+    let saved = store
+        .complete_job(&job.id, "b", &result)
+        .await
+        .unwrap()
+        .expect("b completes");
+    let done = store.job(&job.id).await.unwrap().expect("job");
+    assert_eq!(done.status, JobStatus::Succeeded);
+    assert_eq!(done.installation_id.as_ref(), Some(&saved.installation_id));
+    assert_eq!(done.model_ids, saved.model_ids);
+    assert!(done.lease_until.is_none() && done.error.is_none());
+    let models = store.models(None).await.unwrap();
+    assert_eq!(models.len(), 2);
+    assert!(
+        models
+            .iter()
+            .all(|m| m.installation_id == saved.installation_id)
+    );
+    assert_eq!(store.installations().await.unwrap().len(), 1);
+
+    // Completing twice writes nothing more.
+    assert!(
+        store
+            .complete_job(&job.id, "b", &result)
+            .await
+            .unwrap()
+            .is_none()
+    );
+    assert_eq!(store.installations().await.unwrap().len(), 1);
+}
+
+async fn check_fail_job(store: &dyn Store) {
+    let r = request("2022-07-10T00:00:00Z");
+    let (job, _) = store.enqueue_job(&r).await.unwrap();
+    assert!(
+        !store
+            .fail_job(&job.id, "a", "not claimed yet")
+            .await
+            .unwrap()
+    );
+    store.claim_job("a", 60.0, 3).await.unwrap().expect("claim");
+    assert!(!store.fail_job(&job.id, "intruder", "no").await.unwrap());
+    assert!(
+        store
+            .fail_job(&job.id, "a", "not enough data: 3 epochs")
+            .await
+            .unwrap()
+    );
+    let failed = store.job(&job.id).await.unwrap().expect("job");
+    assert_eq!(failed.status, JobStatus::Failed);
+    assert_eq!(failed.error.as_deref(), Some("not enough data: 3 epochs"));
+    assert!(!store.fail_job(&job.id, "a", "again").await.unwrap());
+    assert!(
+        store
+            .complete_job(&job.id, "a", &calibration(r.start, 1.0))
+            .await
+            .unwrap()
+            .is_none()
+    );
+    assert!(
+        store.claim_job("b", 60.0, 3).await.unwrap().is_none(),
+        "failed is final"
+    );
+    let (retry, created) = store.enqueue_job(&r).await.unwrap();
+    assert!(created, "a failed job does not block a new request");
+    assert_ne!(retry.id, job.id);
+}
+
+async fn check_jobs_listing(store: &dyn Store) {
+    let mut ids = Vec::new();
+    for day in 11..15 {
+        let (job, _) = store
+            .enqueue_job(&request(&format!("2022-07-{day}T00:00:00Z")))
+            .await
+            .unwrap();
+        ids.push(job.id);
+    }
+    let listed: Vec<String> = store
+        .jobs(3)
+        .await
+        .unwrap()
+        .into_iter()
+        .map(|j| j.id)
+        .collect();
+    assert_eq!(listed, vec![ids[3].clone(), ids[2].clone(), ids[1].clone()]);
+    assert_eq!(store.jobs(100).await.unwrap().len(), 4);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Backend-specific behaviour
+
+#[tokio::test]
+async fn unreachable_postgres_is_unavailable() {
+    let error = PgStore::connect("postgres://postgres@127.0.0.1:1/none")
+        .await
+        .expect_err("nothing listens on port 1");
+    assert!(matches!(error, StoreError::Unavailable(_)), "{error:?}");
+}
+
+#[tokio::test]
+async fn sqlite_file_persists_across_connections() {
+    let path = std::env::temp_dir().join(format!("{}.db", unique_name("alfe_persist")));
+    let url = format!("sqlite://{}", path.display());
+    let start = utc("2022-08-01T00:00:00Z");
+    let batch = star_samples(start, 10, 1.0);
+    {
+        let store = SqliteStore::connect(&url).await.unwrap();
+        store.ingest_star_batch("p-1", &batch).await.unwrap();
+        store.close().await;
+    }
+    let store = SqliteStore::connect(&url).await.unwrap();
+    assert!(
+        store
+            .ingest_star_batch("p-1", &batch)
+            .await
+            .unwrap()
+            .replayed
+    );
+    assert_eq!(
+        store
+            .star_samples(start, start.plus_seconds(100.0))
+            .await
+            .unwrap(),
+        sorted_star(batch)
+    );
+    store.close().await;
+    Backend::Sqlite(Arc::new(store), path).cleanup().await;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Throughput (for information; run with --ignored --nocapture)
+
+async fn measure_ingest(name: &str, store: &dyn Store) {
+    const BATCH: usize = 10_000;
+    const BATCHES: usize = 20;
+    let start = utc("2022-09-01T00:00:00Z");
+    // 4 Hz per sensor: 10 000 samples are 833 s of telemetry.
+    let batches: Vec<Vec<StarSample>> = (0..BATCHES)
+        .map(|b| {
+            star_samples(start.plus_seconds(b as f64 * 1_000.0), BATCH / 3 + 1, 0.25)[..BATCH]
+                .to_vec()
+        })
+        .collect();
+    let clock = std::time::Instant::now();
+    for (b, batch) in batches.iter().enumerate() {
+        let outcome = store
+            .ingest_star_batch(&format!("tp-{b}"), batch)
+            .await
+            .unwrap();
+        assert_eq!(outcome.accepted, BATCH as u64);
+    }
+    let elapsed = clock.elapsed().as_secs_f64();
+    println!(
+        "{name}: star ingest {:.0} samples/s ({BATCHES} batches of {BATCH} in {elapsed:.2} s)",
+        (BATCH * BATCHES) as f64 / elapsed
+    );
+    let orbit: Vec<Vec<OrbitSample>> = (0..BATCHES)
+        .map(|b| orbit_samples(start.plus_seconds(b as f64 * 100_000.0), BATCH, 1.0))
+        .collect();
+    let clock = std::time::Instant::now();
+    for (b, batch) in orbit.iter().enumerate() {
+        store
+            .ingest_orbit_batch(&format!("tpo-{b}"), batch)
+            .await
+            .unwrap();
+    }
+    let elapsed = clock.elapsed().as_secs_f64();
+    println!(
+        "{name}: orbit ingest {:.0} samples/s",
+        (BATCH * BATCHES) as f64 / elapsed
+    );
+    let clock = std::time::Instant::now();
+    let read = store
+        .star_samples(start, start.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    println!(
+        "{name}: read back {} star samples in {:.2} s",
+        read.len(),
+        clock.elapsed().as_secs_f64()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "a measurement, not a test"]
+async fn throughput_sqlite() {
+    let backend = Backend::sqlite().await;
+    run(backend, |store| async move {
+        measure_ingest("sqlite", &*store).await
+    })
+    .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "a measurement, not a test"]
+async fn throughput_postgres() {
+    let backend = Backend::postgres().await;
+    run(backend, |store| async move {
+        measure_ingest("postgres", &*store).await
+    })
+    .await;
+}
