@@ -1,0 +1,170 @@
+//! Shared by the integration tests: fresh databases on both backends and a real
+//! service on a loopback port.
+
+#![allow(dead_code, reason = "each test binary uses a different part")]
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use sqlx::Connection;
+use tokio::sync::watch;
+
+use alfe::config::Config;
+use alfe::http::{AppState, app};
+
+pub const DEFAULT_POSTGRES_URL: &str = "postgres://postgres@127.0.0.1:5432/test";
+
+static UNIQUE: AtomicU64 = AtomicU64::new(0);
+
+/// A name no other test, run or concurrent process uses.
+pub fn unique_name(prefix: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_nanos();
+    format!(
+        "{prefix}_{}_{}_{}",
+        std::process::id(),
+        UNIQUE.fetch_add(1, Ordering::Relaxed),
+        nanos % 1_000_000_000
+    )
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+/// A fresh, empty database and how to remove it.
+#[derive(Debug)]
+pub enum Database {
+    Sqlite(PathBuf),
+    Postgres { base: String, schema: String },
+}
+
+impl Database {
+    pub async fn fresh(backend: Backend) -> Self {
+        match backend {
+            Backend::Sqlite => Database::Sqlite(
+                std::env::temp_dir().join(format!("{}.db", unique_name("alfe_test"))),
+            ),
+            Backend::Postgres => {
+                let base = std::env::var("ALFE_TEST_POSTGRES_URL")
+                    .unwrap_or_else(|_| DEFAULT_POSTGRES_URL.to_owned());
+                let schema = unique_name("alfe_test");
+                let mut admin = sqlx::PgConnection::connect(&base)
+                    .await
+                    .unwrap_or_else(|e| {
+                        panic!(
+                            "these tests run against a real PostgreSQL, but {base} is unreachable \
+                         ({e}); start it (scripts/test.sh does) or set ALFE_TEST_POSTGRES_URL"
+                        )
+                    });
+                sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
+                    .execute(&mut admin)
+                    .await
+                    .unwrap_or_else(|e| panic!("creating schema {schema}: {e}"));
+                let _ = admin.close().await;
+                Database::Postgres { base, schema }
+            }
+        }
+    }
+
+    pub fn url(&self) -> String {
+        match self {
+            Database::Sqlite(path) => format!("sqlite://{}?mode=rwc", path.display()),
+            Database::Postgres { base, schema } => {
+                let separator = if base.contains('?') { '&' } else { '?' };
+                format!("{base}{separator}options=-c%20search_path%3D{schema}")
+            }
+        }
+    }
+
+    pub async fn drop_it(self) {
+        match self {
+            Database::Sqlite(path) => {
+                for suffix in ["", "-wal", "-shm"] {
+                    let mut file = path.clone().into_os_string();
+                    file.push(suffix);
+                    let _ = std::fs::remove_file(file);
+                }
+            }
+            Database::Postgres { base, schema } => {
+                if let Ok(mut admin) = sqlx::PgConnection::connect(&base).await {
+                    let drop = format!("DROP SCHEMA IF EXISTS {schema} CASCADE");
+                    let _ = sqlx::raw_sql(sqlx::AssertSqlSafe(drop))
+                        .execute(&mut admin)
+                        .await;
+                    let _ = admin.close().await;
+                }
+            }
+        }
+    }
+}
+
+pub const ADMIN_TOKEN: &str = "admin-secret";
+
+/// A running service on a loopback port, with its background loops.
+pub struct TestApp {
+    pub base: String,
+    pub addr: SocketAddr,
+    pub client: reqwest::Client,
+    pub state: AppState,
+    stop: watch::Sender<bool>,
+    server: tokio::task::JoinHandle<()>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl TestApp {
+    /// Serve `config` (its database URL replaced by `database`'s).
+    pub async fn spawn(mut config: Config, database: &Database) -> Self {
+        config.database.url = database.url();
+        config.server.listen = "127.0.0.1:0".into();
+        if config.auth.admin_token.is_empty() {
+            config.auth.admin_token = ADMIN_TOKEN.into();
+        }
+        config.jobs.poll_interval_s = 0.2;
+        config.compensation.catalog_refresh_s = 0.5;
+        let store = alfe::storage::connect(&config.database.url)
+            .await
+            .unwrap_or_else(|e| panic!("opening {}: {e}", config.database.url));
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let state = AppState::new(store, config);
+        let (stop, stopped) = watch::channel(false);
+        let tasks = alfe::jobs::spawn_all(&state, &stopped);
+        let router = app(state.clone());
+        let mut shutdown = stopped.clone();
+        let server = tokio::spawn(async move {
+            axum::serve(listener, router)
+                .with_graceful_shutdown(async move {
+                    let _ = shutdown.wait_for(|stop| *stop).await;
+                })
+                .await
+                .unwrap();
+        });
+        Self {
+            base: format!("http://{addr}"),
+            addr,
+            client: reqwest::Client::new(),
+            state,
+            stop,
+            server,
+            tasks,
+        }
+    }
+
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    pub async fn stop(self) {
+        let _ = self.stop.send(true);
+        let _ = self.server.await;
+        for task in self.tasks {
+            let _ = task.await;
+        }
+    }
+}
