@@ -1,0 +1,329 @@
+//! The HTTP contract's edges over real HTTP: error shapes, all-or-nothing batches,
+//! replays, limits, auth, operations routes and the OpenAPI description.
+
+mod common;
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use alfe::config::Config;
+use common::{ADMIN_TOKEN, Backend, Database, TestApp};
+
+fn sample(sensor: &str, k: usize) -> Value {
+    json!({
+        "sensor": sensor,
+        "t": format!("2022-01-01T00:00:{:02}.{:02}Z", k / 4, (k % 4) * 25),
+        "q_j2000_from_sensor": {"w": 1.0, "x": 0.0, "y": 0.0, "z": 0.0},
+        "valid": true
+    })
+}
+
+async fn send(
+    app: &TestApp,
+    method: reqwest::Method,
+    path: &str,
+    body: Option<&Value>,
+    token: Option<&str>,
+) -> (StatusCode, Value) {
+    let mut request = app.client.request(method, app.url(path));
+    if let Some(body) = body {
+        request = request.json(body);
+    }
+    if let Some(token) = token {
+        request = request.bearer_auth(token);
+    }
+    let response = request.send().await.unwrap();
+    let status = response.status();
+    (status, response.json().await.unwrap_or(Value::Null))
+}
+
+fn assert_error_shape(body: &Value, code: &str) {
+    assert_eq!(body["error"]["code"], code, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .is_some_and(|m| !m.is_empty()),
+        "{body}"
+    );
+    assert!(body["error"].get("details").is_some(), "{body}");
+}
+
+async fn with_app(backend: Backend, config: Config, check: impl AsyncFnOnce(&TestApp)) {
+    let database = Database::fresh(backend).await;
+    let app = TestApp::spawn(config, &database).await;
+    check(&app).await;
+    app.stop().await;
+    database.drop_it().await;
+}
+
+async fn invalid_batch_stores_nothing_and_replay_is_idempotent(backend: Backend) {
+    with_app(backend, Config::shipped(), async |app| {
+        let mut samples: Vec<Value> = (0..40).map(|k| sample("ss1", k)).collect();
+        samples[7]["q_j2000_from_sensor"]["w"] = json!(2.0);
+        samples[9]["sensor"] = json!("ss9");
+        samples[11]["t"] = json!("2022-13-01T00:00:00Z");
+        let bad = json!({"batch_id": "b-1", "samples": samples});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&bad), None).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_error_shape(&body, "invalid_samples");
+        let details: Vec<(u64, String)> = body["error"]["details"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| (d["index"].as_u64().unwrap(), d["field"].as_str().unwrap().to_owned()))
+            .collect();
+        assert_eq!(
+            details,
+            [(7, "q_j2000_from_sensor".into()), (9, "sensor".into()), (11, "t".into())]
+        );
+
+        // Nothing was stored: the same id with good samples is new, every sample accepted.
+        let good = json!({"batch_id": "b-1", "samples": (0..40).map(|k| sample("ss1", k)).collect::<Vec<_>>()});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&good), None).await;
+        assert_eq!(status, StatusCode::OK, "{body}");
+        assert_eq!(body, json!({"batch_id": "b-1", "accepted": 40, "duplicates": 0, "replayed": false}));
+        let stored = app
+            .state
+            .store
+            .star_samples("2022-01-01T00:00:00Z".parse().unwrap(), "2022-01-01T00:01:00Z".parse().unwrap())
+            .await
+            .unwrap();
+        assert_eq!(stored.len(), 40);
+
+        // A replay stores nothing; overlapping samples in a new batch are duplicates.
+        let (_, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&good), None).await;
+        assert_eq!(body, json!({"batch_id": "b-1", "accepted": 0, "duplicates": 0, "replayed": true}));
+        let overlap = json!({"batch_id": "b-2", "samples": (30..50).map(|k| sample("ss1", k)).collect::<Vec<_>>()});
+        let (_, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&overlap), None).await;
+        assert_eq!(body, json!({"batch_id": "b-2", "accepted": 10, "duplicates": 10, "replayed": false}));
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn invalid_batch_stores_nothing_and_replay_is_idempotent_on_sqlite() {
+    invalid_batch_stores_nothing_and_replay_is_idempotent(Backend::Sqlite).await;
+}
+
+#[tokio::test]
+async fn invalid_batch_stores_nothing_and_replay_is_idempotent_on_postgres() {
+    invalid_batch_stores_nothing_and_replay_is_idempotent(Backend::Postgres).await;
+}
+
+#[tokio::test]
+async fn malformed_and_oversized_requests_get_contract_errors() {
+    let mut config = Config::shipped();
+    config.server.max_batch_samples = 10;
+    config.server.max_body_bytes = 64 * 1024;
+    with_app(Backend::Sqlite, config, async |app| {
+        let response = app
+            .client
+            .post(app.url("/v1/telemetry/star-sensors"))
+            .header("content-type", "application/json")
+            .body("{\"batch_id\": \"x\", \"samples\": [")
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::BAD_REQUEST);
+        assert_error_shape(&response.json().await.unwrap(), "malformed_json");
+
+        let missing_field = json!({"samples": []});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&missing_field), None).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_error_shape(&body, "invalid_body");
+
+        let too_many = json!({"batch_id": "big", "samples": (0..11).map(|k| sample("ss2", k)).collect::<Vec<_>>()});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&too_many), None).await;
+        assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
+        assert_error_shape(&body, "payload_too_large");
+
+        let huge = "x".repeat(100 * 1024);
+        let too_big = json!({"batch_id": huge, "samples": []});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&too_big), None).await;
+        assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE, "{body}");
+        assert_error_shape(&body, "payload_too_large");
+
+        let (status, body) = send(app, reqwest::Method::GET, "/v1/nothing-here", None, None).await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert_error_shape(&body, "not_found");
+
+        let wgs84 = json!({"batch_id": "o", "frame": "ITRF93", "samples": [{"t": "2022-01-01T00:00:00Z", "position_m": [7e6, 0, 0], "velocity_mps": [0, 7.5e3, 0]}]});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/orbit", Some(&wgs84), None).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_error_shape(&body, "unknown_frame");
+
+        let bad_items = json!({"items": [{"pair": "ss99", "t": "2022-01-01T00:00:00Z"}, {"pair": "ss12", "t": "now", "arg_lat_deg": 400.0}]});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/attitude/compensate", Some(&bad_items), None).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_error_shape(&body, "invalid_items");
+        let fields: Vec<(u64, &str)> = body["error"]["details"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| (d["index"].as_u64().unwrap(), d["field"].as_str().unwrap()))
+            .collect();
+        assert_eq!(fields, [(0, "pair"), (1, "t"), (1, "arg_lat_deg")]);
+
+        let (status, body) = send(app, reqwest::Method::GET, "/v1/models?pair=ss4", None, None).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_error_shape(&body, "unknown_name");
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn tokens_guard_admin_and_optionally_read_routes() {
+    let mut config = Config::shipped();
+    config.auth.admin_token = ADMIN_TOKEN.into();
+    config.auth.read_token = "reader".into();
+    with_app(Backend::Sqlite, config, async |app| {
+        let request = json!({"start": "2022-01-01T00:00:00Z", "end": "2022-01-02T00:00:00Z"});
+        for token in [None, Some("wrong"), Some("reader")] {
+            let (status, body) = send(
+                app,
+                reqwest::Method::POST,
+                "/v1/admin/recalibrations",
+                Some(&request),
+                token,
+            )
+            .await;
+            assert_eq!(status, StatusCode::UNAUTHORIZED, "{token:?}");
+            assert_error_shape(&body, "unauthorized");
+        }
+        let (status, job) = send(
+            app,
+            reqwest::Method::POST,
+            "/v1/admin/recalibrations",
+            Some(&request),
+            Some(ADMIN_TOKEN),
+        )
+        .await;
+        assert_eq!(status, StatusCode::ACCEPTED, "{job}");
+        assert!(
+            matches!(
+                job["status"].as_str(),
+                Some("queued" | "running" | "failed")
+            ),
+            "{job}"
+        );
+        // The identical pending request is the same job.
+        let (_, again) = send(
+            app,
+            reqwest::Method::POST,
+            "/v1/admin/recalibrations",
+            Some(&request),
+            Some(ADMIN_TOKEN),
+        )
+        .await;
+        if again["status"] != "failed" && job["status"] != "failed" {
+            assert_eq!(again["job_id"], job["job_id"]);
+        }
+
+        for token in [None, Some("wrong")] {
+            let (status, _) = send(app, reqwest::Method::GET, "/v1/models", None, token).await;
+            assert_eq!(status, StatusCode::UNAUTHORIZED);
+        }
+        for token in ["reader", ADMIN_TOKEN] {
+            let (status, body) =
+                send(app, reqwest::Method::GET, "/v1/models", None, Some(token)).await;
+            assert_eq!(status, StatusCode::OK);
+            assert_eq!(body, json!([]));
+        }
+        // Operations routes stay open.
+        let (status, _) = send(app, reqwest::Method::GET, "/healthz", None, None).await;
+        assert_eq!(status, StatusCode::OK);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn a_recalibration_without_data_fails_with_a_reason() {
+    with_app(Backend::Sqlite, Config::shipped(), async |app| {
+        let request = json!({"start": "2022-03-01T00:00:00Z", "end": "2022-03-02T00:00:00Z"});
+        let (_, job) = send(
+            app,
+            reqwest::Method::POST,
+            "/v1/admin/recalibrations",
+            Some(&request),
+            Some(ADMIN_TOKEN),
+        )
+        .await;
+        let id = job["job_id"].as_str().unwrap().to_owned();
+        for _ in 0..100 {
+            let (_, job) = send(
+                app,
+                reqwest::Method::GET,
+                &format!("/v1/admin/recalibrations/{id}"),
+                None,
+                Some(ADMIN_TOKEN),
+            )
+            .await;
+            if job["status"] == "failed" {
+                assert!(
+                    job["error"]
+                        .as_str()
+                        .unwrap()
+                        .contains("star-sensor samples"),
+                    "{job}"
+                );
+                return;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        }
+        panic!("the job did not fail");
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn operations_routes_and_openapi_cover_every_route() {
+    with_app(Backend::Sqlite, Config::shipped(), async |app| {
+        let (status, body) = send(app, reqwest::Method::GET, "/readyz", None, None).await;
+        assert_eq!(
+            (status, body["status"].as_str()),
+            (StatusCode::OK, Some("ready"))
+        );
+        let response = app.client.get(app.url("/healthz")).send().await.unwrap();
+        assert!(response.headers().contains_key("x-request-id"));
+
+        let metrics = app
+            .client
+            .get(app.url("/metrics"))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        assert!(metrics.contains("alfe_http_requests_total"), "{metrics}");
+        assert!(
+            metrics.contains("alfe_http_request_duration_seconds"),
+            "{metrics}"
+        );
+
+        let (status, openapi) = send(app, reqwest::Method::GET, "/openapi.json", None, None).await;
+        assert_eq!(status, StatusCode::OK);
+        assert!(openapi["openapi"].as_str().unwrap().starts_with("3."));
+        let paths = openapi["paths"].as_object().unwrap();
+        for (path, method) in [
+            ("/healthz", "get"),
+            ("/readyz", "get"),
+            ("/metrics", "get"),
+            ("/v1/telemetry/star-sensors", "post"),
+            ("/v1/telemetry/orbit", "post"),
+            ("/v1/admin/recalibrations", "post"),
+            ("/v1/admin/recalibrations", "get"),
+            ("/v1/admin/recalibrations/{job_id}", "get"),
+            ("/v1/models", "get"),
+            ("/v1/models/{id}", "get"),
+            ("/v1/installations", "get"),
+            ("/v1/attitude/compensate", "post"),
+        ] {
+            assert!(
+                paths.get(path).and_then(|p| p.get(method)).is_some(),
+                "{method} {path} missing from /openapi.json"
+            );
+        }
+    })
+    .await;
+}
