@@ -176,6 +176,7 @@ async fn tokens_guard_admin_and_optionally_read_routes() {
     let mut config = Config::shipped();
     config.auth.admin_token = ADMIN_TOKEN.into();
     config.auth.read_token = "reader".into();
+    config.jobs.worker = false; // jobs stay queued, so idempotency is observable
     with_app(Backend::Sqlite, config, async |app| {
         let request = json!({"start": "2022-01-01T00:00:00Z", "end": "2022-01-02T00:00:00Z"});
         for token in [None, Some("wrong"), Some("reader")] {
@@ -199,25 +200,16 @@ async fn tokens_guard_admin_and_optionally_read_routes() {
         )
         .await;
         assert_eq!(status, StatusCode::ACCEPTED, "{job}");
-        assert!(
-            matches!(
-                job["status"].as_str(),
-                Some("queued" | "running" | "failed")
-            ),
-            "{job}"
-        );
-        // The identical pending request is the same job.
-        let (_, again) = send(
-            app,
-            reqwest::Method::POST,
-            "/v1/admin/recalibrations",
-            Some(&request),
-            Some(ADMIN_TOKEN),
-        )
-        .await;
-        if again["status"] != "failed" && job["status"] != "failed" {
-            assert_eq!(again["job_id"], job["job_id"]);
-        }
+        assert_eq!(job["status"], "queued", "{job}");
+        // The identical pending request is the same job; a different one is new.
+        let admin = Some(ADMIN_TOKEN);
+        let path = "/v1/admin/recalibrations";
+        let (_, again) = send(app, reqwest::Method::POST, path, Some(&request), admin).await;
+        assert_eq!(again["job_id"], job["job_id"]);
+        let other =
+            json!({"start": "2022-01-01T00:00:00Z", "end": "2022-01-02T00:00:00Z", "segments": 10});
+        let (_, different) = send(app, reqwest::Method::POST, path, Some(&other), admin).await;
+        assert_ne!(different["job_id"], job["job_id"]);
 
         for token in [None, Some("wrong")] {
             let (status, _) = send(app, reqwest::Method::GET, "/v1/models", None, token).await;
