@@ -163,6 +163,7 @@ contract!(
     check_batch_is_all_or_nothing,
     check_concurrent_same_batch_id,
     check_concurrent_overlapping_batches,
+    check_sparse_batch_over_stored_range,
     check_star_samples_around,
     check_orbit_samples_around,
     check_coverage_per_day,
@@ -601,6 +602,52 @@ async fn check_concurrent_overlapping_batches(store: &dyn Store) {
         .await
         .unwrap();
     assert_eq!(coverage.iter().map(|c| c.samples).sum::<u64>(), 9_000);
+
+    let orbit = orbit_samples(start, 2_000, 1.0);
+    let (a, b) = tokio::join!(
+        store.ingest_orbit_batch("ovo-1", &orbit),
+        store.ingest_orbit_batch("ovo-2", &orbit[1_000..])
+    );
+    let (a, b) = (a.unwrap(), b.unwrap());
+    assert_eq!(a.accepted + b.accepted, 2_000);
+    assert_eq!(a.duplicates + b.duplicates, 1_000);
+    assert_eq!(
+        store
+            .orbit_samples(start, start.plus_seconds(86_400.0))
+            .await
+            .unwrap(),
+        orbit
+    );
+}
+
+async fn check_sparse_batch_over_stored_range(store: &dyn Store) {
+    // A few new samples spread over a range dense with stored ones (PostgreSQL takes its
+    // ON CONFLICT path for these), mixed with stored keys.
+    let start = utc("2022-03-06T00:00:00Z");
+    let dense: Vec<StarSample> = (0..500)
+        .map(|i| star(Sensor::Ss1, start.plus_seconds(i as f64), true, i))
+        .collect();
+    store.ingest_star_batch("dense", &dense).await.unwrap();
+    let sparse = vec![
+        star(Sensor::Ss1, start.plus_seconds(0.5), true, 1),
+        dense[250],
+        star(Sensor::Ss1, start.plus_seconds(499.5), false, 2),
+    ];
+    let outcome = store.ingest_star_batch("sparse", &sparse).await.unwrap();
+    assert_eq!((outcome.accepted, outcome.duplicates), (2, 1));
+    let stored = store
+        .star_samples(start, start.plus_seconds(1_000.0))
+        .await
+        .unwrap();
+    assert_eq!(stored.len(), 502);
+    assert_eq!(stored[1], sparse[0]);
+    assert_eq!(stored[501], sparse[2]);
+    let coverage = store
+        .coverage(start, start.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    assert_eq!(coverage.len(), 1);
+    assert_eq!((coverage[0].samples, coverage[0].valid), (502, 501));
 }
 
 async fn check_star_samples_around(store: &dyn Store) {
@@ -1197,6 +1244,62 @@ async fn unreachable_postgres_is_unavailable() {
         .await
         .expect_err("nothing listens on port 1");
     assert!(matches!(error, StoreError::Unavailable(_)), "{error:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_days_are_dropped_for_retention() {
+    let backend = Backend::postgres().await;
+    let Backend::Postgres(store, base, schema) = &backend else {
+        unreachable!("a PostgreSQL backend");
+    };
+    let day = utc("2022-10-01T00:00:00Z");
+    let next = utc("2022-10-02T00:00:00Z");
+    let batch = [
+        star(Sensor::Ss1, day.plus_seconds(10.0), true, 1),
+        star(Sensor::Ss1, next.plus_seconds(10.0), true, 2),
+    ];
+    store.ingest_star_batch("ret-1", &batch).await.unwrap();
+    assert!(
+        store
+            .drop_star_day(day.plus_seconds(3_600.0))
+            .await
+            .unwrap()
+    );
+    assert!(!store.drop_star_day(day).await.unwrap(), "already gone");
+    let left = store
+        .star_samples(day, next.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    assert_eq!(left, vec![batch[1]]);
+    let coverage = store
+        .coverage(day, next.plus_seconds(86_400.0))
+        .await
+        .unwrap();
+    assert_eq!(coverage.len(), 1);
+    assert_eq!(coverage[0].day, next);
+
+    // A late batch for the dropped day recreates its partition.
+    let late = store.ingest_star_batch("ret-2", &batch).await.unwrap();
+    assert_eq!((late.accepted, late.duplicates), (1, 1));
+
+    // Dropped behind this process's back (another replica, an operator): still recreated.
+    let mut admin = sqlx::PgConnection::connect(base).await.unwrap();
+    let drop = format!("DROP TABLE {schema}.star_samples_p20221002");
+    sqlx::raw_sql(sqlx::AssertSqlSafe(drop))
+        .execute(&mut admin)
+        .await
+        .unwrap();
+    let _ = admin.close().await;
+    let again = store.ingest_star_batch("ret-3", &batch).await.unwrap();
+    assert_eq!((again.accepted, again.duplicates), (1, 1));
+    assert_eq!(
+        store
+            .star_samples(day, next.plus_seconds(86_400.0))
+            .await
+            .unwrap(),
+        batch.to_vec()
+    );
+    backend.cleanup().await;
 }
 
 #[tokio::test]

@@ -21,7 +21,7 @@ use std::time::Duration;
 
 use async_trait::async_trait;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
-use sqlx::{PgPool, Postgres, Transaction};
+use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
 use super::shared::{
     self, CoverageDelta, INSTALLATION_COLUMNS, InstallationRow, JobRow, ModelJson, ModelRow,
@@ -63,13 +63,17 @@ impl PgStore {
         let options = PgConnectOptions::from_str(url)
             .map_err(|e| StoreError::Other(format!("bad PostgreSQL URL: {e}")))?
             .application_name("alfe");
+        // One direct connection first: an unreachable server fails at once (the pool would
+        // retry until its acquire timeout), and the migrations run on it.
+        let mut first = PgConnection::connect_with(&options)
+            .await
+            .map_err(map_err)?;
+        MIGRATOR.run(&mut first).await.map_err(map_migrate_err)?;
+        first.close().await.map_err(map_err)?;
         let pool = PgPoolOptions::new()
             .max_connections(10)
             .acquire_timeout(Duration::from_secs(10))
-            .connect_with(options)
-            .await
-            .map_err(map_err)?;
-        MIGRATOR.run(&pool).await.map_err(map_migrate_err)?;
+            .connect_lazy_with(options);
         Ok(Self {
             pool,
             partitions: Mutex::new(HashSet::new()),
@@ -79,6 +83,41 @@ impl PgStore {
     /// Close the pool, waiting for connections in use to be returned.
     pub async fn close(&self) {
         self.pool.close().await;
+    }
+
+    /// Retention: drop the UTC day holding `day` (its partition and its coverage rows) in one
+    /// transaction; `false` when no partition held that day. Instant and bloat-free, unlike a
+    /// `DELETE` of a million rows. Other replicas that cached the partition recreate it if a
+    /// late batch for that day arrives.
+    pub async fn drop_star_day(&self, day: Instant) -> Result<bool, StoreError> {
+        let (start, _) = shared::utc_day(day.tai_nanos())?;
+        let name = partition_name(start);
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        sqlx::query("SELECT pg_advisory_xact_lock($1)")
+            .bind(PARTITION_LOCK)
+            .execute(&mut *tx)
+            .await
+            .map_err(map_err)?;
+        let exists: Option<String> = sqlx::query_scalar("SELECT to_regclass($1)::text")
+            .bind(&name)
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(map_err)?;
+        if exists.is_some() {
+            // The name is built from a date: only digits and a fixed prefix.
+            sqlx::query(sqlx::AssertSqlSafe(format!("DROP TABLE {name}")))
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+            sqlx::query("DELETE FROM star_coverage WHERE day = $1")
+                .bind(start)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+        }
+        tx.commit().await.map_err(map_err)?;
+        self.known_partitions().remove(&start);
+        Ok(exists.is_some())
     }
 
     fn known_partitions(&self) -> std::sync::MutexGuard<'_, HashSet<i64>> {
@@ -422,6 +461,94 @@ async fn insert_star_rows_on_conflict(
     Ok(coverage)
 }
 
+/// Insert orbit rows (sorted by t) with one `UNNEST` statement, plain or `ON CONFLICT DO
+/// NOTHING`; how many were inserted.
+async fn insert_orbit_rows(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    rows: &[&OrbitSample],
+    on_conflict_do_nothing: bool,
+) -> Result<u64, sqlx::Error> {
+    let t: Vec<i64> = rows.iter().map(|s| s.t.tai_nanos()).collect();
+    let column = |f: fn(&OrbitSample) -> f64| rows.iter().map(|s| f(s)).collect::<Vec<f64>>();
+    let sql = if on_conflict_do_nothing {
+        "INSERT INTO orbit_samples (t, x, y, z, vx, vy, vz, batch) \
+         SELECT t, x, y, z, vx, vy, vz, $8 \
+         FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
+                     $6::float8[], $7::float8[]) AS u(t, x, y, z, vx, vy, vz) \
+         ON CONFLICT DO NOTHING"
+    } else {
+        "INSERT INTO orbit_samples (t, x, y, z, vx, vy, vz, batch) \
+         SELECT t, x, y, z, vx, vy, vz, $8 \
+         FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
+                     $6::float8[], $7::float8[]) AS u(t, x, y, z, vx, vy, vz)"
+    };
+    Ok(sqlx::query(sql)
+        .bind(&t)
+        .bind(column(|s| s.position_m.x))
+        .bind(column(|s| s.position_m.y))
+        .bind(column(|s| s.position_m.z))
+        .bind(column(|s| s.velocity_mps.x))
+        .bind(column(|s| s.velocity_mps.y))
+        .bind(column(|s| s.velocity_mps.z))
+        .bind(batch)
+        .execute(&mut **tx)
+        .await?
+        .rows_affected())
+}
+
+/// The orbit twin of [`insert_new_star_rows`]: read the stored times in the batch's range
+/// (capped), plain-insert the rest under a savepoint; `None` sends the caller to the
+/// `ON CONFLICT` path (range too dense, or a concurrent batch won a key).
+async fn insert_new_orbit_rows(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    rows: &[&OrbitSample],
+) -> Result<Option<u64>, sqlx::Error> {
+    let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
+        return Ok(Some(0));
+    };
+    let cap = 2 * rows.len() as i64 + 1;
+    let stored: Vec<i64> = sqlx::query_scalar(
+        "SELECT t FROM orbit_samples WHERE t >= $1 AND t <= $2 ORDER BY t LIMIT $3",
+    )
+    .bind(first.t.tai_nanos())
+    .bind(last.t.tai_nanos())
+    .bind(cap)
+    .fetch_all(&mut **tx)
+    .await?;
+    if stored.len() as i64 >= cap {
+        return Ok(None);
+    }
+    let stored: HashSet<i64> = stored.into_iter().collect();
+    let new: Vec<&OrbitSample> = rows
+        .iter()
+        .copied()
+        .filter(|s| !stored.contains(&s.t.tai_nanos()))
+        .collect();
+    if new.is_empty() {
+        return Ok(Some(0));
+    }
+    sqlx::query("SAVEPOINT alfe_new_rows")
+        .execute(&mut **tx)
+        .await?;
+    match insert_orbit_rows(tx, batch, &new, false).await {
+        Ok(inserted) => {
+            sqlx::query("RELEASE SAVEPOINT alfe_new_rows")
+                .execute(&mut **tx)
+                .await?;
+            Ok(Some(inserted))
+        }
+        Err(sqlx::Error::Database(db)) if db.kind() == sqlx::error::ErrorKind::UniqueViolation => {
+            sqlx::query("ROLLBACK TO SAVEPOINT alfe_new_rows")
+                .execute(&mut **tx)
+                .await?;
+            Ok(None)
+        }
+        Err(other) => Err(other),
+    }
+}
+
 /// `star_samples_pYYYYMMDD`, the partition of the UTC day starting at `day_start`.
 fn partition_name(day_start: i64) -> String {
     let (year, month, day, ..) = Instant::from_tai_nanos(day_start).to_utc();
@@ -565,27 +692,15 @@ impl Store for PgStore {
             tx.rollback().await.map_err(map_err)?;
             return Ok(replayed());
         };
-        let t: Vec<i64> = rows.iter().map(|s| s.t.tai_nanos()).collect();
-        let column = |f: fn(&OrbitSample) -> f64| rows.iter().map(|s| f(s)).collect::<Vec<f64>>();
-        let accepted = sqlx::query(
-            "INSERT INTO orbit_samples (t, x, y, z, vx, vy, vz, batch) \
-             SELECT t, x, y, z, vx, vy, vz, $8 \
-             FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
-                         $6::float8[], $7::float8[]) AS u(t, x, y, z, vx, vy, vz) \
-             ON CONFLICT DO NOTHING",
-        )
-        .bind(&t)
-        .bind(column(|s| s.position_m.x))
-        .bind(column(|s| s.position_m.y))
-        .bind(column(|s| s.position_m.z))
-        .bind(column(|s| s.velocity_mps.x))
-        .bind(column(|s| s.velocity_mps.y))
-        .bind(column(|s| s.velocity_mps.z))
-        .bind(seq)
-        .execute(&mut *tx)
-        .await
-        .map_err(map_err)?
-        .rows_affected();
+        let accepted = match insert_new_orbit_rows(&mut tx, seq, &rows)
+            .await
+            .map_err(map_err)?
+        {
+            Some(accepted) => accepted,
+            None => insert_orbit_rows(&mut tx, seq, &rows, true)
+                .await
+                .map_err(map_err)?,
+        };
         let outcome = IngestOutcome {
             accepted,
             duplicates: samples.len() as u64 - accepted,
