@@ -222,3 +222,136 @@ impl Catalog {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::calibration::ModelFamily;
+    use crate::domain::model::{FourierConfig, PiecewiseFourier, SpatialModel};
+    use crate::domain::simulator::{Simulator, SimulatorConfig};
+
+    fn day(d: u8) -> Instant {
+        Instant::from_utc(2022, 1, d, 12, 0, 0, 0).unwrap()
+    }
+
+    /// A model that is `yaw_arcsec` everywhere.
+    fn constant_model(yaw_arcsec: f64) -> SpatialModel {
+        let u: Vec<f64> = (0..3600).map(|k| k as f64 * 0.1).collect();
+        let values = vec![
+            YawRollPitch {
+                yaw: yaw_arcsec,
+                roll: 0.0,
+                pitch: 0.0
+            };
+            u.len()
+        ];
+        let config = FourierConfig {
+            segments: 4,
+            harmonics: 1,
+            ..FourierConfig::default()
+        };
+        SpatialModel::PiecewiseFourier(PiecewiseFourier::fit(&u, &values, &config).unwrap())
+    }
+
+    fn snapshot() -> (CatalogSnapshot, UnitQuaternion<f64>, UnitQuaternion<f64>) {
+        let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
+        let installation = |id: &str, epoch| InstallationVersion {
+            id: id.into(),
+            epoch,
+            window_start: epoch,
+            window_end: epoch,
+            q_body_from_sensor: simulator.true_installations(),
+            correction_arcsec: Default::default(),
+            created_at: epoch,
+        };
+        let model = |id: &str, pair, epoch, yaw, installation_id: &str| {
+            let m = constant_model(yaw);
+            ModelVersion {
+                id: id.into(),
+                pair,
+                epoch,
+                window_start: epoch,
+                window_end: epoch,
+                segments: 4,
+                harmonics: 1,
+                family: ModelFamily::PiecewiseFourier,
+                residual_arcsec: *m.fit_residuals(),
+                fourier_residual_arcsec: *m.fit_residuals(),
+                fourier: m.clone(),
+                model: m,
+                installation_id: installation_id.into(),
+                created_at: epoch,
+            }
+        };
+        let snapshot = CatalogSnapshot::build(
+            vec![
+                model("m2", Pair::Ss12, day(2), 20.0, "i2"),
+                model("m1", Pair::Ss12, day(1), 10.0, "i1"),
+            ],
+            vec![installation("i1", day(1)), installation("i2", day(2))],
+            PairSolver::Symmetric,
+        )
+        .unwrap();
+        let e = &simulator.run(day(1), 1.0).truth[0];
+        let q1 = simulator.noise_free_q_j2000_from_sensor(e, crate::domain::Sensor::Ss1);
+        let q2 = simulator.noise_free_q_j2000_from_sensor(e, crate::domain::Sensor::Ss2);
+        (snapshot, q1, q2)
+    }
+
+    #[test]
+    fn nearest_version_names_its_model_and_installation() {
+        let (s, q1, q2) = snapshot();
+        let t = Instant::from_utc(2022, 1, 1, 18, 0, 0, 0).unwrap();
+        let c = s
+            .compensate(Pair::Ss12, t, &q1, &q2, 45.0, VersionPolicy::Nearest)
+            .unwrap();
+        assert_eq!(c.model_version.as_deref(), Some("m1"));
+        assert_eq!(c.installation_version, "i1");
+        assert!((c.lfe_arcsec.yaw - 10.0).abs() < 1e-6);
+        // Eq (14): compensated = initial · R_LFE.
+        let expected = c.r_j2000_from_body_initial * c.lfe_arcsec.to_rotation();
+        assert!((c.r_j2000_from_body.matrix() - expected.matrix()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn interpolation_blends_the_bracketing_versions() {
+        let (s, q1, q2) = snapshot();
+        let t = Instant::from_utc(2022, 1, 1, 18, 0, 0, 0).unwrap(); // a quarter of the way
+        let c = s
+            .compensate(Pair::Ss12, t, &q1, &q2, 45.0, VersionPolicy::Interpolate)
+            .unwrap();
+        assert!((c.lfe_arcsec.yaw - 12.5).abs() < 1e-6, "{:?}", c.lfe_arcsec);
+        let blend = c.blend.unwrap();
+        assert_eq!((blend[0].0.as_str(), blend[1].0.as_str()), ("m1", "m2"));
+        assert!((blend[1].1 - 0.25).abs() < 1e-12);
+        assert_eq!(c.model_version.as_deref(), Some("m1"));
+    }
+
+    #[test]
+    fn the_reference_pair_passes_through_and_missing_models_are_named() {
+        let (s, q1, q2) = snapshot();
+        let c = s
+            .compensate(Pair::Ss23, day(2), &q1, &q2, 10.0, VersionPolicy::Nearest)
+            .unwrap();
+        assert_eq!(c.r_j2000_from_body, c.r_j2000_from_body_initial);
+        assert_eq!(
+            (c.model_version, c.installation_version.as_str()),
+            (None, "i2")
+        );
+        assert_eq!(
+            s.compensate(Pair::Ss13, day(2), &q1, &q2, 10.0, VersionPolicy::Nearest),
+            Err(CompensationError::NoModel(Pair::Ss13))
+        );
+        assert_eq!(
+            CatalogSnapshot::default().compensate(
+                Pair::Ss23,
+                day(1),
+                &q1,
+                &q2,
+                0.0,
+                VersionPolicy::Nearest
+            ),
+            Err(CompensationError::NoInstallation)
+        );
+    }
+}

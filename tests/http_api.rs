@@ -296,6 +296,10 @@ async fn operations_routes_and_openapi_cover_every_route() {
         let (status, openapi) = send(app, reqwest::Method::GET, "/openapi.json", None, None).await;
         assert_eq!(status, StatusCode::OK);
         assert!(openapi["openapi"].as_str().unwrap().starts_with("3."));
+        assert_eq!(
+            openapi["components"]["securitySchemes"]["bearer"]["scheme"],
+            "bearer"
+        );
         let paths = openapi["paths"].as_object().unwrap();
         for (path, method) in [
             ("/healthz", "get"),
