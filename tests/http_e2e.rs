@@ -356,6 +356,37 @@ async fn full_chain(backend: Backend) {
         "noise-free quaternions compensate to {error:.3}″ from truth"
     );
 
+    // Latitude + pass (or latitude alone, the pass then taken from the stored orbit) maps
+    // to u. The satellite's geodetic latitude is found from its J2000 position, which
+    // ignores precession since J2000 (≈0.1°), so agreement is checked to 0.3°.
+    let (position, _) = f.simulator.orbit_state(e.t);
+    let geocentric = (position.z / position.norm()).asin().to_degrees();
+    let height = position.norm() - alfe::domain::orbit::WGS84_A_M;
+    let (mut lo, mut hi) = (-90.0_f64, 90.0_f64);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if alfe::domain::orbit::geocentric_lat_deg(mid, height) < geocentric {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let pass = if (90.0..270.0).contains(&e.arg_lat_deg) {
+        "descending"
+    } else {
+        "ascending"
+    };
+    for item in [
+        json!({"pair": "ss12", "t": e.t.to_string(), "lat_deg": lo, "pass": pass}),
+        json!({"pair": "ss12", "t": e.t.to_string(), "lat_deg": lo}),
+    ] {
+        let (status, result) = post_json(&app, "/v1/attitude/compensate", &item, None).await;
+        assert_eq!(status, StatusCode::OK, "{result}");
+        let u = result["arg_lat_deg"].as_f64().unwrap();
+        let du = (u - e.arg_lat_deg + 540.0).rem_euclid(360.0) - 180.0;
+        assert!(du.abs() < 0.3, "{item}: u {u} vs truth {}", e.arg_lat_deg);
+    }
+
     // At the edge of a telemetry gap the orbit cannot be interpolated: a 422 that says why.
     let edge = (1..truth.len())
         .find(|&i| truth[i].t >= split && truth[i - 1].in_gap && !truth[i].in_gap)

@@ -1303,6 +1303,29 @@ async fn postgres_days_are_dropped_for_retention() {
 }
 
 #[tokio::test]
+async fn sqlite_in_memory_serves_reads_and_writes() {
+    let store = SqliteStore::connect("sqlite::memory:").await.unwrap();
+    let start = utc("2022-08-02T00:00:00Z");
+    let batch = star_samples(start, 10, 1.0);
+    assert_eq!(
+        store
+            .ingest_star_batch("m-1", &batch)
+            .await
+            .unwrap()
+            .accepted,
+        30
+    );
+    assert_eq!(
+        store
+            .star_samples(start, start.plus_seconds(100.0))
+            .await
+            .unwrap(),
+        sorted_star(batch)
+    );
+    store.close().await;
+}
+
+#[tokio::test]
 async fn sqlite_file_persists_across_connections() {
     let path = std::env::temp_dir().join(format!("{}.db", unique_name("alfe_persist")));
     let url = format!("sqlite://{}", path.display());

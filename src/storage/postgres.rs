@@ -7,10 +7,10 @@
 //!   parent exclusively, and doing it apart keeps that lock to milliseconds instead of the
 //!   whole ingest transaction (an empty partition left by a failed batch holds no data).
 //! * **Bulk ingest.** A batch is one transaction: the batch row (its primary key makes a replay,
-//!   even a concurrent one, write nothing), then the samples through `INSERT … SELECT FROM
-//!   UNNEST(arrays)`: a plain insert of the keys not stored yet, falling back to `ON CONFLICT
-//!   DO NOTHING` when a concurrent batch raced it (see [`insert_new_star_rows`]), and the
-//!   per-day coverage counts.
+//!   even a concurrent one, write nothing), then the samples: a binary `COPY` of the keys not
+//!   stored yet, falling back to `INSERT … SELECT FROM UNNEST(arrays) ON CONFLICT DO NOTHING`
+//!   when a concurrent batch raced it (see [`insert_new_star_rows`]), and the per-day
+//!   coverage counts.
 //! * **Jobs.** Claimed with `FOR UPDATE SKIP LOCKED` under a lease; times are the service's
 //!   clock in TAI nanoseconds, so replicas need synchronised clocks (NTP), as any lease does.
 
@@ -315,12 +315,12 @@ impl StarArrays {
     }
 }
 
-/// The fast path: learn which keys are stored already, then insert only the new rows with a
-/// plain `INSERT`. `ON CONFLICT DO NOTHING` makes every row a speculative insertion, which on
-/// this machine doubles the server's cost (35 ms instead of 18 ms for 10 000 rows).
+/// The fast path: learn which keys are stored already, then `COPY` only the new rows.
+/// `ON CONFLICT DO NOTHING` makes every row a speculative insertion, which on this machine
+/// doubles the server's cost (35 ms instead of 18 ms for 10 000 rows, and COPY less still).
 ///
 /// Each run's stored keys are read with one index range scan (capped: a run whose range is
-/// dense with other stored samples is left to the slow path). The insert runs under a
+/// dense with other stored samples is left to the slow path). The copy runs under a
 /// savepoint: if a concurrent batch committed one of the same keys in the meantime, it fails
 /// with a unique violation, is rolled back to the savepoint, and `None` sends the caller to
 /// the slow path; the same for a range too dense to read. `Some` is the coverage of what was
@@ -363,7 +363,7 @@ async fn insert_new_star_rows(
             set.insert(t);
         }
     }
-    let mut rows = StarArrays::default();
+    let mut rows = CopyBuffer::new(plan.runs.iter().map(|r| r.samples.len()).sum(), 93);
     let mut coverage = CoverageDelta::default();
     for ((run, stored), cap) in plan.runs.iter().zip(&stored_by_run).zip(&caps) {
         if stored.len() as i64 >= *cap {
@@ -375,49 +375,117 @@ async fn insert_new_star_rows(
             .iter()
             .filter(|s| !stored.contains(&s.t.tai_nanos()))
         {
-            rows.push(sample);
+            rows.star_row(sample, batch);
             new += 1;
             new_valid += u64::from(sample.valid);
         }
         coverage.add(run.day.0, run.sensor, new, new_valid);
     }
-    if rows.t.is_empty() {
+    if rows.is_empty() {
         return Ok(Some(coverage));
     }
+    let copied = copy_new_rows(
+        tx,
+        "COPY star_samples (t, qw, qx, qy, qz, batch, sensor, valid) FROM STDIN (FORMAT binary)",
+        rows,
+    )
+    .await?;
+    Ok(copied.then_some(coverage))
+}
+
+/// `COPY … FROM STDIN (FORMAT binary)` of `rows` under a savepoint. COPY batches heap inserts
+/// (several rows per WAL record) and skips SQL parsing of values: cheaper still than a plain
+/// `INSERT … SELECT FROM UNNEST`. `false` (rolled back to the savepoint) when a key is already
+/// stored: a concurrent batch committed it after the caller looked.
+async fn copy_new_rows(
+    tx: &mut Transaction<'static, Postgres>,
+    statement: &str,
+    rows: CopyBuffer,
+) -> Result<bool, sqlx::Error> {
     sqlx::query("SAVEPOINT alfe_new_rows")
         .execute(&mut **tx)
         .await?;
-    let [qw, qx, qy, qz] = &rows.q;
-    let inserted = sqlx::query(
-        "INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
-         SELECT t, qw, qx, qy, qz, $8, sensor, valid \
-         FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
-                     $6::smallint[], $7::bool[]) AS u(t, qw, qx, qy, qz, sensor, valid)",
-    )
-    .bind(&rows.t)
-    .bind(qw)
-    .bind(qx)
-    .bind(qy)
-    .bind(qz)
-    .bind(&rows.sensor)
-    .bind(&rows.valid)
-    .bind(batch)
-    .execute(&mut **tx)
+    let copied = async {
+        let mut copy = tx.copy_in_raw(statement).await?;
+        copy.send(rows.finish()).await?;
+        copy.finish().await
+    }
     .await;
-    match inserted {
+    match copied {
         Ok(_) => {
             sqlx::query("RELEASE SAVEPOINT alfe_new_rows")
                 .execute(&mut **tx)
                 .await?;
-            Ok(Some(coverage))
+            Ok(true)
         }
         Err(sqlx::Error::Database(db)) if db.kind() == sqlx::error::ErrorKind::UniqueViolation => {
             sqlx::query("ROLLBACK TO SAVEPOINT alfe_new_rows")
                 .execute(&mut **tx)
                 .await?;
-            Ok(None)
+            Ok(false)
         }
         Err(other) => Err(other),
+    }
+}
+
+/// Rows in PostgreSQL's binary COPY format: a header, per row a field count and each field as
+/// a length and its big-endian bytes, and a trailer.
+#[derive(Debug)]
+struct CopyBuffer {
+    data: Vec<u8>,
+    rows: usize,
+}
+
+impl CopyBuffer {
+    fn new(rows: usize, bytes_per_row: usize) -> Self {
+        let mut data = Vec::with_capacity(21 + rows * bytes_per_row);
+        data.extend_from_slice(b"PGCOPY\n\xff\r\n\0");
+        data.extend_from_slice(&0i32.to_be_bytes()); // flags: no OIDs
+        data.extend_from_slice(&0i32.to_be_bytes()); // no header extension
+        Self { data, rows: 0 }
+    }
+
+    fn is_empty(&self) -> bool {
+        self.rows == 0
+    }
+
+    fn begin_row(&mut self, fields: i16) {
+        self.rows += 1;
+        self.data.extend_from_slice(&fields.to_be_bytes());
+    }
+
+    fn field(&mut self, bytes: &[u8]) {
+        // Fields here are 1 to 8 bytes long.
+        self.data
+            .extend_from_slice(&(bytes.len() as i32).to_be_bytes());
+        self.data.extend_from_slice(bytes);
+    }
+
+    /// `(t, qw, qx, qy, qz, batch, sensor, valid)`.
+    fn star_row(&mut self, sample: &StarSample, batch: i32) {
+        self.begin_row(8);
+        self.field(&sample.t.tai_nanos().to_be_bytes());
+        for value in shared::quaternion_parts(&sample.q_j2000_from_sensor) {
+            self.field(&value.to_be_bytes());
+        }
+        self.field(&batch.to_be_bytes());
+        self.field(&sensor_code(sample.sensor).to_be_bytes());
+        self.field(&[u8::from(sample.valid)]);
+    }
+
+    /// `(t, x, y, z, vx, vy, vz, batch)`.
+    fn orbit_row(&mut self, sample: &OrbitSample, batch: i32) {
+        self.begin_row(8);
+        self.field(&sample.t.tai_nanos().to_be_bytes());
+        for value in sample.position_m.iter().chain(sample.velocity_mps.iter()) {
+            self.field(&value.to_be_bytes());
+        }
+        self.field(&batch.to_be_bytes());
+    }
+
+    fn finish(mut self) -> Vec<u8> {
+        self.data.extend_from_slice(&(-1i16).to_be_bytes());
+        self.data
     }
 }
 
@@ -461,44 +529,37 @@ async fn insert_star_rows_on_conflict(
     Ok(coverage)
 }
 
-/// Insert orbit rows (sorted by t) with one `UNNEST` statement, plain or `ON CONFLICT DO
-/// NOTHING`; how many were inserted.
-async fn insert_orbit_rows(
+/// The orbit slow path: one `INSERT … SELECT FROM UNNEST … ON CONFLICT DO NOTHING` of the
+/// rows (sorted by t); how many were inserted.
+async fn insert_orbit_rows_on_conflict(
     tx: &mut Transaction<'static, Postgres>,
     batch: i32,
     rows: &[&OrbitSample],
-    on_conflict_do_nothing: bool,
 ) -> Result<u64, sqlx::Error> {
     let t: Vec<i64> = rows.iter().map(|s| s.t.tai_nanos()).collect();
     let column = |f: fn(&OrbitSample) -> f64| rows.iter().map(|s| f(s)).collect::<Vec<f64>>();
-    let sql = if on_conflict_do_nothing {
+    Ok(sqlx::query(
         "INSERT INTO orbit_samples (t, x, y, z, vx, vy, vz, batch) \
          SELECT t, x, y, z, vx, vy, vz, $8 \
          FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
                      $6::float8[], $7::float8[]) AS u(t, x, y, z, vx, vy, vz) \
-         ON CONFLICT DO NOTHING"
-    } else {
-        "INSERT INTO orbit_samples (t, x, y, z, vx, vy, vz, batch) \
-         SELECT t, x, y, z, vx, vy, vz, $8 \
-         FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], $5::float8[], \
-                     $6::float8[], $7::float8[]) AS u(t, x, y, z, vx, vy, vz)"
-    };
-    Ok(sqlx::query(sql)
-        .bind(&t)
-        .bind(column(|s| s.position_m.x))
-        .bind(column(|s| s.position_m.y))
-        .bind(column(|s| s.position_m.z))
-        .bind(column(|s| s.velocity_mps.x))
-        .bind(column(|s| s.velocity_mps.y))
-        .bind(column(|s| s.velocity_mps.z))
-        .bind(batch)
-        .execute(&mut **tx)
-        .await?
-        .rows_affected())
+         ON CONFLICT DO NOTHING",
+    )
+    .bind(&t)
+    .bind(column(|s| s.position_m.x))
+    .bind(column(|s| s.position_m.y))
+    .bind(column(|s| s.position_m.z))
+    .bind(column(|s| s.velocity_mps.x))
+    .bind(column(|s| s.velocity_mps.y))
+    .bind(column(|s| s.velocity_mps.z))
+    .bind(batch)
+    .execute(&mut **tx)
+    .await?
+    .rows_affected())
 }
 
 /// The orbit twin of [`insert_new_star_rows`]: read the stored times in the batch's range
-/// (capped), plain-insert the rest under a savepoint; `None` sends the caller to the
+/// (capped), `COPY` the rest under a savepoint; `None` sends the caller to the
 /// `ON CONFLICT` path (range too dense, or a concurrent batch won a key).
 async fn insert_new_orbit_rows(
     tx: &mut Transaction<'static, Postgres>,
@@ -521,32 +582,21 @@ async fn insert_new_orbit_rows(
         return Ok(None);
     }
     let stored: HashSet<i64> = stored.into_iter().collect();
-    let new: Vec<&OrbitSample> = rows
-        .iter()
-        .copied()
-        .filter(|s| !stored.contains(&s.t.tai_nanos()))
-        .collect();
+    let mut new = CopyBuffer::new(rows.len(), 102);
+    for sample in rows.iter().filter(|s| !stored.contains(&s.t.tai_nanos())) {
+        new.orbit_row(sample, batch);
+    }
     if new.is_empty() {
         return Ok(Some(0));
     }
-    sqlx::query("SAVEPOINT alfe_new_rows")
-        .execute(&mut **tx)
-        .await?;
-    match insert_orbit_rows(tx, batch, &new, false).await {
-        Ok(inserted) => {
-            sqlx::query("RELEASE SAVEPOINT alfe_new_rows")
-                .execute(&mut **tx)
-                .await?;
-            Ok(Some(inserted))
-        }
-        Err(sqlx::Error::Database(db)) if db.kind() == sqlx::error::ErrorKind::UniqueViolation => {
-            sqlx::query("ROLLBACK TO SAVEPOINT alfe_new_rows")
-                .execute(&mut **tx)
-                .await?;
-            Ok(None)
-        }
-        Err(other) => Err(other),
-    }
+    let count = new.rows as u64;
+    let copied = copy_new_rows(
+        tx,
+        "COPY orbit_samples (t, x, y, z, vx, vy, vz, batch) FROM STDIN (FORMAT binary)",
+        new,
+    )
+    .await?;
+    Ok(copied.then_some(count))
 }
 
 /// `star_samples_pYYYYMMDD`, the partition of the UTC day starting at `day_start`.
@@ -697,7 +747,7 @@ impl Store for PgStore {
             .map_err(map_err)?
         {
             Some(accepted) => accepted,
-            None => insert_orbit_rows(&mut tx, seq, &rows, true)
+            None => insert_orbit_rows_on_conflict(&mut tx, seq, &rows)
                 .await
                 .map_err(map_err)?,
         };
@@ -810,6 +860,12 @@ impl Store for PgStore {
         end: Instant,
     ) -> Result<Vec<DailyCoverage>, StoreError> {
         let plan = plan_coverage(start, end)?;
+        // One snapshot for the counted table and the counted edges.
+        let mut tx = self
+            .pool
+            .begin_with("BEGIN ISOLATION LEVEL REPEATABLE READ READ ONLY")
+            .await
+            .map_err(map_err)?;
         let mut rows: Vec<(i64, i64, i64, i64)> = Vec::new();
         if let Some((from, to)) = plan.whole_days {
             let whole: Vec<(i64, i16, i64, i64)> = sqlx::query_as(
@@ -818,7 +874,7 @@ impl Store for PgStore {
             )
             .bind(from)
             .bind(to)
-            .fetch_all(&self.pool)
+            .fetch_all(&mut *tx)
             .await
             .map_err(map_err)?;
             rows.extend(
@@ -834,7 +890,7 @@ impl Store for PgStore {
             )
             .bind(from)
             .bind(to)
-            .fetch_all(&self.pool)
+            .fetch_all(&mut *tx)
             .await
             .map_err(map_err)?;
             rows.extend(
@@ -843,6 +899,7 @@ impl Store for PgStore {
                     .map(|(sensor, n, valid)| (day, i64::from(sensor), n, valid)),
             );
         }
+        tx.commit().await.map_err(map_err)?;
         shared::coverage_rows(rows)
     }
 

@@ -288,25 +288,6 @@ impl SqliteStore {
         .map_err(map_err)?;
         row.map(JobRow::into_job).transpose()
     }
-
-    /// Samples of one sensor counted over `[from, to)`: `(samples, valid)`.
-    async fn count_range(
-        &self,
-        sensor: Sensor,
-        from: i64,
-        to: i64,
-    ) -> Result<(i64, i64), StoreError> {
-        sqlx::query_as(
-            "SELECT count(*), coalesce(sum(valid), 0) FROM star_samples \
-             WHERE sensor = $1 AND t >= $2 AND t < $3",
-        )
-        .bind(sensor_code(sensor))
-        .bind(from)
-        .bind(to)
-        .fetch_one(&self.reader)
-        .await
-        .map_err(map_err)
-    }
 }
 
 /// SQLite result codes that mean "the database cannot serve now" rather than a bad request:
@@ -462,7 +443,9 @@ impl Store for SqliteStore {
         end: Instant,
     ) -> Result<Vec<StarSample>, StoreError> {
         // One index range per sensor (the key is (sensor, t)), merged here: cheaper than
-        // letting SQLite sort a day of rows in a temporary B-tree.
+        // letting SQLite sort a day of rows in a temporary B-tree. One read transaction, so
+        // the three ranges come from one snapshot even while batches are being committed.
+        let mut tx = self.reader.begin().await.map_err(map_err)?;
         let mut samples = Vec::new();
         for sensor in Sensor::ALL {
             let rows: Vec<StarColumns> = sqlx::query_as(
@@ -472,7 +455,7 @@ impl Store for SqliteStore {
             .bind(sensor_code(sensor))
             .bind(start.tai_nanos())
             .bind(end.tai_nanos())
-            .fetch_all(&self.reader)
+            .fetch_all(&mut *tx)
             .await
             .map_err(map_err)?;
             samples.reserve(rows.len());
@@ -480,6 +463,7 @@ impl Store for SqliteStore {
                 samples.push(star_from_columns(row)?);
             }
         }
+        tx.commit().await.map_err(map_err)?;
         // Three sorted runs: the stable sort merges them in linear time.
         samples.sort_by_key(|s| (s.t, s.sensor));
         Ok(samples)
@@ -568,6 +552,8 @@ impl Store for SqliteStore {
         end: Instant,
     ) -> Result<Vec<DailyCoverage>, StoreError> {
         let plan = plan_coverage(start, end)?;
+        // One snapshot for the counted table and the counted edges.
+        let mut tx = self.reader.begin().await.map_err(map_err)?;
         let mut rows: Vec<(i64, i64, i64, i64)> = Vec::new();
         if let Some((from, to)) = plan.whole_days {
             rows = sqlx::query_as(
@@ -576,16 +562,26 @@ impl Store for SqliteStore {
             )
             .bind(from)
             .bind(to)
-            .fetch_all(&self.reader)
+            .fetch_all(&mut *tx)
             .await
             .map_err(map_err)?;
         }
         for &(day, from, to) in &plan.partial {
             for sensor in Sensor::ALL {
-                let (samples, valid) = self.count_range(sensor, from, to).await?;
+                let (samples, valid): (i64, i64) = sqlx::query_as(
+                    "SELECT count(*), coalesce(sum(valid), 0) FROM star_samples \
+                     WHERE sensor = $1 AND t >= $2 AND t < $3",
+                )
+                .bind(sensor_code(sensor))
+                .bind(from)
+                .bind(to)
+                .fetch_one(&mut *tx)
+                .await
+                .map_err(map_err)?;
                 rows.push((day, i64::from(sensor_code(sensor)), samples, valid));
             }
         }
+        tx.commit().await.map_err(map_err)?;
         shared::coverage_rows(rows)
     }
 
