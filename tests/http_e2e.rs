@@ -409,6 +409,46 @@ async fn full_chain(backend: Backend) {
         "{body}"
     );
 
+    // The daily scheduler queues the one day not calibrated yet (day 2), once.
+    let queued = alfe::jobs::schedule_daily(&app.state, 100_000)
+        .await
+        .unwrap();
+    assert_eq!(queued.len(), 1, "{queued:?}");
+    assert_eq!(queued[0].request.start, split);
+    let again = alfe::jobs::schedule_daily(&app.state, 100_000)
+        .await
+        .unwrap();
+    assert!(again.is_empty(), "{again:?}");
+    let id = queued[0].id.clone();
+    for _ in 0..600 {
+        let (_, job) = get_json(
+            &app,
+            &format!("/v1/admin/recalibrations/{id}"),
+            Some(ADMIN_TOKEN),
+        )
+        .await;
+        if job["status"] == "succeeded" {
+            break;
+        }
+        assert_ne!(job["status"], "failed", "{job}");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let (_, models) = get_json(&app, "/v1/models?pair=ss13", None).await;
+    let epochs: Vec<&str> = models
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["epoch"].as_str().unwrap())
+        .collect();
+    assert_eq!(epochs.len(), 2);
+    assert!(epochs[0] > epochs[1], "newest first: {epochs:?}");
+    assert!(
+        alfe::jobs::schedule_daily(&app.state, 100_000)
+            .await
+            .unwrap()
+            .is_empty()
+    );
+
     app.stop().await;
     database.drop_it().await;
 }

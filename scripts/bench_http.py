@@ -1,0 +1,282 @@
+#!/usr/bin/env python3
+"""Helpers of scripts/bench_http.sh (standard library only).
+
+  upload URL CONCURRENCY FILE...        POST the batch files over keep-alive connections, print JSON
+  bodies SIM_DIR OUT_DIR                the compensation bodies, the wrk bodies and the \\copy CSV
+  recalibrate URL TOKEN START END       queue a recalibration, wait for it, print the job JSON
+  time-post URL FILE REPEATS            POST one body REPEATS times in sequence, print JSON timings
+  wait URL                              wait until GET URL answers 200
+"""
+
+import glob
+import http.client
+import json
+import math
+import os
+import queue
+import sys
+import threading
+import time
+import urllib.parse
+from datetime import datetime, timezone
+
+
+def connection(url):
+    parts = urllib.parse.urlsplit(url)
+    return http.client.HTTPConnection(parts.hostname, parts.port, timeout=600), parts.path
+
+
+def post(conn, path, body, headers=None):
+    h = {"content-type": "application/json"}
+    h.update(headers or {})
+    conn.request("POST", path, body=body, headers=h)
+    response = conn.getresponse()
+    data = response.read()
+    return response.status, data
+
+
+def upload(url, concurrency, files):
+    """Every file once, `concurrency` requests in flight; the route from the file name."""
+    bodies = []
+    for f in files:
+        route = "/v1/telemetry/orbit" if os.path.basename(f).startswith("orbit") else "/v1/telemetry/star-sensors"
+        with open(f, "rb") as fh:
+            bodies.append((route, fh.read()))
+    work = queue.Queue()
+    for b in bodies:
+        work.put(b)
+    totals = {"accepted": 0, "duplicates": 0, "replayed": 0, "failed": 0, "requests": 0}
+    latencies = []
+    lock = threading.Lock()
+    host = urllib.parse.urlsplit(url)
+
+    def worker():
+        conn = http.client.HTTPConnection(host.hostname, host.port, timeout=600)
+        while True:
+            try:
+                route, body = work.get_nowait()
+            except queue.Empty:
+                break
+            started = time.perf_counter()
+            status, data = post(conn, route, body)
+            elapsed = time.perf_counter() - started
+            with lock:
+                totals["requests"] += 1
+                latencies.append(elapsed)
+                if status != 200:
+                    totals["failed"] += 1
+                    sys.stderr.write(f"{route}: HTTP {status}: {data[:300]!r}\n")
+                    continue
+                answer = json.loads(data)
+                totals["accepted"] += answer["accepted"]
+                totals["duplicates"] += answer["duplicates"]
+                totals["replayed"] += int(answer["replayed"])
+        conn.close()
+
+    started = time.perf_counter()
+    threads = [threading.Thread(target=worker) for _ in range(concurrency)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    elapsed = time.perf_counter() - started
+    latencies.sort()
+    samples = totals["accepted"] + totals["duplicates"]
+    result = dict(totals)
+    result.update(
+        concurrency=concurrency,
+        files=len(files),
+        bytes=sum(len(b) for _, b in bodies),
+        seconds=round(elapsed, 4),
+        samples=samples,
+        samples_per_s=round(samples / elapsed) if elapsed > 0 else None,
+        request_p50_s=round(latencies[len(latencies) // 2], 4) if latencies else None,
+        request_max_s=round(latencies[-1], 4) if latencies else None,
+    )
+    print(json.dumps(result))
+    if totals["failed"]:
+        sys.exit(1)
+
+
+def parse_t(text):
+    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+
+
+def arg_lat_deg(r, v):
+    """u from a J2000 state: the angle from the ascending node to r in the orbit plane."""
+    h = (r[1] * v[2] - r[2] * v[1], r[2] * v[0] - r[0] * v[2], r[0] * v[1] - r[1] * v[0])
+    node = (-h[1], h[0], 0.0)  # z × h
+    nn = math.hypot(node[0], node[1])
+    hn = math.sqrt(sum(c * c for c in h))
+    rr = math.sqrt(sum(c * c for c in r))
+    cos_u = (node[0] * r[0] + node[1] * r[1]) / (nn * rr)
+    # sin u = (h × node)·r / (|h||node||r|) along the direction of motion
+    hxn = (h[1] * node[2] - h[2] * node[1], h[2] * node[0] - h[0] * node[2], h[0] * node[1] - h[1] * node[0])
+    sin_u = sum(a * b for a, b in zip(hxn, r)) / (hn * nn * rr)
+    return math.degrees(math.atan2(sin_u, cos_u)) % 360.0
+
+
+def bodies(sim_dir, out_dir, items=100_000, small=1_000):
+    """Compensation bodies from the simulated files.
+
+    Epochs where all three sensors are valid and the 1 Hz orbit brackets t on both sides
+    (samples at floor(t) and floor(t) + 1 s), well inside the data, so that every item can be
+    compensated both with its quaternions given and from the stored telemetry alone.
+    Pairs alternate ss12 / ss13 (the two that carry a model).
+    """
+    orbit = {}
+    for f in sorted(glob.glob(os.path.join(sim_dir, "orbit-*.json"))):
+        with open(f) as fh:
+            for s in json.load(fh)["samples"]:
+                orbit[int(parse_t(s["t"]).timestamp())] = (s["position_m"], s["velocity_mps"])
+    epochs = {}
+    star_files = sorted(glob.glob(os.path.join(sim_dir, "star-sensors-*.json")))
+    csv_path = os.path.join(out_dir, "star_rows.csv")
+    codes = {"ss1": 1, "ss2": 2, "ss3": 3}
+    with open(csv_path, "w") as csv:
+        for f in star_files:
+            with open(f) as fh:
+                batch = json.load(fh)
+            for s in batch["samples"]:
+                t = s["t"]
+                dt = parse_t(t)
+                q = s["q_j2000_from_sensor"]
+                nanos = int(dt.timestamp()) * 1_000_000_000 + dt.microsecond * 1000
+                csv.write(
+                    f"{nanos},{q['w']!r},{q['x']!r},{q['y']!r},{q['z']!r},0,"
+                    f"{codes[s['sensor']]},{'t' if s['valid'] else 'f'}\n"
+                )
+                e = epochs.setdefault(t, {})
+                e[s["sensor"]] = q if s["valid"] else None
+    selected = []
+    for t, e in epochs.items():
+        if len(e) != 3 or any(v is None for v in e.values()):
+            continue
+        second = int(parse_t(t).timestamp())
+        # Orbit around t, and some margin (the star samples ±2 s) so no item sits at a gap edge.
+        if all(second + k in orbit for k in range(-3, 5)):
+            selected.append((t, e, orbit[second]))
+    selected.sort(key=lambda x: parse_t(x[0]))
+    # Skip the first hour, then take epochs in order.
+    start = parse_t(selected[0][0]).timestamp() + 3600
+    selected = [s for s in selected if parse_t(s[0]).timestamp() >= start]
+    need = (items + 1) // 2
+    if len(selected) < need:
+        sys.exit(f"only {len(selected)} usable epochs, need {need}: simulate more hours")
+    full, bare = [], []
+    for k in range(items):
+        t, e, (r, v) = selected[k // 2]
+        pair = "ss12" if k % 2 == 0 else "ss13"
+        other = "ss2" if pair == "ss12" else "ss3"
+        full.append({
+            "pair": pair,
+            "t": t,
+            "arg_lat_deg": round(arg_lat_deg(r, v), 9),
+            "q_j2000_from_sensor": {"ss1": e["ss1"], other: e[other]},
+        })
+        bare.append({"pair": pair, "t": t})
+
+    def write(name, value):
+        with open(os.path.join(out_dir, name), "w") as fh:
+            json.dump(value, fh, separators=(",", ":"))
+
+    write("batch_full.json", {"items": full})
+    write("batch_bare.json", {"items": bare})
+    write("batch_small_full.json", {"items": full[:small]})
+    write("batch_small_bare.json", {"items": bare[:small]})
+    write("single_full.json", full[len(full) // 2])
+    write("single_bare.json", bare[len(bare) // 2])
+    summary = {
+        "usable_epochs": len(selected),
+        "items": items,
+        "first_t": full[0]["t"],
+        "last_t": full[-1]["t"],
+        "csv_rows": sum(len(e) for e in epochs.values()),
+    }
+    print(json.dumps(summary))
+
+
+def recalibrate(url, token, start, end):
+    conn, _ = connection(url)
+    status, data = post(conn, "/v1/admin/recalibrations", json.dumps({"start": start, "end": end}),
+                        {"authorization": f"Bearer {token}"})
+    if status != 202:
+        sys.exit(f"recalibration refused: HTTP {status}: {data[:500]!r}")
+    job_id = json.loads(data)["job_id"]
+    started = time.perf_counter()
+    while True:
+        conn.request("GET", f"/v1/admin/recalibrations/{job_id}", headers={"authorization": f"Bearer {token}"})
+        response = conn.getresponse()
+        job = json.loads(response.read())
+        if job["status"] in ("succeeded", "failed"):
+            break
+        if time.perf_counter() - started > 900:
+            sys.exit("recalibration did not finish in 900 s")
+        time.sleep(0.25)
+    job["wall_s"] = round(time.perf_counter() - started, 3)
+    print(json.dumps(job))
+    if job["status"] != "succeeded":
+        sys.exit(1)
+
+
+def time_post(url, path_file, repeats):
+    """Sequential POSTs of one body on one keep-alive connection (the first is a warm-up)."""
+    conn, path = connection(url)
+    with open(path_file, "rb") as fh:
+        body = fh.read()
+    items = len(json.loads(body).get("items", [None]))
+    times, sizes = [], []
+    for k in range(repeats + 1):
+        started = time.perf_counter()
+        status, data = post(conn, path, body)
+        elapsed = time.perf_counter() - started
+        if status != 200:
+            sys.exit(f"HTTP {status}: {data[:500]!r}")
+        if k:
+            times.append(elapsed)
+            sizes.append(len(data))
+    times.sort()
+    median = times[len(times) // 2]
+    print(json.dumps({
+        "items": items,
+        "request_bytes": len(body),
+        "response_bytes": sizes[0],
+        "repeats": repeats,
+        "median_s": round(median, 4),
+        "min_s": round(times[0], 4),
+        "max_s": round(times[-1], 4),
+        "items_per_s": round(items / median),
+    }))
+
+
+def wait(url):
+    for _ in range(300):
+        try:
+            conn, path = connection(url)
+            conn.request("GET", path)
+            if conn.getresponse().status == 200:
+                return
+        except OSError:
+            pass
+        time.sleep(0.1)
+    sys.exit(f"{url} did not come up")
+
+
+def main():
+    command, args = sys.argv[1], sys.argv[2:]
+    if command == "upload":
+        upload(args[0], int(args[1]), args[2:])
+    elif command == "bodies":
+        bodies(args[0], args[1])
+    elif command == "recalibrate":
+        recalibrate(*args)
+    elif command == "time-post":
+        time_post(args[0], args[1], int(args[2]))
+    elif command == "wait":
+        wait(args[0])
+    else:
+        sys.exit(__doc__)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,218 @@
+#!/usr/bin/env bash
+# HTTP benchmarks of issue 3 (and the load spread of issue 6), rerunnable:
+#
+#   scripts/bench_http.sh
+#
+# 1. builds `alfe` and `examples/baseline_server.rs` in release, once;
+# 2. simulates HOURS of telemetry (`alfe simulate`) and derives the request bodies;
+# 3. for SQLite (a temp file) and then PostgreSQL (a scratch database): starts `alfe serve`
+#    with a config generated from the simulated `alfe.toml`, times the ingest of every batch
+#    file over HTTP, recalibrates the first simulated day and waits for it, then times batch
+#    compensation of 100 000 items (quaternions and u given / only pair and t) and runs wrk
+#    against alfe and against the trivial axum baseline (same body, same run) at 1, 16 and
+#    64 connections;
+# 4. a psql `\copy` of the same star-sensor rows into a scratch table (the ingest baseline);
+# 5. raw outputs in target/bench-http/, a summary table on stdout and in summary.md.
+#
+# Knobs (environment): HOURS (30), DURATION (seconds per wrk run, 10), CONNECTIONS ("1 16 64"),
+# UPLOAD_CONCURRENCY (4), REPEATS (batch repeats, 5), PG_URL (postgres://postgres@127.0.0.1:5432),
+# OUT (target/bench-http), SKIP_BUILD (1 reuses the binaries as built).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+
+HOURS=${HOURS:-30}
+DURATION=${DURATION:-10}
+CONNECTIONS=${CONNECTIONS:-"1 16 64"}
+UPLOAD_CONCURRENCY=${UPLOAD_CONCURRENCY:-4}
+REPEATS=${REPEATS:-5}
+PG_URL=${PG_URL:-postgres://postgres@127.0.0.1:5432}
+PG_DB=alfe_bench
+OUT=${OUT:-$ROOT/target/bench-http}
+TOKEN=bench-admin-token
+PY="python3 $ROOT/scripts/bench_http.py"
+ALFE=$ROOT/target/release/alfe
+BASELINE=$ROOT/target/release/examples/baseline_server
+SERVER_PIDS=()
+
+log() { printf '== %s\n' "$*" >&2; }
+
+need() { command -v "$1" >/dev/null || { echo "missing $1 ($2)" >&2; exit 1; }; }
+need wrk "apt-get install -y wrk"
+need psql "PostgreSQL client"
+need python3 "Python 3"
+need curl "curl"
+
+stop_server() {
+  local pid=$1
+  if kill -0 "$pid" 2>/dev/null; then
+    kill -TERM "$pid" 2>/dev/null || true
+    for _ in $(seq 1 100); do kill -0 "$pid" 2>/dev/null || return 0; sleep 0.1; done
+    kill -KILL "$pid" 2>/dev/null || true
+  fi
+}
+
+cleanup() {
+  for pid in "${SERVER_PIDS[@]}"; do stop_server "$pid"; done
+  psql "$PG_URL/postgres" -qAt -c "DROP DATABASE IF EXISTS $PG_DB" >/dev/null 2>&1 || true
+}
+trap cleanup EXIT
+
+free_port() {
+  python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
+}
+
+if [[ "${SKIP_BUILD:-0}" != 1 ]]; then
+  log "cargo build --release --bin alfe --example baseline_server"
+  cargo build --release --bin alfe --example baseline_server
+fi
+
+rm -rf "$OUT"
+mkdir -p "$OUT/sim" "$OUT/bodies"
+
+{
+  echo "date: $(date -u +%FT%TZ)"
+  echo "cores: $(nproc)"
+  grep -m1 'model name' /proc/cpuinfo || true
+  echo "memory: $(free -g | awk '/Mem:/ {print $2 " GiB"}')"
+  echo "load average at start: $(cut -d' ' -f1-3 /proc/loadavg)"
+  echo "wrk: $(wrk -v 2>&1 | head -n1)"
+  echo "postgres: $(psql "$PG_URL/postgres" -qAt -c 'show server_version')"
+  echo "--- top at start"
+  top -b -n 1 | head -n 15
+} >"$OUT/machine.txt"
+
+log "simulating $HOURS h"
+"$ALFE" simulate --start 2022-01-01T00:00:00Z --hours "$HOURS" --out "$OUT/sim" >"$OUT/simulate.txt"
+cat "$OUT/simulate.txt" >&2
+log "deriving request bodies"
+$PY bodies "$OUT/sim" "$OUT/bodies" >"$OUT/bodies.json"
+
+cat >"$OUT/post.lua" <<'LUA'
+-- POST the file named by WRK_BODY; print one JSON line of results at the end.
+local f = assert(io.open(os.getenv("WRK_BODY"), "rb"))
+wrk.method = "POST"
+wrk.body = f:read("*a")
+f:close()
+wrk.headers["Content-Type"] = "application/json"
+
+function done(summary, latency, requests)
+  local e = summary.errors
+  io.write(string.format(
+    '{"requests":%d,"duration_s":%.3f,"rps":%.1f,"p50_ms":%.3f,"p90_ms":%.3f,"p99_ms":%.3f,' ..
+    '"max_ms":%.3f,"mean_ms":%.3f,"errors":{"connect":%d,"read":%d,"write":%d,"status":%d,"timeout":%d}}\n',
+    summary.requests, summary.duration / 1e6, summary.requests / (summary.duration / 1e6),
+    latency:percentile(50) / 1e3, latency:percentile(90) / 1e3, latency:percentile(99) / 1e3,
+    latency.max / 1e3, latency.mean / 1e3,
+    e.connect, e.read, e.write, e.status, e.timeout))
+end
+LUA
+
+# wrk_run NAME URL BODY CONNECTIONS: DURATION seconds, result JSON in $OUT/wrk/NAME.json
+wrk_run() {
+  local name=$1 url=$2 body=$3 c=$4 threads=1
+  ((c >= 16)) && threads=2
+  mkdir -p "$OUT/wrk"
+  WRK_BODY=$body wrk -t"$threads" -c"$c" -d"${DURATION}s" --timeout 30s --latency \
+    -s "$OUT/post.lua" "$url" >"$OUT/wrk/$name.txt" 2>&1
+  grep '^{"requests"' "$OUT/wrk/$name.txt" >"$OUT/wrk/$name.json"
+}
+
+# load_sweep BACKEND ALFE_URL BASELINE_URL: every body × connection count, alfe then baseline
+load_sweep() {
+  local backend=$1 alfe_url=$2 base_url=$3
+  for body in single_full single_bare batch1k_full batch1k_bare; do
+    local file=$OUT/bodies/$body.json
+    # warm-up, not recorded
+    WRK_BODY=$file wrk -t1 -c4 -d2s -s "$OUT/post.lua" "$alfe_url" >/dev/null 2>&1
+    WRK_BODY=$file wrk -t1 -c4 -d2s -s "$OUT/post.lua" "$base_url" >/dev/null 2>&1
+    for c in $CONNECTIONS; do
+      log "$backend wrk $body c=$c"
+      wrk_run "$backend-$body-c$c-alfe" "$alfe_url" "$file" "$c"
+      wrk_run "$backend-$body-c$c-baseline" "$base_url" "$file" "$c"
+    done
+  done
+}
+
+# The baseline server, for the whole run.
+BASE_PORT=$(free_port)
+"$BASELINE" "127.0.0.1:$BASE_PORT" >"$OUT/baseline_server.log" 2>&1 &
+SERVER_PIDS+=($!)
+$PY wait "http://127.0.0.1:$BASE_PORT/v1/attitude/compensate" 2>/dev/null || true
+BASE_URL=http://127.0.0.1:$BASE_PORT/v1/attitude/compensate
+# (the wait above gets a 405 for GET; make sure the port answers a POST)
+for _ in $(seq 1 50); do
+  curl -sf -o /dev/null -XPOST -H 'content-type: application/json' --data-binary @"$OUT/bodies/single_full.json" "$BASE_URL" && break
+  sleep 0.1
+done
+
+run_backend() {
+  local backend=$1 url=$2
+  local dir=$OUT/$backend port
+  mkdir -p "$dir"
+  port=$(free_port)
+  sed -e "s#^listen = .*#listen = \"127.0.0.1:$port\"#" \
+      -e "s#^url = .*#url = \"$url\"#" \
+      -e "s#^admin_token = .*#admin_token = \"$TOKEN\"#" \
+      "$OUT/sim/alfe.toml" >"$dir/alfe.toml"
+  log "$backend: alfe serve on 127.0.0.1:$port"
+  RUST_LOG=warn "$ALFE" serve --config "$dir/alfe.toml" >"$dir/serve.log" 2>&1 &
+  local pid=$!
+  SERVER_PIDS+=($pid)
+  local base=http://127.0.0.1:$port
+  $PY wait "$base/healthz"
+
+  log "$backend: ingest (orbit, then star sensors; $UPLOAD_CONCURRENCY batches in flight)"
+  $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/orbit-*.json >"$dir/ingest_orbit.json"
+  top -b -d 1 -n 8 >"$dir/top_ingest.txt" &
+  local top_pid=$!
+  $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/star-sensors-*.json >"$dir/ingest_star.json"
+  wait "$top_pid" 2>/dev/null || true
+  cat "$dir/ingest_star.json" >&2
+
+  log "$backend: recalibration of 2022-01-01"
+  $PY recalibrate "$base" "$TOKEN" 2022-01-01T00:00:00Z 2022-01-01T23:59:59.75Z >"$dir/recalibration.json"
+  # The catalog picks the new versions up within catalog_refresh_s.
+  for _ in $(seq 1 100); do
+    code=$(curl -s -o /dev/null -w '%{http_code}' -XPOST -H 'content-type: application/json' \
+      --data-binary @"$OUT/bodies/single_full.json" "$base/v1/attitude/compensate")
+    [[ $code == 200 ]] && break
+    sleep 0.2
+  done
+  [[ $code == 200 ]] || { echo "compensation answers $code after the recalibration" >&2; exit 1; }
+
+  log "$backend: batch compensation, 100 000 items"
+  $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_full.json" "$REPEATS" >"$dir/batch_full.json"
+  $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_bare.json" "$REPEATS" >"$dir/batch_bare.json"
+  $PY time-post "$BASE_URL" "$OUT/bodies/batch_full.json" "$REPEATS" >"$dir/batch_full_baseline.json"
+  $PY time-post "$BASE_URL" "$OUT/bodies/batch_bare.json" "$REPEATS" >"$dir/batch_bare_baseline.json"
+  cat "$dir/batch_full.json" "$dir/batch_bare.json" >&2
+
+  load_sweep "$backend" "$base/v1/attitude/compensate" "$BASE_URL"
+  stop_server "$pid"
+}
+
+SQLITE_FILE=$OUT/sqlite/alfe.db
+mkdir -p "$OUT/sqlite"
+run_backend sqlite "sqlite://$SQLITE_FILE?mode=rwc"
+du -b "$SQLITE_FILE"* >"$OUT/sqlite/db_size.txt" 2>/dev/null || true
+
+psql "$PG_URL/postgres" -qAt -c "DROP DATABASE IF EXISTS $PG_DB" -c "CREATE DATABASE $PG_DB" >/dev/null
+run_backend postgres "$PG_URL/$PG_DB"
+
+log "postgres: \\copy of the same star-sensor rows (ingest baseline)"
+psql "$PG_URL/$PG_DB" -qAt -c "CREATE TABLE copy_baseline (LIKE star_samples INCLUDING ALL)" >/dev/null
+started=$(date +%s.%N)
+psql "$PG_URL/$PG_DB" -qAt -c "\\copy copy_baseline (t, qw, qx, qy, qz, batch, sensor, valid) FROM '$OUT/bodies/star_rows.csv' WITH (FORMAT csv)" >/dev/null
+ended=$(date +%s.%N)
+rows=$(psql "$PG_URL/$PG_DB" -qAt -c "SELECT count(*) FROM copy_baseline")
+python3 - "$started" "$ended" "$rows" >"$OUT/postgres/copy_baseline.json" <<'PY'
+import json, sys
+s, e, rows = float(sys.argv[1]), float(sys.argv[2]), int(sys.argv[3])
+print(json.dumps({"rows": rows, "seconds": round(e - s, 4), "rows_per_s": round(rows / (e - s))}))
+PY
+cat "$OUT/postgres/copy_baseline.json" >&2
+psql "$PG_URL/$PG_DB" -qAt -c "SELECT pg_size_pretty(pg_database_size('$PG_DB'))" >"$OUT/postgres/db_size.txt"
+
+echo "load average at end: $(cut -d' ' -f1-3 /proc/loadavg)" >>"$OUT/machine.txt"
+$PY summary "$OUT" | tee "$OUT/summary.md"
