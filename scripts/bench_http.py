@@ -6,6 +6,7 @@
   recalibrate URL TOKEN START END       queue a recalibration, wait for it, print the job JSON
   time-post URL FILE REPEATS            POST one body REPEATS times in sequence, print JSON timings
   wait URL                              wait until GET URL answers 200
+  summary OUT_DIR                       the markdown summary of a run
 """
 
 import glob
@@ -14,6 +15,7 @@ import json
 import math
 import os
 import queue
+import re
 import sys
 import threading
 import time
@@ -182,8 +184,8 @@ def bodies(sim_dir, out_dir, items=100_000, small=1_000):
 
     write("batch_full.json", {"items": full})
     write("batch_bare.json", {"items": bare})
-    write("batch_small_full.json", {"items": full[:small]})
-    write("batch_small_bare.json", {"items": bare[:small]})
+    write("batch1k_full.json", {"items": full[:small]})
+    write("batch1k_bare.json", {"items": bare[:small]})
     write("single_full.json", full[len(full) // 2])
     write("single_bare.json", bare[len(bare) // 2])
     summary = {
@@ -262,6 +264,85 @@ def wait(url):
     sys.exit(f"{url} did not come up")
 
 
+def load(path):
+    with open(path) as fh:
+        return json.loads(fh.read())
+
+
+def summary(out):
+    """Markdown tables of one run, with the ratios against the baselines of the same run."""
+    lines = []
+    w = lines.append
+    machine = open(os.path.join(out, "machine.txt")).read().splitlines()
+    w("Machine: " + "; ".join(l for l in machine if l.split(":")[0] in ("cores", "model name", "load average at start", "load average at end")))
+    w("")
+    copy = load(os.path.join(out, "postgres", "copy_baseline.json"))
+    w("### Ingest over HTTP (10 000-sample JSON batches)")
+    w("")
+    w("| backend | batches in flight | star samples | seconds | samples/s | target | vs psql `\\copy` of the same rows |")
+    w("|---|---|---|---|---|---|---|")
+    verdicts = []
+    targets = {"sqlite": 100_000, "postgres": 200_000}
+    for backend in ("sqlite", "postgres"):
+        r = load(os.path.join(out, backend, "ingest_star.json"))
+        o = load(os.path.join(out, backend, "ingest_orbit.json"))
+        ratio = r["samples_per_s"] / copy["rows_per_s"]
+        met = r["samples_per_s"] >= targets[backend]
+        w(f"| {backend} | {r['concurrency']} | {r['samples']:,} | {r['seconds']:.2f} | **{r['samples_per_s']:,}** | "
+          f"≥ {targets[backend]:,} | {ratio:.2f} |")
+        verdicts.append(f"ingest into {backend}: {r['samples_per_s']:,} samples/s vs ≥ {targets[backend]:,}: "
+                        f"{'met' if met else 'NOT met'} (orbit: {o['samples_per_s']:,} samples/s)")
+    w(f"| psql `\\copy` (baseline, PostgreSQL) | 1 | {copy['rows']:,} | {copy['seconds']:.2f} | {copy['rows_per_s']:,} | | 1 |")
+    w("")
+    w("### Batch compensation, 100 000 items per request, one request at a time (JSON both ways included)")
+    w("")
+    w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse only) items/s | alfe / baseline |")
+    w("|---|---|---|---|---|---|---|---|")
+    for backend in ("sqlite", "postgres"):
+        for variant, label in (("full", "pair, t, u, quaternions"), ("bare", "pair, t (interpolated)")):
+            r = load(os.path.join(out, backend, f"batch_{variant}.json"))
+            b = load(os.path.join(out, backend, f"batch_{variant}_baseline.json"))
+            met = r["items_per_s"] >= 500_000
+            w(f"| {backend} | {label} | {r['request_bytes'] / 1e6:.1f} / {r['response_bytes'] / 1e6:.1f} | {r['median_s']:.3f} | "
+              f"**{r['items_per_s']:,}** | ≥ 500,000 | {b['items_per_s']:,} | {r['items_per_s'] / b['items_per_s']:.2f} |")
+            verdicts.append(f"batch compensation ({backend}, {label}): {r['items_per_s']:,} items/s vs ≥ 500,000: "
+                            f"{'met' if met else 'NOT met'}")
+    w("")
+    w("### Load (wrk, DURATION s per run, alfe and the trivial axum baseline on the same body in the same run)")
+    w("")
+    w("| backend | body | conns | alfe req/s | p50 ms | p99 ms | baseline req/s | p50 ms | p99 ms | req/s ratio | p99 ratio | alfe errors |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    bodies_label = {
+        "single_full": "single, full item",
+        "single_bare": "single, pair + t",
+        "batch1k_full": "1 000 items, full",
+        "batch1k_bare": "1 000 items, pair + t",
+    }
+    wrk_dir = os.path.join(out, "wrk")
+    for backend in ("sqlite", "postgres"):
+        for body, label in bodies_label.items():
+            conns = sorted({int(re.search(r"-c(\d+)-", f).group(1)) for f in os.listdir(wrk_dir)
+                            if f.startswith(f"{backend}-{body}-") and f.endswith(".json")})
+            for c in conns:
+                a = load(os.path.join(wrk_dir, f"{backend}-{body}-c{c}-alfe.json"))
+                b = load(os.path.join(wrk_dir, f"{backend}-{body}-c{c}-baseline.json"))
+                errors = sum(a["errors"].values())
+                rr = a["rps"] / b["rps"]
+                pr = a["p99_ms"] / b["p99_ms"]
+                w(f"| {backend} | {label} | {c} | {a['rps']:,.0f} | {a['p50_ms']:.2f} | {a['p99_ms']:.2f} | {b['rps']:,.0f} | "
+                  f"{b['p50_ms']:.2f} | {b['p99_ms']:.2f} | {rr:.2f} | {pr:.2f} | {errors} |")
+                if body == "single_full" and c == 64:
+                    met = rr >= 0.5 and pr <= 1.5 and errors == 0
+                    verdicts.append(f"single compensations at 64 connections ({backend}): {rr:.0%} of the baseline's "
+                                    f"throughput (≥ 50 %), p99 {pr:.2f} × the baseline's (≤ 1.5): {'met' if met else 'NOT met'}")
+    w("")
+    w("### Verdicts")
+    w("")
+    for v in verdicts:
+        w(f"- {v}")
+    print("\n".join(lines).replace("DURATION", os.environ.get("DURATION", "10")))
+
+
 def main():
     command, args = sys.argv[1], sys.argv[2:]
     if command == "upload":
@@ -274,6 +355,8 @@ def main():
         time_post(args[0], args[1], int(args[2]))
     elif command == "wait":
         wait(args[0])
+    elif command == "summary":
+        summary(args[0])
     else:
         sys.exit(__doc__)
 

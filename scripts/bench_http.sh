@@ -110,8 +110,8 @@ LUA
 
 # wrk_run NAME URL BODY CONNECTIONS: DURATION seconds, result JSON in $OUT/wrk/NAME.json
 wrk_run() {
+  # One wrk thread: on 2 cores a second one takes more from the server than it adds.
   local name=$1 url=$2 body=$3 c=$4 threads=1
-  ((c >= 16)) && threads=2
   mkdir -p "$OUT/wrk"
   WRK_BODY=$body wrk -t"$threads" -c"$c" -d"${DURATION}s" --timeout 30s --latency \
     -s "$OUT/post.lua" "$url" >"$OUT/wrk/$name.txt" 2>&1
@@ -138,10 +138,8 @@ load_sweep() {
 BASE_PORT=$(free_port)
 "$BASELINE" "127.0.0.1:$BASE_PORT" >"$OUT/baseline_server.log" 2>&1 &
 SERVER_PIDS+=($!)
-$PY wait "http://127.0.0.1:$BASE_PORT/v1/attitude/compensate" 2>/dev/null || true
 BASE_URL=http://127.0.0.1:$BASE_PORT/v1/attitude/compensate
-# (the wait above gets a 405 for GET; make sure the port answers a POST)
-for _ in $(seq 1 50); do
+for _ in $(seq 1 100); do
   curl -sf -o /dev/null -XPOST -H 'content-type: application/json' --data-binary @"$OUT/bodies/single_full.json" "$BASE_URL" && break
   sleep 0.1
 done

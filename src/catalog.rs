@@ -198,6 +198,8 @@ impl CatalogSnapshot {
 #[derive(Debug)]
 pub struct Catalog {
     snapshot: RwLock<Arc<CatalogSnapshot>>,
+    /// The store's versions stamp the snapshot was built at.
+    stamp: RwLock<Option<String>>,
     solver: PairSolver,
 }
 
@@ -205,6 +207,7 @@ impl Catalog {
     pub fn new(solver: PairSolver) -> Self {
         Self {
             snapshot: RwLock::new(Arc::new(CatalogSnapshot::default())),
+            stamp: RwLock::new(None),
             solver,
         }
     }
@@ -213,13 +216,25 @@ impl Catalog {
         Arc::clone(&self.snapshot.read().unwrap_or_else(|e| e.into_inner()))
     }
 
-    /// Reload every version from the store and swap the snapshot in.
-    pub async fn refresh(&self, store: &dyn Store) -> Result<(), StoreError> {
+    /// Reload every version from the store and swap the snapshot in, unless the
+    /// store's versions stamp shows nothing changed. Returns whether it reloaded.
+    pub async fn refresh(&self, store: &dyn Store) -> Result<bool, StoreError> {
+        let stamp = store.versions_stamp().await?;
+        if self
+            .stamp
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .as_ref()
+            == Some(&stamp)
+        {
+            return Ok(false);
+        }
         let (models, installations) = (store.models(None).await?, store.installations().await?);
         let snapshot = CatalogSnapshot::build(models, installations, self.solver)
             .map_err(|e| StoreError::Corrupt(format!("stored installation: {e}")))?;
         *self.snapshot.write().unwrap_or_else(|e| e.into_inner()) = Arc::new(snapshot);
-        Ok(())
+        *self.stamp.write().unwrap_or_else(|e| e.into_inner()) = Some(stamp);
+        Ok(true)
     }
 }
 

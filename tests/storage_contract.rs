@@ -168,6 +168,7 @@ contract!(
     check_orbit_samples_around,
     check_coverage_per_day,
     check_models_and_installations,
+    check_versions_stamp_changes_with_each_calibration,
     check_unknown_ids,
     check_enqueue_idempotent_while_pending,
     check_claim_exclusive,
@@ -847,6 +848,26 @@ fn expected_model(input: &ModelVersion, stored: &ModelVersion) -> ModelVersion {
         created_at: stored.created_at,
         ..input.clone()
     }
+}
+
+async fn check_versions_stamp_changes_with_each_calibration(store: &dyn Store) {
+    let empty = store.versions_stamp().await.unwrap();
+    assert_eq!(
+        store.versions_stamp().await.unwrap(),
+        empty,
+        "stable while nothing changes"
+    );
+    store
+        .save_calibration(&calibration(utc("2022-06-01T12:00:00Z"), 1.0))
+        .await
+        .unwrap();
+    let one = store.versions_stamp().await.unwrap();
+    assert_ne!(one, empty);
+    store
+        .save_calibration(&calibration(utc("2022-05-01T12:00:00Z"), 1.0))
+        .await
+        .unwrap();
+    assert_ne!(store.versions_stamp().await.unwrap(), one);
 }
 
 async fn check_models_and_installations(store: &dyn Store) {

@@ -275,7 +275,13 @@ pub fn spawn_all(
         shutdown.clone(),
     ))];
     if state.config.jobs.worker {
-        let worker_id = format!("{}-{}", hostname(), std::process::id());
+        // Unique per process start, so a restarted process never mistakes a job its
+        // predecessor held for its own.
+        let started_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default()
+            .as_nanos();
+        let worker_id = format!("{}-{}-{started_ns:x}", hostname(), std::process::id());
         tasks.push(tokio::spawn(worker(
             state.clone(),
             worker_id,

@@ -223,6 +223,10 @@ pub trait Store: Send + Sync + std::fmt::Debug + 'static {
         end: Instant,
     ) -> Result<Vec<DailyCoverage>, StoreError>;
 
+    /// A value that changes whenever a model or installation version is stored:
+    /// cheap enough to poll, so replicas notice each other's calibrations.
+    async fn versions_stamp(&self) -> Result<String, StoreError>;
+
     /// Model versions, newest epoch first (ties: newest created first), optionally of one pair.
     async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError>;
     async fn model(&self, id: &str) -> Result<Option<ModelVersion>, StoreError>;

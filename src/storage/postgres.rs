@@ -929,6 +929,18 @@ impl Store for PgStore {
         row.map(ModelRow::into_version).transpose()
     }
 
+    async fn versions_stamp(&self) -> Result<String, StoreError> {
+        let (stamp,): (String,) = sqlx::query_as(
+            "SELECT (SELECT COUNT(*) FROM model_versions)::text || ':' || \
+             COALESCE((SELECT MAX(id) FROM model_versions), 0)::text || ':' || \
+             (SELECT COUNT(*) FROM installation_versions)::text",
+        )
+        .fetch_one(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(stamp)
+    }
+
     async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
         let rows: Vec<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
             "SELECT {INSTALLATION_COLUMNS} FROM installation_versions \

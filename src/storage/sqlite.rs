@@ -620,6 +620,18 @@ impl Store for SqliteStore {
         row.map(ModelRow::into_version).transpose()
     }
 
+    async fn versions_stamp(&self) -> Result<String, StoreError> {
+        let (stamp,): (String,) = sqlx::query_as(
+            "SELECT (SELECT COUNT(*) FROM model_versions) || ':' || \
+             COALESCE((SELECT MAX(id) FROM model_versions), 0) || ':' || \
+             (SELECT COUNT(*) FROM installation_versions)",
+        )
+        .fetch_one(&self.reader)
+        .await
+        .map_err(map_err)?;
+        Ok(stamp)
+    }
+
     async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
         let rows: Vec<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
             "SELECT {INSTALLATION_COLUMNS} FROM installation_versions \
