@@ -1,7 +1,7 @@
 //! The baseline of `scripts/bench_http.sh`: a trivial axum server on the same tokio runtime as
 //! `alfe serve` (`Runtime::new()`, multi-thread, one worker per core) whose one route,
 //! `POST /v1/attitude/compensate`, parses the request body as JSON into a `serde_json::Value`
-//! and answers a small JSON object. alfe's single-compensation throughput and latency are
+//! and answers a small JSON object (bodies up to 64 MiB, as alfe). alfe's single-compensation throughput and latency are
 //! compared with it in the same run.
 //!
 //! `cargo run --release --example baseline_server -- 127.0.0.1:18081`
@@ -9,6 +9,7 @@
 use anyhow::Context;
 use axum::Json;
 use axum::Router;
+use axum::extract::DefaultBodyLimit;
 use axum::routing::post;
 use serde_json::{Value, json};
 
@@ -29,7 +30,10 @@ fn main() -> anyhow::Result<()> {
                 .await
                 .with_context(|| format!("listening on {listen}"))?;
             eprintln!("baseline_server listening on {listen}");
-            let app = Router::new().route("/v1/attitude/compensate", post(echo));
+            // The same body limit as alfe's shipped `max_body_bytes` (axum's default is 2 MB).
+            let app = Router::new()
+                .route("/v1/attitude/compensate", post(echo))
+                .layer(DefaultBodyLimit::max(64 << 20));
             axum::serve(listener, app).await.context("serving HTTP")
         })
 }

@@ -87,12 +87,9 @@ impl CatalogSnapshot {
         let mut models = models;
         models.sort_by_key(|m| m.epoch);
         for model in models {
-            let list = match model.pair {
-                Pair::Ss12 => &mut snapshot.models.ss12,
-                Pair::Ss13 => &mut snapshot.models.ss13,
-                Pair::Ss23 => continue,
-            };
-            list.push(Arc::new(model));
+            if let Some(list) = snapshot.models.get_mut(model.pair) {
+                list.push(Arc::new(model));
+            }
         }
         snapshot.model_epochs = PerModelPair {
             ss12: snapshot.models.ss12.iter().map(|m| m.epoch).collect(),

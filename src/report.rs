@@ -315,12 +315,10 @@ fn score_against_truth(
         let r23 = solve(Pair::Ss23)?;
         for pair in Pair::NON_REFERENCE {
             let d = YawRollPitch::from_rotation(&(solve(pair)?.inverse() * r23));
-            let list = if pair == Pair::Ss12 {
-                &mut true_lfe.ss12
-            } else {
-                &mut true_lfe.ss13
-            };
-            list.push((e.arg_lat_deg, d));
+            true_lfe
+                .get_mut(pair)
+                .expect("non-reference pair")
+                .push((e.arg_lat_deg, d));
         }
     }
     let model_error = |pair: Pair, model: &dyn Fn(f64) -> YawRollPitch| {

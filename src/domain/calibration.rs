@@ -170,12 +170,9 @@ pub fn mode_difference_rms(
                 r_p = super::compensation::compensate(&r_p, model.eval(u));
             }
             let d = YawRollPitch::from_rotation(&(r_p.inverse() * r23)).to_array();
-            let sum = match pair {
-                Pair::Ss13 => &mut sums.ss13,
-                _ => &mut sums.ss12,
-            };
-            for k in 0..3 {
-                sum[k] += d[k] * d[k];
+            let sum = sums.get_mut(pair).expect("non-reference pair");
+            for (s, v) in sum.iter_mut().zip(d) {
+                *s += v * v;
             }
         }
         n += 1;

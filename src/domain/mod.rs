@@ -6,7 +6,9 @@
 pub mod attitude;
 pub mod calibration;
 pub mod compensation;
+pub mod eop;
 pub mod evaluation;
+pub mod frames;
 pub mod installation;
 pub mod lfe;
 pub mod model;
@@ -42,4 +44,6 @@ pub enum Error {
     Degenerate(&'static str),
     #[error("{0}")]
     OutOfRange(String),
+    #[error("line {line}: {reason}")]
+    Parse { line: usize, reason: String },
 }

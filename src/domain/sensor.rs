@@ -158,6 +158,14 @@ impl<T> PerModelPair<T> {
             Pair::Ss23 => None,
         }
     }
+
+    pub fn get_mut(&mut self, p: Pair) -> Option<&mut T> {
+        match p {
+            Pair::Ss12 => Some(&mut self.ss12),
+            Pair::Ss13 => Some(&mut self.ss13),
+            Pair::Ss23 => None,
+        }
+    }
 }
 
 /// One value per pair, the reference pair included.
