@@ -8,6 +8,7 @@ pub mod calibration;
 pub mod compensation;
 pub mod eop;
 pub mod evaluation;
+pub mod geolocation;
 pub mod frames;
 pub mod installation;
 pub mod lfe;
