@@ -216,6 +216,60 @@ pub fn geolocate(
     Ok(geodetic_from_ecef(&hit))
 }
 
+/// Where a ground point is imaged: the line time and detector sample at which the
+/// camera sees `ground` (the inverse of [`geolocate`], solved independently: the
+/// forward light path from the ground to the camera, then Newton on the line time until
+/// the point lies in the camera's scan plane). `line_at` gives the geometry at any time
+/// near `t_guess`; `Instant` arithmetic is the caller's, so times are seconds from it.
+pub fn project(
+    ground: &Geodetic,
+    camera: &Camera,
+    light: LightModel,
+    line_at: impl Fn(f64) -> Result<LineGeometry, Error>,
+) -> Result<(f64, f64), Error> {
+    let g_itrs = ecef_from_geodetic(ground);
+    let look_camera_at = |t: f64| -> Result<Vector3<f64>, Error> {
+        let line = line_at(t)?;
+        let r_j2000_from_wgs84 = line.r_wgs84_from_j2000.inverse();
+        let mut g = r_j2000_from_wgs84 * g_itrs;
+        if light.light_time {
+            for _ in 0..2 {
+                let dt = (g - line.position_j2000_m).norm() / SPEED_OF_LIGHT_MPS;
+                let spin =
+                    Rotation3::from_axis_angle(&Vector3::z_axis(), -EARTH_ROTATION_RAD_S * dt);
+                // The ground point at emission, t − Δt, in the inertial frame.
+                g = r_j2000_from_wgs84 * (spin * g_itrs);
+            }
+        }
+        let mut n = (g - line.position_j2000_m).normalize();
+        if light.aberration {
+            n = (n + line.velocity_j2000_mps / SPEED_OF_LIGHT_MPS).normalize();
+        }
+        Ok((line.r_j2000_from_body * camera.r_body_from_camera).inverse() * n)
+    };
+    let mut t = 0.0;
+    for _ in 0..20 {
+        let look = look_camera_at(t)?;
+        let h = 1e-3;
+        let slope = (look_camera_at(t + h)?.y - look_camera_at(t - h)?.y) / (2.0 * h);
+        if slope.abs() < 1e-12 {
+            return Err(Error::Degenerate(
+                "the scan plane does not sweep over the point",
+            ));
+        }
+        let step = look.y / slope;
+        t -= step;
+        if step.abs() < 1e-9 {
+            let look = look_camera_at(t)?;
+            if look.z <= 0.0 {
+                return Err(Error::OutOfRange("the point is behind the camera".into()));
+            }
+            return Ok((t, camera.sample_of(&look)));
+        }
+    }
+    Err(Error::Degenerate("line time did not converge"))
+}
+
 /// Per-image accuracy in pixels (eq 16–17): means and RMS of the errors across track
 /// (x) and along track (y).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -353,6 +407,99 @@ mod tests {
         assert!((s.m_x - 5f64.sqrt()).abs() < 1e-12 && (s.m_y - 8f64.sqrt()).abs() < 1e-12);
         assert!((s.m_xy - 13f64.sqrt()).abs() < 1e-12);
         assert_eq!(s.n, 2);
+    }
+
+    /// A polar circular orbit over a uniformly rotating Earth, body nadir-pointing
+    /// (+Z down, +X along the velocity), camera = body rotated 90° about Z.
+    fn synthetic_line(t: f64) -> Result<LineGeometry, Error> {
+        let (r, w) = (7_083_137.0, 1.0385e-3);
+        let (s, c) = (w * t + 0.7).sin_cos();
+        let position = Vector3::new(r * c, 0.0, r * s);
+        let velocity = Vector3::new(-r * w * s, 0.0, r * w * c);
+        let z = -position.normalize();
+        let x = velocity.normalize();
+        let body =
+            Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, z.cross(&x), z]));
+        Ok(LineGeometry {
+            r_wgs84_from_j2000: Rotation3::from_axis_angle(
+                &Vector3::z_axis(),
+                -EARTH_ROTATION_RAD_S * t - 1.2,
+            ),
+            r_j2000_from_body: body * Rotation3::from_euler_angles(1e-4, -2e-4, 3e-4),
+            position_j2000_m: position,
+            velocity_j2000_mps: velocity,
+        })
+    }
+
+    fn test_camera() -> Camera {
+        Camera {
+            r_body_from_camera: Rotation3::from_axis_angle(
+                &Vector3::z_axis(),
+                std::f64::consts::FRAC_PI_2,
+            ),
+            focal_length_m: 0.7,
+            pixel_pitch_m: 2e-5,
+            samples: 3000,
+            center_sample: 1499.5,
+        }
+    }
+
+    #[test]
+    fn projection_and_geolocation_invert_each_other() {
+        let camera = test_camera();
+        for light in [
+            LightModel::default(),
+            LightModel {
+                light_time: false,
+                aberration: false,
+            },
+        ] {
+            for (t0, sample, h) in [
+                (0.0, 1499.5, 0.0),
+                (3.0, 10.0, 800.0),
+                (-5.0, 2990.0, 2500.0),
+            ] {
+                let line = synthetic_line(t0).unwrap();
+                let ground = geolocate(&line, &camera, sample, h, light).unwrap();
+                let (t, s) =
+                    project(&ground, &camera, light, |dt| synthetic_line(t0 + dt)).unwrap();
+                assert!(t.abs() < 1e-6, "line time {t}");
+                assert!((s - sample).abs() < 1e-4, "sample {s} vs {sample}");
+            }
+        }
+    }
+
+    #[test]
+    fn aberration_moves_the_ground_point_by_about_seventeen_metres() {
+        let (camera, line) = (test_camera(), synthetic_line(0.0).unwrap());
+        let with = ecef_from_geodetic(
+            &geolocate(
+                &line,
+                &camera,
+                1499.5,
+                0.0,
+                LightModel {
+                    light_time: false,
+                    aberration: true,
+                },
+            )
+            .unwrap(),
+        );
+        let without = ecef_from_geodetic(
+            &geolocate(
+                &line,
+                &camera,
+                1499.5,
+                0.0,
+                LightModel {
+                    light_time: false,
+                    aberration: false,
+                },
+            )
+            .unwrap(),
+        );
+        let shift = (with - without).norm();
+        assert!((15.0..20.0).contains(&shift), "{shift} m");
     }
 
     #[test]
