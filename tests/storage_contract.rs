@@ -9,9 +9,7 @@
 //! `cargo test --test storage_contract -- --ignored --nocapture` also runs a rough ingest
 //! throughput measurement per backend.
 
-use std::path::PathBuf;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -29,91 +27,51 @@ use alfe::storage::{
 // ---------------------------------------------------------------------------------------------
 // Backends
 
-const DEFAULT_POSTGRES_URL: &str = "postgres://postgres@127.0.0.1:5432/test";
+mod common;
 
-static UNIQUE: AtomicU64 = AtomicU64::new(0);
+use common::{Database, unique_name};
 
-/// A name no other test, run or concurrent process uses.
-fn unique_name(prefix: &str) -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap_or_default()
-        .as_nanos();
-    format!(
-        "{prefix}_{}_{}_{}",
-        std::process::id(),
-        UNIQUE.fetch_add(1, Ordering::Relaxed),
-        nanos % 1_000_000_000
-    )
-}
-
-/// A store under test and what to remove when the test is done.
+/// A store under test, and the fresh database it lives in.
 enum Backend {
-    Sqlite(Arc<SqliteStore>, PathBuf),
-    Postgres(Arc<PgStore>, String, String),
+    Sqlite(Arc<SqliteStore>, Database),
+    Postgres(Arc<PgStore>, Database),
 }
 
 impl Backend {
     async fn sqlite() -> Self {
-        let path = std::env::temp_dir().join(format!("{}.db", unique_name("alfe_contract")));
-        let url = format!("sqlite://{}", path.display());
+        let database = Database::fresh(common::Backend::Sqlite).await;
+        let url = database.url();
         let store = SqliteStore::connect(&url)
             .await
             .unwrap_or_else(|e| panic!("opening {url}: {e}"));
-        Backend::Sqlite(Arc::new(store), path)
+        Backend::Sqlite(Arc::new(store), database)
     }
 
     async fn postgres() -> Self {
-        let base = std::env::var("ALFE_TEST_POSTGRES_URL")
-            .unwrap_or_else(|_| DEFAULT_POSTGRES_URL.to_owned());
-        let schema = unique_name("alfe_contract");
-        let mut admin = sqlx::PgConnection::connect(&base)
-            .await
-            .unwrap_or_else(|e| {
-                panic!(
-                    "the storage contract runs against a real PostgreSQL, but {base} is \
-                 unreachable ({e}); start the server or point ALFE_TEST_POSTGRES_URL at one"
-                )
-            });
-        sqlx::raw_sql(sqlx::AssertSqlSafe(format!("CREATE SCHEMA {schema}")))
-            .execute(&mut admin)
-            .await
-            .unwrap_or_else(|e| panic!("creating schema {schema}: {e}"));
-        let _ = admin.close().await;
-        let separator = if base.contains('?') { '&' } else { '?' };
-        let url = format!("{base}{separator}options=-c%20search_path%3D{schema}");
+        let database = Database::fresh(common::Backend::Postgres).await;
+        let url = database.url();
         let store = PgStore::connect(&url)
             .await
             .unwrap_or_else(|e| panic!("connecting to {url}: {e}"));
-        Backend::Postgres(Arc::new(store), base, schema)
+        Backend::Postgres(Arc::new(store), database)
     }
 
     fn store(&self) -> Arc<dyn Store> {
         match self {
             Backend::Sqlite(store, _) => store.clone(),
-            Backend::Postgres(store, ..) => store.clone(),
+            Backend::Postgres(store, _) => store.clone(),
         }
     }
 
     async fn cleanup(self) {
         match self {
-            Backend::Sqlite(store, path) => {
+            Backend::Sqlite(store, database) => {
                 store.close().await;
-                for suffix in ["", "-wal", "-shm"] {
-                    let mut file = path.clone().into_os_string();
-                    file.push(suffix);
-                    let _ = std::fs::remove_file(file);
-                }
+                database.drop_it().await;
             }
-            Backend::Postgres(store, base, schema) => {
+            Backend::Postgres(store, database) => {
                 store.close().await;
-                if let Ok(mut admin) = sqlx::PgConnection::connect(&base).await {
-                    let drop = format!("DROP SCHEMA IF EXISTS {schema} CASCADE");
-                    let _ = sqlx::raw_sql(sqlx::AssertSqlSafe(drop))
-                        .execute(&mut admin)
-                        .await;
-                    let _ = admin.close().await;
-                }
+                database.drop_it().await;
             }
         }
     }
@@ -1270,7 +1228,7 @@ async fn unreachable_postgres_is_unavailable() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_days_are_dropped_for_retention() {
     let backend = Backend::postgres().await;
-    let Backend::Postgres(store, base, schema) = &backend else {
+    let Backend::Postgres(store, Database::Postgres { base, schema }) = &backend else {
         unreachable!("a PostgreSQL backend");
     };
     let day = utc("2022-10-01T00:00:00Z");
@@ -1373,7 +1331,7 @@ async fn sqlite_file_persists_across_connections() {
         sorted_star(batch)
     );
     store.close().await;
-    Backend::Sqlite(Arc::new(store), path).cleanup().await;
+    Database::Sqlite(path).drop_it().await;
 }
 
 // ---------------------------------------------------------------------------------------------
