@@ -4,7 +4,7 @@
   upload URL CONCURRENCY FILE...        POST the batch files over keep-alive connections, print JSON
   bodies SIM_DIR OUT_DIR                the compensation bodies, the wrk bodies and the \\copy CSV
   recalibrate URL TOKEN START END       queue a recalibration, wait for it, print the job JSON
-  time-post URL FILE REPEATS            POST one body REPEATS times in sequence, print JSON timings
+  time-post URL FILE REPEATS [PID]      POST one body REPEATS times in sequence, print JSON timings
   wait URL                              wait until GET URL answers 200
   summary OUT_DIR                       the markdown summary of a run
 """
@@ -221,14 +221,29 @@ def recalibrate(url, token, start, end):
         sys.exit(1)
 
 
-def time_post(url, path_file, repeats):
-    """Sequential POSTs of one body on one keep-alive connection (the first is a warm-up)."""
+def cpu_seconds(pid):
+    """utime + stime of a process (all its threads), seconds."""
+    if pid is None:
+        return 0.0
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def time_post(url, path_file, repeats, pid=None):
+    """Sequential POSTs of one body on one keep-alive connection (the first is a warm-up).
+
+    With the server's pid, also the server's CPU time per request: unlike the wall time, it
+    does not grow when other processes share the cores."""
     conn, path = connection(url)
     with open(path_file, "rb") as fh:
         body = fh.read()
     items = len(json.loads(body).get("items", [None]))
     times, sizes = [], []
+    cpu = 0.0
     for k in range(repeats + 1):
+        if k == 1:
+            cpu = cpu_seconds(pid)
         started = time.perf_counter()
         status, data = post(conn, path, body)
         elapsed = time.perf_counter() - started
@@ -237,9 +252,11 @@ def time_post(url, path_file, repeats):
         if k:
             times.append(elapsed)
             sizes.append(len(data))
+    cpu = cpu_seconds(pid) - cpu
     times.sort()
     median = times[len(times) // 2]
     print(json.dumps({
+        "server_cpu_s_per_request": round(cpu / repeats, 4) if pid else None,
         "items": items,
         "request_bytes": len(body),
         "response_bytes": sizes[0],
@@ -296,15 +313,16 @@ def summary(out):
     w("")
     w("### Batch compensation, 100 000 items per request, one request at a time (JSON both ways included)")
     w("")
-    w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse only) items/s | alfe / baseline |")
-    w("|---|---|---|---|---|---|---|---|")
+    w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse only) items/s | alfe / baseline | alfe server CPU s per request |")
+    w("|---|---|---|---|---|---|---|---|---|")
     for backend in ("sqlite", "postgres"):
         for variant, label in (("full", "pair, t, u, quaternions"), ("bare", "pair, t (interpolated)")):
             r = load(os.path.join(out, backend, f"batch_{variant}.json"))
             b = load(os.path.join(out, backend, f"batch_{variant}_baseline.json"))
             met = r["items_per_s"] >= 500_000
             w(f"| {backend} | {label} | {r['request_bytes'] / 1e6:.1f} / {r['response_bytes'] / 1e6:.1f} | {r['median_s']:.3f} | "
-              f"**{r['items_per_s']:,}** | ≥ 500,000 | {b['items_per_s']:,} | {r['items_per_s'] / b['items_per_s']:.2f} |")
+              f"**{r['items_per_s']:,}** | ≥ 500,000 | {b['items_per_s']:,} | {r['items_per_s'] / b['items_per_s']:.2f} | "
+              f"{r['server_cpu_s_per_request']} |")
             verdicts.append(f"batch compensation ({backend}, {label}): {r['items_per_s']:,} items/s vs ≥ 500,000: "
                             f"{'met' if met else 'NOT met'}")
     w("")
@@ -352,7 +370,7 @@ def main():
     elif command == "recalibrate":
         recalibrate(*args)
     elif command == "time-post":
-        time_post(args[0], args[1], int(args[2]))
+        time_post(args[0], args[1], int(args[2]), int(args[3]) if len(args) > 3 else None)
     elif command == "wait":
         wait(args[0])
     elif command == "summary":

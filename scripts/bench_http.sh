@@ -137,7 +137,8 @@ load_sweep() {
 # The baseline server, for the whole run.
 BASE_PORT=$(free_port)
 "$BASELINE" "127.0.0.1:$BASE_PORT" >"$OUT/baseline_server.log" 2>&1 &
-SERVER_PIDS+=($!)
+BASE_PID=$!
+SERVER_PIDS+=($BASE_PID)
 BASE_URL=http://127.0.0.1:$BASE_PORT/v1/attitude/compensate
 for _ in $(seq 1 100); do
   curl -sf -o /dev/null -XPOST -H 'content-type: application/json' --data-binary @"$OUT/bodies/single_full.json" "$BASE_URL" && break
@@ -180,10 +181,10 @@ run_backend() {
   [[ $code == 200 ]] || { echo "compensation answers $code after the recalibration" >&2; exit 1; }
 
   log "$backend: batch compensation, 100 000 items"
-  $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_full.json" "$REPEATS" >"$dir/batch_full.json"
-  $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_bare.json" "$REPEATS" >"$dir/batch_bare.json"
-  $PY time-post "$BASE_URL" "$OUT/bodies/batch_full.json" "$REPEATS" >"$dir/batch_full_baseline.json"
-  $PY time-post "$BASE_URL" "$OUT/bodies/batch_bare.json" "$REPEATS" >"$dir/batch_bare_baseline.json"
+  $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_full.json" "$REPEATS" "$pid" >"$dir/batch_full.json"
+  $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_bare.json" "$REPEATS" "$pid" >"$dir/batch_bare.json"
+  $PY time-post "$BASE_URL" "$OUT/bodies/batch_full.json" "$REPEATS" "$BASE_PID" >"$dir/batch_full_baseline.json"
+  $PY time-post "$BASE_URL" "$OUT/bodies/batch_bare.json" "$REPEATS" "$BASE_PID" >"$dir/batch_bare_baseline.json"
   cat "$dir/batch_full.json" "$dir/batch_bare.json" >&2
 
   load_sweep "$backend" "$base/v1/attitude/compensate" "$BASE_URL"

@@ -12,6 +12,7 @@
 //!   5″ or 17 m on the ground at 705 km);
 //! - light-time: the light left the ground Δt = range/c (≈2.4 ms) before `t`, when the
 //!   Earth had rotated by ω·Δt less (about 1 m at the equator).
+//!
 //! Both can be switched off.
 
 use nalgebra::{Rotation3, Vector3};

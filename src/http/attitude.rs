@@ -470,8 +470,20 @@ fn compute(
     Ok(results)
 }
 
-/// Batches at least this large are computed on a blocking thread.
+/// Batches at least this large are computed, and their answer serialised, on a blocking thread.
 const BLOCKING_THRESHOLD: usize = 256;
+
+/// A result's JSON is about 455 bytes; the buffer is sized for all of them at once, so a
+/// 45 MB answer is not grown by doubling (each growth copies everything written so far).
+const RESULT_JSON_BYTES: usize = 512;
+
+/// `{"results": [..]}` as the response body bytes.
+fn batch_body(results: Vec<CompensationResultDto>) -> Result<Vec<u8>, ApiError> {
+    let mut body = Vec::with_capacity(16 + results.len() * RESULT_JSON_BYTES);
+    serde_json::to_writer(&mut body, &CompensationBatchDto { results })
+        .map_err(|e| ApiError::internal(format!("serialising the results: {e}")))?;
+    Ok(body)
+}
 
 /// Compensated attitude for one item or a batch.
 #[utoipa::path(
@@ -521,23 +533,31 @@ async fn compensate(
     let context = load_context(&state, &items).await?;
     let snapshot = state.catalog.snapshot();
     let settings = Settings::of(&state);
-    let results = if items.len() >= BLOCKING_THRESHOLD {
-        tokio::task::spawn_blocking(move || compute(&items, &context, &snapshot, settings))
-            .await
-            .map_err(|e| ApiError::internal(format!("compensation task failed: {e}")))??
+    let count = items.len() as u64;
+    if single {
+        let result = compute(&items, &context, &snapshot, settings)?
+            .into_iter()
+            .next()
+            .expect("one item gives one result");
+        metrics::counter!("alfe_compensations_total").increment(count);
+        return Ok(Json(result).into_response());
+    }
+    let body = if items.len() >= BLOCKING_THRESHOLD {
+        tokio::task::spawn_blocking(move || {
+            batch_body(compute(&items, &context, &snapshot, settings)?)
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("compensation task failed: {e}")))??
     } else {
-        compute(&items, &context, &snapshot, settings)?
+        batch_body(compute(&items, &context, &snapshot, settings)?)?
     };
-    metrics::counter!("alfe_compensations_total").increment(results.len() as u64);
-    Ok(if single {
-        Json(
-            results
-                .into_iter()
-                .next()
-                .expect("one item gives one result"),
-        )
-        .into_response()
-    } else {
-        Json(CompensationBatchDto { results }).into_response()
-    })
+    metrics::counter!("alfe_compensations_total").increment(count);
+    Ok((
+        [(
+            axum::http::header::CONTENT_TYPE,
+            axum::http::HeaderValue::from_static("application/json"),
+        )],
+        body,
+    )
+        .into_response())
 }

@@ -766,9 +766,14 @@ impl Store for PgStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<StarSample>, StoreError> {
+        // The key is (sensor, t) and there is no index on t alone: without the (always true)
+        // `sensor = ANY(..)` the planner cannot use the key for a range of t, and every read,
+        // even the 4 s one a single compensation needs, was a sequential scan of the whole day
+        // partition (55 ms on this machine; 0.15 ms with it; a whole day is read as fast).
         let rows: Vec<StarColumns> = sqlx::query_as(
             "SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-             WHERE t >= $1 AND t <= $2 ORDER BY t, sensor",
+             WHERE sensor = ANY('{1,2,3}'::smallint[]) AND t >= $1 AND t <= $2 \
+             ORDER BY t, sensor",
         )
         .bind(start.tai_nanos())
         .bind(end.tai_nanos())

@@ -442,28 +442,26 @@ impl Store for SqliteStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<StarSample>, StoreError> {
-        // One index range per sensor (the key is (sensor, t)), merged here: cheaper than
-        // letting SQLite sort a day of rows in a temporary B-tree. One read transaction, so
-        // the three ranges come from one snapshot even while batches are being committed.
-        let mut tx = self.reader.begin().await.map_err(map_err)?;
-        let mut samples = Vec::new();
-        for sensor in Sensor::ALL {
-            let rows: Vec<StarColumns> = sqlx::query_as(
-                "SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-                 WHERE sensor = $1 AND t >= $2 AND t <= $3 ORDER BY t",
-            )
-            .bind(sensor_code(sensor))
-            .bind(start.tai_nanos())
-            .bind(end.tai_nanos())
-            .fetch_all(&mut *tx)
-            .await
-            .map_err(map_err)?;
-            samples.reserve(rows.len());
-            for row in rows {
-                samples.push(star_from_columns(row)?);
-            }
-        }
-        tx.commit().await.map_err(map_err)?;
+        // One index range per sensor (the key is (sensor, t)): `sensor IN (1, 2, 3)` makes
+        // SQLite search the key once per sensor and return the rows by (sensor, t), merged
+        // here, which is cheaper than letting SQLite sort a day of rows in a temporary B-tree.
+        // One statement reads one snapshot even while batches are being committed, and costs
+        // one round trip to the connection's worker thread instead of five (BEGIN, three
+        // ranges, COMMIT): for the few rows a single compensation needs, those hand-offs
+        // between threads were most of its time.
+        let rows: Vec<StarColumns> = sqlx::query_as(
+            "SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+             WHERE sensor IN (1, 2, 3) AND t >= $1 AND t <= $2",
+        )
+        .bind(start.tai_nanos())
+        .bind(end.tai_nanos())
+        .fetch_all(&self.reader)
+        .await
+        .map_err(map_err)?;
+        let mut samples = rows
+            .into_iter()
+            .map(star_from_columns)
+            .collect::<Result<Vec<_>, _>>()?;
         // Three sorted runs: the stable sort merges them in linear time.
         samples.sort_by_key(|s| (s.t, s.sensor));
         Ok(samples)
