@@ -2,10 +2,13 @@
 """Helpers of scripts/bench_http.sh (standard library only).
 
   upload URL CONCURRENCY FILE...        POST the batch files over keep-alive connections, print JSON
+                                        (with SERVER_PID set, also the server's CPU time)
   bodies SIM_DIR OUT_DIR                the compensation bodies, the wrk bodies and the \\copy CSV
   recalibrate URL TOKEN START END       queue a recalibration, wait for it, print the job JSON
   time-post URL FILE REPEATS [PID]      POST one body REPEATS times in sequence, print JSON timings
   wait URL                              wait until GET URL answers 200
+  wrk-run NAME URL BODY C SECONDS PID LUA OUT_DIR
+                                        one wrk run with CPU accounting, NAME.json in OUT_DIR
   summary OUT_DIR                       the markdown summary of a run
 """
 
@@ -16,6 +19,9 @@ import math
 import os
 import queue
 import re
+import resource
+import statistics
+import subprocess
 import sys
 import threading
 import time
@@ -37,7 +43,7 @@ def post(conn, path, body, headers=None):
     return response.status, data
 
 
-def upload(url, concurrency, files):
+def upload(url, concurrency, files, pid=None):
     """Every file once, `concurrency` requests in flight; the route from the file name."""
     bodies = []
     for f in files:
@@ -75,6 +81,7 @@ def upload(url, concurrency, files):
                 totals["replayed"] += int(answer["replayed"])
         conn.close()
 
+    busy, cpu, client = machine_busy_seconds(), cpu_seconds(pid), time.process_time()
     started = time.perf_counter()
     threads = [threading.Thread(target=worker) for _ in range(concurrency)]
     for t in threads:
@@ -82,6 +89,7 @@ def upload(url, concurrency, files):
     for t in threads:
         t.join()
     elapsed = time.perf_counter() - started
+    shares = accounting(elapsed, machine_busy_seconds() - busy, cpu_seconds(pid) - cpu, time.process_time() - client)
     latencies.sort()
     samples = totals["accepted"] + totals["duplicates"]
     result = dict(totals)
@@ -94,6 +102,8 @@ def upload(url, concurrency, files):
         samples_per_s=round(samples / elapsed) if elapsed > 0 else None,
         request_p50_s=round(latencies[len(latencies) // 2], 4) if latencies else None,
         request_max_s=round(latencies[-1], 4) if latencies else None,
+        # on PostgreSQL the database server's CPU is part of "others"
+        **shares,
     )
     print(json.dumps(result))
     if totals["failed"]:
@@ -230,6 +240,47 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def machine_busy_seconds():
+    """CPU seconds the whole machine has been busy (all cores; /proc/stat)."""
+    with open("/proc/stat") as fh:
+        v = [int(x) for x in fh.readline().split()[1:9]]
+    return (sum(v) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def accounting(wall, busy, server, client):
+    """What else ran: the machine's busy CPU minus the server's and the load generator's."""
+    others = max(0.0, busy - server - client)
+    return {
+        "server_cpu_s": round(server, 3),
+        "client_cpu_s": round(client, 3),
+        "others_cpu_s": round(others, 3),
+        "others_share_of_machine": round(others / (wall * os.cpu_count()), 3),
+    }
+
+
+def wrk_run(name, url, body, connections, duration, pid, lua, out_dir):
+    """One wrk run (one thread) with CPU accounting; writes NAME.txt and NAME.json."""
+    busy0, cpu0 = machine_busy_seconds(), cpu_seconds(pid)
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.perf_counter()
+    proc = subprocess.run(
+        ["wrk", "-t1", f"-c{connections}", f"-d{duration}s", "--timeout", "30s", "--latency", "-s", lua, url],
+        env=dict(os.environ, WRK_BODY=body), capture_output=True, text=True, check=True)
+    wall = time.perf_counter() - started
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    client = (children.ru_utime - children0.ru_utime) + (children.ru_stime - children0.ru_stime)
+    server = cpu_seconds(pid) - cpu0
+    with open(os.path.join(out_dir, f"{name}.txt"), "w") as fh:
+        fh.write(proc.stdout + proc.stderr)
+    line = next(l for l in proc.stdout.splitlines() if l.startswith('{"requests"'))
+    result = json.loads(line)
+    result.update(accounting(wall, machine_busy_seconds() - busy0, server, client))
+    result["connections"] = connections
+    result["server_cpu_us_per_request"] = round(server / result["requests"] * 1e6, 1) if result["requests"] else None
+    with open(os.path.join(out_dir, f"{name}.json"), "w") as fh:
+        json.dump(result, fh)
+
+
 def time_post(url, path_file, repeats, pid=None):
     """Sequential POSTs of one body on one keep-alive connection (the first is a warm-up).
 
@@ -240,10 +291,10 @@ def time_post(url, path_file, repeats, pid=None):
         body = fh.read()
     items = len(json.loads(body).get("items", [None]))
     times, sizes = [], []
-    cpu = 0.0
+    cpu = busy = client = wall = 0.0
     for k in range(repeats + 1):
         if k == 1:
-            cpu = cpu_seconds(pid)
+            cpu, busy, client, wall = cpu_seconds(pid), machine_busy_seconds(), time.process_time(), time.perf_counter()
         started = time.perf_counter()
         status, data = post(conn, path, body)
         elapsed = time.perf_counter() - started
@@ -253,10 +304,13 @@ def time_post(url, path_file, repeats, pid=None):
             times.append(elapsed)
             sizes.append(len(data))
     cpu = cpu_seconds(pid) - cpu
+    wall = time.perf_counter() - wall
+    shares = accounting(wall, machine_busy_seconds() - busy, cpu, time.process_time() - client)
     times.sort()
     median = times[len(times) // 2]
     print(json.dumps({
         "server_cpu_s_per_request": round(cpu / repeats, 4) if pid else None,
+        "others_share_of_machine": shares["others_share_of_machine"],
         "items": items,
         "request_bytes": len(body),
         "response_bytes": sizes[0],
@@ -291,13 +345,14 @@ def summary(out):
     lines = []
     w = lines.append
     machine = open(os.path.join(out, "machine.txt")).read().splitlines()
-    w("Machine: " + "; ".join(l for l in machine if l.split(":")[0] in ("cores", "model name", "load average at start", "load average at end")))
+    keep = ("cores", "model name", "load average at start", "load average at end")
+    w("Machine: " + "; ".join(l.strip() for l in machine if l.split(":")[0].strip() in keep) + ".")
     w("")
     copy = load(os.path.join(out, "postgres", "copy_baseline.json"))
     w("### Ingest over HTTP (10 000-sample JSON batches)")
     w("")
-    w("| backend | batches in flight | star samples | seconds | samples/s | target | vs psql `\\copy` of the same rows |")
-    w("|---|---|---|---|---|---|---|")
+    w("| backend | batches in flight | star samples | seconds | samples/s | target | ratio to psql `\\copy` of the same rows | alfe server CPU s | others' share of the CPU (PostgreSQL's included) |")
+    w("|---|---|---|---|---|---|---|---|---|")
     verdicts = []
     targets = {"sqlite": 100_000, "postgres": 200_000}
     for backend in ("sqlite", "postgres"):
@@ -306,15 +361,16 @@ def summary(out):
         ratio = r["samples_per_s"] / copy["rows_per_s"]
         met = r["samples_per_s"] >= targets[backend]
         w(f"| {backend} | {r['concurrency']} | {r['samples']:,} | {r['seconds']:.2f} | **{r['samples_per_s']:,}** | "
-          f"≥ {targets[backend]:,} | {ratio:.2f} |")
-        verdicts.append(f"ingest into {backend}: {r['samples_per_s']:,} samples/s vs ≥ {targets[backend]:,}: "
-                        f"{'met' if met else 'NOT met'} (orbit: {o['samples_per_s']:,} samples/s)")
-    w(f"| psql `\\copy` (baseline, PostgreSQL) | 1 | {copy['rows']:,} | {copy['seconds']:.2f} | {copy['rows_per_s']:,} | | 1 |")
+          f"≥ {targets[backend]:,} | {ratio:.2f} | {r.get('server_cpu_s')} | {r.get('others_share_of_machine', 0):.0%} |")
+        verdicts.append(f"ingest into {backend}: {r['samples_per_s']:,} samples/s (target ≥ {targets[backend]:,}): "
+                        f"**{'met' if met else 'not met'}** (orbit batches: {o['samples_per_s']:,} samples/s)")
+    w(f"| psql `\\copy` into a table like star_samples (baseline) | 1 | {copy['rows']:,} | {copy['seconds']:.2f} | "
+      f"{copy['rows_per_s']:,} | | 1 | | |")
     w("")
-    w("### Batch compensation, 100 000 items per request, one request at a time (JSON both ways included)")
+    w("### Batch compensation: 100 000 items per request, one request at a time, JSON both ways included")
     w("")
-    w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse only) items/s | alfe / baseline | alfe server CPU s per request |")
-    w("|---|---|---|---|---|---|---|---|---|")
+    w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse to Value only) items/s | ratio | alfe server CPU s / request | others' share of the CPU |")
+    w("|---|---|---|---|---|---|---|---|---|---|")
     for backend in ("sqlite", "postgres"):
         for variant, label in (("full", "pair, t, u, quaternions"), ("bare", "pair, t (interpolated)")):
             r = load(os.path.join(out, backend, f"batch_{variant}.json"))
@@ -322,21 +378,47 @@ def summary(out):
             met = r["items_per_s"] >= 500_000
             w(f"| {backend} | {label} | {r['request_bytes'] / 1e6:.1f} / {r['response_bytes'] / 1e6:.1f} | {r['median_s']:.3f} | "
               f"**{r['items_per_s']:,}** | ≥ 500,000 | {b['items_per_s']:,} | {r['items_per_s'] / b['items_per_s']:.2f} | "
-              f"{r['server_cpu_s_per_request']} |")
-            verdicts.append(f"batch compensation ({backend}, {label}): {r['items_per_s']:,} items/s vs ≥ 500,000: "
-                            f"{'met' if met else 'NOT met'}")
+              f"{r['server_cpu_s_per_request']} | {r['others_share_of_machine']:.0%} |")
+            verdicts.append(f"batch compensation, {backend}, items with {label}: {r['items_per_s']:,} items/s "
+                            f"(target ≥ 500,000): **{'met' if met else 'not met'}**")
     w("")
-    w("### Load (wrk, DURATION s per run, alfe and the trivial axum baseline on the same body in the same run)")
+    wrk_dir = os.path.join(out, "wrk")
+    duration = os.environ.get("DURATION", "10")
+    target = sorted(f for f in os.listdir(wrk_dir) if "-target-" in f and f.endswith(".json"))
+    if target:
+        w("### Target 3: single compensations (full item) at 64 connections, alfe and baseline alternated")
+        w("")
+        w("| backend | rounds | alfe req/s (median) | alfe p99 ms (median) | baseline req/s (median) | baseline p99 ms (median) | req/s ratio | p99 ratio | alfe / baseline server CPU per request | others' share of the CPU |")
+        w("|---|---|---|---|---|---|---|---|---|---|")
+        for backend in ("sqlite", "postgres"):
+            rounds = sorted({int(re.search(r"-r(\d+)-", f).group(1)) for f in target if f.startswith(backend + "-")})
+            if not rounds:
+                continue
+            a = [load(os.path.join(wrk_dir, f"{backend}-target-r{k}-alfe.json")) for k in rounds]
+            b = [load(os.path.join(wrk_dir, f"{backend}-target-r{k}-baseline.json")) for k in rounds]
+            med = lambda xs, key: statistics.median(x[key] for x in xs)
+            rr = med(a, "rps") / med(b, "rps")
+            pr = med(a, "p99_ms") / med(b, "p99_ms")
+            cpu = med(a, "server_cpu_us_per_request") / med(b, "server_cpu_us_per_request")
+            others = statistics.median(x["others_share_of_machine"] for x in a + b)
+            errors = sum(sum(x["errors"].values()) for x in a)
+            w(f"| {backend} | {len(rounds)} | {med(a, 'rps'):,.0f} | {med(a, 'p99_ms'):.2f} | {med(b, 'rps'):,.0f} | "
+              f"{med(b, 'p99_ms'):.2f} | **{rr:.2f}** | **{pr:.2f}** | {cpu:.2f} | {others:.0%} |")
+            met = rr >= 0.5 and pr <= 1.5 and errors == 0
+            verdicts.append(f"single compensations at 64 connections, {backend}: {rr:.0%} of the baseline's throughput "
+                            f"(target ≥ 50 %), p99 {pr:.2f} × the baseline's (target ≤ 1.5): **{'met' if met else 'not met'}**"
+                            f" (medians of {len(rounds)} alternated rounds)")
+        w("")
+    w(f"### Load spread (wrk, one thread, {duration} s per run; alfe, then the baseline, on the same body)")
     w("")
-    w("| backend | body | conns | alfe req/s | p50 ms | p99 ms | baseline req/s | p50 ms | p99 ms | req/s ratio | p99 ratio | alfe errors |")
-    w("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    w("| backend | body | conns | alfe req/s | p50 ms | p99 ms | baseline req/s | p50 ms | p99 ms | req/s ratio | p99 ratio | alfe server CPU µs / request | baseline µs / request | others' share | alfe errors |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     bodies_label = {
         "single_full": "single, full item",
         "single_bare": "single, pair + t",
         "batch1k_full": "1 000 items, full",
         "batch1k_bare": "1 000 items, pair + t",
     }
-    wrk_dir = os.path.join(out, "wrk")
     for backend in ("sqlite", "postgres"):
         for body, label in bodies_label.items():
             conns = sorted({int(re.search(r"-c(\d+)-", f).group(1)) for f in os.listdir(wrk_dir)
@@ -345,26 +427,23 @@ def summary(out):
                 a = load(os.path.join(wrk_dir, f"{backend}-{body}-c{c}-alfe.json"))
                 b = load(os.path.join(wrk_dir, f"{backend}-{body}-c{c}-baseline.json"))
                 errors = sum(a["errors"].values())
-                rr = a["rps"] / b["rps"]
-                pr = a["p99_ms"] / b["p99_ms"]
                 w(f"| {backend} | {label} | {c} | {a['rps']:,.0f} | {a['p50_ms']:.2f} | {a['p99_ms']:.2f} | {b['rps']:,.0f} | "
-                  f"{b['p50_ms']:.2f} | {b['p99_ms']:.2f} | {rr:.2f} | {pr:.2f} | {errors} |")
-                if body == "single_full" and c == 64:
-                    met = rr >= 0.5 and pr <= 1.5 and errors == 0
-                    verdicts.append(f"single compensations at 64 connections ({backend}): {rr:.0%} of the baseline's "
-                                    f"throughput (≥ 50 %), p99 {pr:.2f} × the baseline's (≤ 1.5): {'met' if met else 'NOT met'}")
+                  f"{b['p50_ms']:.2f} | {b['p99_ms']:.2f} | {a['rps'] / b['rps']:.2f} | {a['p99_ms'] / b['p99_ms']:.2f} | "
+                  f"{a['server_cpu_us_per_request']} | {b['server_cpu_us_per_request']} | "
+                  f"{statistics.mean([a['others_share_of_machine'], b['others_share_of_machine']]):.0%} | {errors} |")
     w("")
     w("### Verdicts")
     w("")
     for v in verdicts:
         w(f"- {v}")
-    print("\n".join(lines).replace("DURATION", os.environ.get("DURATION", "10")))
+    print("\n".join(lines))
 
 
 def main():
     command, args = sys.argv[1], sys.argv[2:]
     if command == "upload":
-        upload(args[0], int(args[1]), args[2:])
+        pid = int(os.environ["SERVER_PID"]) if os.environ.get("SERVER_PID") else None
+        upload(args[0], int(args[1]), args[2:], pid)
     elif command == "bodies":
         bodies(args[0], args[1])
     elif command == "recalibrate":
@@ -373,6 +452,8 @@ def main():
         time_post(args[0], args[1], int(args[2]), int(args[3]) if len(args) > 3 else None)
     elif command == "wait":
         wait(args[0])
+    elif command == "wrk-run":
+        wrk_run(args[0], args[1], args[2], int(args[3]), args[4], int(args[5]), args[6], args[7])
     elif command == "summary":
         summary(args[0])
     else:

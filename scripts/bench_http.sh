@@ -14,9 +14,14 @@
 # 4. a psql `\copy` of the same star-sensor rows into a scratch table (the ingest baseline);
 # 5. raw outputs in target/bench-http/, a summary table on stdout and in summary.md.
 #
-# Knobs (environment): HOURS (30), DURATION (seconds per wrk run, 10), CONNECTIONS ("1 16 64"),
+# Knobs (environment): HOURS (30), DURATION (seconds per wrk run of the spread, 10), CONNECTIONS
+# ("1 16 64"), TARGET_ROUNDS (5) × TARGET_SECONDS (6) for the 64-connection target, alternated,
 # UPLOAD_CONCURRENCY (4), REPEATS (batch repeats, 5), PG_URL (postgres://postgres@127.0.0.1:5432),
 # OUT (target/bench-http), SKIP_BUILD (1 reuses the binaries as built).
+#
+# Every wrk run and batch timing also records the server's CPU time and the share of the machine
+# that other processes used meanwhile ("others' share"): on a shared 2-core machine that share,
+# not alfe, is often what moves the wall-clock numbers between runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -26,6 +31,8 @@ DURATION=${DURATION:-10}
 CONNECTIONS=${CONNECTIONS:-"1 16 64"}
 UPLOAD_CONCURRENCY=${UPLOAD_CONCURRENCY:-4}
 REPEATS=${REPEATS:-5}
+TARGET_ROUNDS=${TARGET_ROUNDS:-5}
+TARGET_SECONDS=${TARGET_SECONDS:-6}
 PG_URL=${PG_URL:-postgres://postgres@127.0.0.1:5432}
 PG_DB=alfe_bench
 OUT=${OUT:-$ROOT/target/bench-http}
@@ -107,30 +114,39 @@ function done(summary, latency, requests)
     e.connect, e.read, e.write, e.status, e.timeout))
 end
 LUA
+mkdir -p "$OUT/wrk"
 
-# wrk_run NAME URL BODY CONNECTIONS: DURATION seconds, result JSON in $OUT/wrk/NAME.json
+# wrk_run NAME URL BODY CONNECTIONS SECONDS SERVER_PID: one wrk thread (on 2 cores a second one
+# takes more from the server than it adds); results and CPU accounting in $OUT/wrk/NAME.json
 wrk_run() {
-  # One wrk thread: on 2 cores a second one takes more from the server than it adds.
-  local name=$1 url=$2 body=$3 c=$4 threads=1
-  mkdir -p "$OUT/wrk"
-  WRK_BODY=$body wrk -t"$threads" -c"$c" -d"${DURATION}s" --timeout 30s --latency \
-    -s "$OUT/post.lua" "$url" >"$OUT/wrk/$name.txt" 2>&1
-  grep '^{"requests"' "$OUT/wrk/$name.txt" >"$OUT/wrk/$name.json"
+  $PY wrk-run "$1" "$2" "$3" "$4" "$5" "$6" "$OUT/post.lua" "$OUT/wrk"
 }
 
-# load_sweep BACKEND ALFE_URL BASELINE_URL: every body × connection count, alfe then baseline
+# load_sweep BACKEND ALFE_URL ALFE_PID: every body × connection count, alfe then the baseline
 load_sweep() {
-  local backend=$1 alfe_url=$2 base_url=$3
+  local backend=$1 alfe_url=$2 alfe_pid=$3
   for body in single_full single_bare batch1k_full batch1k_bare; do
     local file=$OUT/bodies/$body.json
     # warm-up, not recorded
     WRK_BODY=$file wrk -t1 -c4 -d2s -s "$OUT/post.lua" "$alfe_url" >/dev/null 2>&1
-    WRK_BODY=$file wrk -t1 -c4 -d2s -s "$OUT/post.lua" "$base_url" >/dev/null 2>&1
+    WRK_BODY=$file wrk -t1 -c4 -d2s -s "$OUT/post.lua" "$BASE_URL" >/dev/null 2>&1
     for c in $CONNECTIONS; do
       log "$backend wrk $body c=$c"
-      wrk_run "$backend-$body-c$c-alfe" "$alfe_url" "$file" "$c"
-      wrk_run "$backend-$body-c$c-baseline" "$base_url" "$file" "$c"
+      wrk_run "$backend-$body-c$c-alfe" "$alfe_url" "$file" "$c" "$DURATION" "$alfe_pid"
+      wrk_run "$backend-$body-c$c-baseline" "$BASE_URL" "$file" "$c" "$DURATION" "$BASE_PID"
     done
+  done
+}
+
+# target_rounds BACKEND ALFE_URL ALFE_PID: issue 3's single-compensation target, alfe and the
+# baseline alternated TARGET_ROUNDS times (other processes on the machine come and go; the
+# medians of alternated rounds are what the verdict uses)
+target_rounds() {
+  local backend=$1 alfe_url=$2 alfe_pid=$3 file=$OUT/bodies/single_full.json
+  for r in $(seq 1 "$TARGET_ROUNDS"); do
+    log "$backend target 3, round $r of $TARGET_ROUNDS"
+    wrk_run "$backend-target-r$r-alfe" "$alfe_url" "$file" 64 "$TARGET_SECONDS" "$alfe_pid"
+    wrk_run "$backend-target-r$r-baseline" "$BASE_URL" "$file" 64 "$TARGET_SECONDS" "$BASE_PID"
   done
 }
 
@@ -162,10 +178,10 @@ run_backend() {
   $PY wait "$base/healthz"
 
   log "$backend: ingest (orbit, then star sensors; $UPLOAD_CONCURRENCY batches in flight)"
-  $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/orbit-*.json >"$dir/ingest_orbit.json"
+  SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/orbit-*.json >"$dir/ingest_orbit.json"
   top -b -d 1 -n 8 >"$dir/top_ingest.txt" &
   local top_pid=$!
-  $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/star-sensors-*.json >"$dir/ingest_star.json"
+  SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/star-sensors-*.json >"$dir/ingest_star.json"
   wait "$top_pid" 2>/dev/null || true
   cat "$dir/ingest_star.json" >&2
 
@@ -187,7 +203,8 @@ run_backend() {
   $PY time-post "$BASE_URL" "$OUT/bodies/batch_bare.json" "$REPEATS" "$BASE_PID" >"$dir/batch_bare_baseline.json"
   cat "$dir/batch_full.json" "$dir/batch_bare.json" >&2
 
-  load_sweep "$backend" "$base/v1/attitude/compensate" "$BASE_URL"
+  target_rounds "$backend" "$base/v1/attitude/compensate" "$pid"
+  load_sweep "$backend" "$base/v1/attitude/compensate" "$pid"
   stop_server "$pid"
 }
 

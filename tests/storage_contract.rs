@@ -127,6 +127,7 @@ contract!(
     check_coverage_per_day,
     check_models_and_installations,
     check_versions_stamp_changes_with_each_calibration,
+    check_eop_rows_are_replaced_by_mjd,
     check_unknown_ids,
     check_enqueue_idempotent_while_pending,
     check_claim_exclusive,
@@ -806,6 +807,31 @@ fn expected_model(input: &ModelVersion, stored: &ModelVersion) -> ModelVersion {
         created_at: stored.created_at,
         ..input.clone()
     }
+}
+
+async fn check_eop_rows_are_replaced_by_mjd(store: &dyn Store) {
+    use alfe::domain::eop::EopSample;
+    assert!(store.eop().await.unwrap().is_empty());
+    let row = |mjd: f64, ut1: f64, lod_ms: Option<f64>| EopSample {
+        mjd,
+        x_arcsec: 0.1,
+        y_arcsec: 0.3,
+        ut1_minus_utc_s: ut1,
+        lod_ms,
+    };
+    let first = [row(59_581.0, -0.11, Some(0.5)), row(59_580.0, -0.1, None)];
+    assert_eq!(store.store_eop(&first).await.unwrap(), 2);
+    // A newer bulletin revises a day and adds one.
+    let revised = [row(59_581.0, -0.12, None), row(59_582.0, -0.13, Some(0.2))];
+    store.store_eop(&revised).await.unwrap();
+    assert_eq!(
+        store.eop().await.unwrap(),
+        vec![
+            row(59_580.0, -0.1, None),
+            row(59_581.0, -0.12, None),
+            row(59_582.0, -0.13, Some(0.2))
+        ]
+    );
 }
 
 async fn check_versions_stamp_changes_with_each_calibration(store: &dyn Store) {

@@ -16,7 +16,7 @@ use utoipa_axum::routes;
 use super::error::ErrorBody;
 use super::extract::ApiJson;
 use super::{ApiError, ApiResult, AppState};
-use crate::catalog::{CatalogSnapshot, CompensationError};
+use crate::catalog::{CatalogSnapshot, Compensated, CompensationError};
 use crate::domain::orbit::{
     OrbitTrack, Pass, arg_lat_deg_from_latitude, pass_of_arg_lat, wrap_deg,
 };
@@ -97,7 +97,7 @@ pub struct CompensationBatchDto {
 
 /// Where an item's orbit position comes from.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Position {
+pub(super) enum Position {
     ArgLat(f64),
     Latitude { lat_deg: f64, pass: Option<Pass> },
     FromOrbit,
@@ -105,11 +105,11 @@ enum Position {
 
 /// An item parsed at the boundary.
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct Item {
-    pair: Pair,
-    t: Instant,
-    position: Position,
-    quaternions: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
+pub(super) struct Item {
+    pub(super) pair: Pair,
+    pub(super) t: Instant,
+    pub(super) position: Position,
+    pub(super) quaternions: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
 }
 
 fn parse_item(
@@ -224,16 +224,16 @@ fn parse_item(
 
 /// The stored telemetry and orbit around a batch's times.
 #[derive(Debug, Default)]
-struct Context {
+pub(super) struct Context {
     /// Valid samples per sensor, sorted by time.
-    star: PerSensor<Vec<(Instant, UnitQuaternion<f64>)>>,
-    orbit: Vec<OrbitSample>,
+    pub(super) star: PerSensor<Vec<(Instant, UnitQuaternion<f64>)>>,
+    pub(super) orbit: Vec<OrbitSample>,
 }
 
 /// Gap between item times that starts a new storage query.
 const CLUSTER_GAP_S: f64 = 600.0;
 
-async fn load_context(state: &AppState, items: &[Item]) -> ApiResult<Context> {
+pub(super) async fn load_context(state: &AppState, items: &[Item]) -> ApiResult<Context> {
     let mut context = Context::default();
     let max_gap = state.config.compensation.max_telemetry_gap_s;
     let orbit_margin = state.config.compensation.max_orbit_gap_s;
@@ -284,7 +284,7 @@ async fn load_context(state: &AppState, items: &[Item]) -> ApiResult<Context> {
 }
 
 /// SLERP between the valid samples bracketing `t`, each within `max_gap_s`.
-fn interpolate(
+pub(super) fn interpolate(
     samples: &[(Instant, UnitQuaternion<f64>)],
     t: Instant,
     max_gap_s: f64,
@@ -317,7 +317,7 @@ fn to_dto(r: &Rotation3<f64>) -> QuaternionDto {
 
 /// The configuration compensation reads.
 #[derive(Debug, Clone, Copy)]
-struct Settings {
+pub(super) struct Settings {
     policy: VersionPolicy,
     inclination_deg: f64,
     altitude_m: f64,
@@ -326,7 +326,7 @@ struct Settings {
 }
 
 impl Settings {
-    fn of(state: &AppState) -> Self {
+    pub(super) fn of(state: &AppState) -> Self {
         let c = &state.config;
         Self {
             policy: c.calibration.version_policy,
@@ -338,6 +338,94 @@ impl Settings {
     }
 }
 
+/// Why one item could not be resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) enum Unresolved {
+    /// No model or installation version yet: the whole request is a 409.
+    NoModel(String),
+    /// The item's own problem: its field and the reason, for the 422 `details`.
+    Field(&'static str, String),
+}
+
+/// The stored orbit of `context` as a track, if there is any usable one.
+pub(super) fn orbit_track(context: &Context, settings: Settings) -> Option<OrbitTrack> {
+    if context.orbit.is_empty() {
+        None
+    } else {
+        OrbitTrack::new(&context.orbit, settings.max_orbit_gap_s).ok()
+    }
+}
+
+/// One item's compensation and argument of latitude u: u from the item or the stored
+/// orbit, quaternions from the item or the stored telemetry, then the catalog. Shared by
+/// compensation and geolocation so both see the same attitude for the same `(pair, t)`.
+pub(super) fn resolve(
+    item: &Item,
+    context: &Context,
+    track: Option<&OrbitTrack>,
+    snapshot: &CatalogSnapshot,
+    settings: Settings,
+) -> Result<(Compensated, f64), Unresolved> {
+    let Settings {
+        policy,
+        inclination_deg,
+        altitude_m,
+        max_telemetry_gap_s,
+        max_orbit_gap_s: _,
+    } = settings;
+    let orbit_u = || -> Result<f64, String> {
+        let track = track.ok_or_else(|| format!("no stored orbit around {}", item.t))?;
+        track.arg_lat_deg_at(item.t).map_err(|e| e.to_string())
+    };
+    let u = match item.position {
+        Position::ArgLat(u) => Ok(u),
+        Position::Latitude {
+            lat_deg,
+            pass: Some(pass),
+        } => arg_lat_deg_from_latitude(lat_deg, pass, inclination_deg, altitude_m)
+            .map_err(|e| e.to_string()),
+        Position::Latitude {
+            lat_deg,
+            pass: None,
+        } => orbit_u()
+            .map_err(|e| {
+                format!("pass is missing and cannot be taken from the orbit ({e}): send pass")
+            })
+            .and_then(|u| {
+                arg_lat_deg_from_latitude(lat_deg, pass_of_arg_lat(u), inclination_deg, altitude_m)
+                    .map_err(|e| e.to_string())
+            }),
+        Position::FromOrbit => orbit_u()
+            .map_err(|e| format!("{e}: send arg_lat_deg or lat_deg + pass, or ingest the orbit")),
+    };
+    let u = match u {
+        Ok(u) => wrap_deg(u),
+        Err(reason) => return Err(Unresolved::Field("arg_lat_deg", reason)),
+    };
+    let (a, b) = item.pair.sensors();
+    let quaternions = match item.quaternions {
+        Some(q) => Ok(q),
+        None => interpolate(context.star.get(a), item.t, max_telemetry_gap_s)
+            .map_err(|e| format!("{a}: {e}"))
+            .and_then(|qa| {
+                interpolate(context.star.get(b), item.t, max_telemetry_gap_s)
+                    .map(|qb| (qa, qb))
+                    .map_err(|e| format!("{b}: {e}"))
+            }),
+    };
+    let (qa, qb) = match quaternions {
+        Ok(q) => q,
+        Err(reason) => return Err(Unresolved::Field("q_j2000_from_sensor", reason)),
+    };
+    match snapshot.compensate(item.pair, item.t, &qa, &qb, u, policy) {
+        Ok(c) => Ok((c, u)),
+        Err(e @ (CompensationError::NoModel(_) | CompensationError::NoInstallation)) => {
+            Err(Unresolved::NoModel(e.to_string()))
+        }
+        Err(e) => Err(Unresolved::Field("pair", e.to_string())),
+    }
+}
+
 /// Compensate every item against one catalog snapshot. Pure CPU: run on a blocking
 /// thread for large batches.
 fn compute(
@@ -346,89 +434,13 @@ fn compute(
     snapshot: &CatalogSnapshot,
     settings: Settings,
 ) -> Result<Vec<CompensationResultDto>, ApiError> {
-    let Settings {
-        policy,
-        inclination_deg,
-        altitude_m,
-        max_telemetry_gap_s,
-        max_orbit_gap_s,
-    } = settings;
-    let track = if context.orbit.is_empty() {
-        None
-    } else {
-        OrbitTrack::new(&context.orbit, max_orbit_gap_s).ok()
-    };
+    let track = orbit_track(context, settings);
     let mut errors = Vec::new();
     let mut results = Vec::with_capacity(items.len());
     let mut no_model = None;
     for (index, item) in items.iter().enumerate() {
-        let mut fail = |field: &str, reason: String| {
-            errors.push(SampleError {
-                index,
-                field: field.to_owned(),
-                reason,
-            });
-        };
-        let orbit_u = || -> Result<f64, String> {
-            let track = track
-                .as_ref()
-                .ok_or_else(|| format!("no stored orbit around {}", item.t))?;
-            track.arg_lat_deg_at(item.t).map_err(|e| e.to_string())
-        };
-        let u = match item.position {
-            Position::ArgLat(u) => Ok(u),
-            Position::Latitude {
-                lat_deg,
-                pass: Some(pass),
-            } => arg_lat_deg_from_latitude(lat_deg, pass, inclination_deg, altitude_m)
-                .map_err(|e| e.to_string()),
-            Position::Latitude {
-                lat_deg,
-                pass: None,
-            } => orbit_u()
-                .map_err(|e| {
-                    format!("pass is missing and cannot be taken from the orbit ({e}): send pass")
-                })
-                .and_then(|u| {
-                    arg_lat_deg_from_latitude(
-                        lat_deg,
-                        pass_of_arg_lat(u),
-                        inclination_deg,
-                        altitude_m,
-                    )
-                    .map_err(|e| e.to_string())
-                }),
-            Position::FromOrbit => orbit_u().map_err(|e| {
-                format!("{e}: send arg_lat_deg or lat_deg + pass, or ingest the orbit")
-            }),
-        };
-        let u = match u {
-            Ok(u) => wrap_deg(u),
-            Err(reason) => {
-                fail("arg_lat_deg", reason);
-                continue;
-            }
-        };
-        let (a, b) = item.pair.sensors();
-        let quaternions = match item.quaternions {
-            Some(q) => Ok(q),
-            None => interpolate(context.star.get(a), item.t, max_telemetry_gap_s)
-                .map_err(|e| format!("{a}: {e}"))
-                .and_then(|qa| {
-                    interpolate(context.star.get(b), item.t, max_telemetry_gap_s)
-                        .map(|qb| (qa, qb))
-                        .map_err(|e| format!("{b}: {e}"))
-                }),
-        };
-        let (qa, qb) = match quaternions {
-            Ok(q) => q,
-            Err(reason) => {
-                fail("q_j2000_from_sensor", reason);
-                continue;
-            }
-        };
-        match snapshot.compensate(item.pair, item.t, &qa, &qb, u, policy) {
-            Ok(c) => results.push(CompensationResultDto {
+        match resolve(item, context, track.as_ref(), snapshot, settings) {
+            Ok((c, u)) => results.push(CompensationResultDto {
                 t: item.t,
                 pair: item.pair,
                 q_j2000_from_body: to_dto(&c.r_j2000_from_body),
@@ -447,10 +459,14 @@ fn compute(
                         .collect()
                 }),
             }),
-            Err(e @ (CompensationError::NoModel(_) | CompensationError::NoInstallation)) => {
-                no_model.get_or_insert(e.to_string());
+            Err(Unresolved::NoModel(message)) => {
+                no_model.get_or_insert(message);
             }
-            Err(e) => fail("pair", e.to_string()),
+            Err(Unresolved::Field(field, reason)) => errors.push(SampleError {
+                index,
+                field: field.to_owned(),
+                reason,
+            }),
         }
     }
     if let Some(message) = no_model {

@@ -22,6 +22,7 @@ pub mod attitude;
 pub mod auth;
 pub mod error;
 pub mod extract;
+pub mod geolocation;
 pub mod models;
 pub mod ops;
 pub mod telemetry;
@@ -95,6 +96,7 @@ impl utoipa::Modify for BearerScheme {
 pub fn routes(state: &AppState) -> (Router<AppState>, utoipa::openapi::OpenApi) {
     let v1_read = OpenApiRouter::new()
         .merge(attitude::router())
+        .merge(geolocation::router())
         .merge(models::router())
         .route_layer(middleware::from_fn_with_state(
             state.clone(),

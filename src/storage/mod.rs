@@ -11,6 +11,7 @@ use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::calibration::ModelFamily;
+use crate::domain::eop::EopSample;
 use crate::domain::installation::Installations;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
@@ -272,6 +273,13 @@ pub trait Store: Send + Sync + std::fmt::Debug + 'static {
     async fn job(&self, id: &str) -> Result<Option<Job>, StoreError>;
     /// Most recent jobs first.
     async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError>;
+
+    /// Store Earth orientation rows, replacing any stored row of the same MJD (a newer
+    /// bulletin revises older predictions). Returns the rows written.
+    async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError>;
+
+    /// Every stored Earth orientation row, by MJD.
+    async fn eop(&self) -> Result<Vec<EopSample>, StoreError>;
 
     /// Store a calibration outside any job (offline tools, tests).
     async fn save_calibration(

@@ -20,6 +20,8 @@ use std::sync::Mutex;
 use std::time::Duration;
 
 use async_trait::async_trait;
+
+use crate::domain::eop::EopSample;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
@@ -1182,6 +1184,46 @@ impl Store for PgStore {
         .await
         .map_err(map_err)?;
         rows.into_iter().map(JobRow::into_job).collect()
+    }
+
+    async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError> {
+        let loaded_at = super::now().tai_nanos();
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        for s in samples {
+            sqlx::query("INSERT INTO eop (mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms, loaded_at) VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (mjd) DO UPDATE SET x_arcsec = EXCLUDED.x_arcsec, y_arcsec = EXCLUDED.y_arcsec, ut1_minus_utc_s = EXCLUDED.ut1_minus_utc_s, lod_ms = EXCLUDED.lod_ms, loaded_at = EXCLUDED.loaded_at")
+                .bind(s.mjd)
+                .bind(s.x_arcsec)
+                .bind(s.y_arcsec)
+                .bind(s.ut1_minus_utc_s)
+                .bind(s.lod_ms)
+                .bind(loaded_at)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+        }
+        tx.commit().await.map_err(map_err)?;
+        Ok(samples.len() as u64)
+    }
+
+    async fn eop(&self) -> Result<Vec<EopSample>, StoreError> {
+        let rows: Vec<(f64, f64, f64, f64, Option<f64>)> = sqlx::query_as(
+            "SELECT mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms FROM eop ORDER BY mjd",
+        )
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(rows
+            .into_iter()
+            .map(
+                |(mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms)| EopSample {
+                    mjd,
+                    x_arcsec,
+                    y_arcsec,
+                    ut1_minus_utc_s,
+                    lod_ms,
+                },
+            )
+            .collect())
     }
 
     async fn save_calibration(

@@ -19,6 +19,8 @@ use std::sync::LazyLock;
 use std::time::Duration;
 
 use async_trait::async_trait;
+
+use crate::domain::eop::EopSample;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{Sqlite, SqlitePool, Transaction};
 
@@ -862,6 +864,46 @@ impl Store for SqliteStore {
         .await
         .map_err(map_err)?;
         rows.into_iter().map(JobRow::into_job).collect()
+    }
+
+    async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError> {
+        let loaded_at = super::now().tai_nanos();
+        let mut tx = self.begin_write().await?;
+        for s in samples {
+            sqlx::query("INSERT INTO eop (mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms, loaded_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6) ON CONFLICT (mjd) DO UPDATE SET x_arcsec = excluded.x_arcsec, y_arcsec = excluded.y_arcsec, ut1_minus_utc_s = excluded.ut1_minus_utc_s, lod_ms = excluded.lod_ms, loaded_at = excluded.loaded_at")
+                .bind(s.mjd)
+                .bind(s.x_arcsec)
+                .bind(s.y_arcsec)
+                .bind(s.ut1_minus_utc_s)
+                .bind(s.lod_ms)
+                .bind(loaded_at)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+        }
+        tx.commit().await.map_err(map_err)?;
+        Ok(samples.len() as u64)
+    }
+
+    async fn eop(&self) -> Result<Vec<EopSample>, StoreError> {
+        let rows: Vec<(f64, f64, f64, f64, Option<f64>)> = sqlx::query_as(
+            "SELECT mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms FROM eop ORDER BY mjd",
+        )
+        .fetch_all(&self.reader)
+        .await
+        .map_err(map_err)?;
+        Ok(rows
+            .into_iter()
+            .map(
+                |(mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms)| EopSample {
+                    mjd,
+                    x_arcsec,
+                    y_arcsec,
+                    ut1_minus_utc_s,
+                    lod_ms,
+                },
+            )
+            .collect())
     }
 
     async fn save_calibration(
