@@ -241,10 +241,11 @@ def cpu_seconds(pid):
 
 
 def machine_busy_seconds():
-    """CPU seconds the whole machine has been busy (all cores; /proc/stat)."""
+    """CPU seconds that processes used on the whole machine, all cores (/proc/stat user + nice +
+    system; interrupt time, e.g. loopback TCP in softirq, and steal are left out)."""
     with open("/proc/stat") as fh:
-        v = [int(x) for x in fh.readline().split()[1:9]]
-    return (sum(v) - v[3] - v[4]) / os.sysconf("SC_CLK_TCK")
+        v = [int(x) for x in fh.readline().split()[1:4]]
+    return sum(v) / os.sysconf("SC_CLK_TCK")
 
 
 def accounting(wall, busy, server, client):

@@ -27,6 +27,11 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Earth orientation parameters.
+    Eop {
+        #[command(subcommand)]
+        command: EopCommand,
+    },
     /// Apply the database migrations and exit.
     Migrate {
         #[arg(long)]
@@ -71,6 +76,16 @@ fn load_config(path: Option<&std::path::Path>) -> anyhow::Result<alfe::config::C
     Ok(config.with_overrides(|key| std::env::var(key).ok())?)
 }
 
+#[derive(Debug, Subcommand)]
+enum EopCommand {
+    /// Store an IERS finals2000A file in the configured database.
+    Load {
+        file: PathBuf,
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -84,6 +99,29 @@ fn main() -> anyhow::Result<()> {
             tokio::runtime::Runtime::new()
                 .context("starting the async runtime")?
                 .block_on(alfe::serve::serve(config))?;
+        }
+        Command::Eop {
+            command: EopCommand::Load { file, config },
+        } => {
+            let config = load_config(config.as_deref())?;
+            let text = std::fs::read_to_string(&file)
+                .with_context(|| format!("reading {}", file.display()))?;
+            let table = alfe::domain::eop::parse_finals2000a(&text)
+                .with_context(|| format!("parsing {}", file.display()))?;
+            let rows = tokio::runtime::Runtime::new()
+                .context("starting the async runtime")?
+                .block_on(async {
+                    let store = alfe::storage::connect(&config.database.url).await?;
+                    store.store_eop(table.samples()).await
+                })
+                .with_context(|| {
+                    format!(
+                        "storing EOP in {}",
+                        alfe::serve::redact(&config.database.url)
+                    )
+                })?;
+            let (first, last) = table.range();
+            println!("stored {rows} EOP rows, {first} to {last}");
         }
         Command::Migrate { config } => {
             let config = load_config(config.as_deref())?;

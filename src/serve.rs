@@ -18,6 +18,7 @@ pub async fn serve(config: Config) -> anyhow::Result<()> {
         .with_context(|| format!("listening on {}", config.server.listen))?;
     tracing::info!(listen = %config.server.listen, database = %redact(&config.database.url), "alfe serving");
     let state = AppState::new(store, config);
+    state.reload_eop().await.context("loading the stored EOP")?;
     let (stop, stopped) = watch::channel(false);
     let tasks = jobs::spawn_all(&state, &stopped);
     axum::serve(listener, app(state))

@@ -314,12 +314,59 @@ async fn operations_routes_and_openapi_cover_every_route() {
             ("/v1/models/{id}", "get"),
             ("/v1/installations", "get"),
             ("/v1/attitude/compensate", "post"),
+            ("/v1/geolocate", "post"),
+            ("/v1/accuracy", "post"),
+            ("/v1/admin/eop", "post"),
         ] {
             assert!(
                 paths.get(path).and_then(|p| p.get(method)).is_some(),
                 "{method} {path} missing from /openapi.json"
             );
         }
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn eop_files_load_through_the_admin_route() {
+    with_app(Backend::Sqlite, Config::shipped(), async |app| {
+        let finals = include_str!("fixtures/finals2000A_2021_2023.txt");
+        let post = |body: &'static str, token: Option<&'static str>| {
+            let mut request = app
+                .client
+                .post(app.url("/v1/admin/eop"))
+                .header("content-type", "text/plain")
+                .body(body);
+            if let Some(token) = token {
+                request = request.bearer_auth(token);
+            }
+            request.send()
+        };
+        assert_eq!(
+            post(finals, None).await.unwrap().status(),
+            StatusCode::UNAUTHORIZED
+        );
+        let response = post(finals, Some(ADMIN_TOKEN)).await.unwrap();
+        assert_eq!(response.status(), StatusCode::OK);
+        let body: Value = response.json().await.unwrap();
+        assert_eq!(
+            (body["first_mjd"].as_f64(), body["last_mjd"].as_f64()),
+            (Some(59_213.0), Some(60_311.0)),
+            "{body}"
+        );
+        assert!(body["rows"].as_u64().unwrap() > 1000, "{body}");
+        let table = app.state.eop_table().expect("the table is in memory");
+        assert!(
+            table
+                .interpolate("2022-06-01T12:00:00Z".parse().unwrap())
+                .is_some()
+        );
+
+        let response = post("this is not a finals2000A file\n", Some(ADMIN_TOKEN))
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::UNPROCESSABLE_ENTITY);
+        assert_error_shape(&response.json().await.unwrap(), "invalid_input");
     })
     .await;
 }

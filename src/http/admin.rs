@@ -20,6 +20,42 @@ pub fn router() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(request_recalibration, list_recalibrations))
         .routes(routes!(get_recalibration))
+        .routes(routes!(load_eop))
+}
+
+#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+pub struct EopLoaded {
+    /// Rows stored (a row of an MJD already stored replaces it).
+    pub rows: u64,
+    pub first_mjd: f64,
+    pub last_mjd: f64,
+}
+
+/// Load Earth orientation parameters from an IERS `finals2000A` file (text body).
+#[utoipa::path(
+    post,
+    path = "/v1/admin/eop",
+    tag = "admin",
+    request_body(content = String, content_type = "text/plain", description = "finals2000A.all or finals2000A.data"),
+    responses(
+        (status = 200, body = EopLoaded),
+        (status = 401, body = ErrorBody),
+        (status = 413, body = ErrorBody),
+        (status = 422, description = "Not a finals2000A file; the line and reason", body = ErrorBody),
+        (status = 503, body = ErrorBody),
+    ),
+    security(("bearer" = []))
+)]
+async fn load_eop(State(state): State<AppState>, body: String) -> ApiResult<Json<EopLoaded>> {
+    let table = crate::domain::eop::parse_finals2000a(&body)?;
+    let samples = table.samples();
+    let rows = state.store.store_eop(samples).await?;
+    state.reload_eop().await?;
+    Ok(Json(EopLoaded {
+        rows,
+        first_mjd: samples[0].mjd,
+        last_mjd: samples[samples.len() - 1].mjd,
+    }))
 }
 
 #[derive(Debug, Clone, Deserialize, utoipa::ToSchema)]

@@ -3,8 +3,9 @@
 //! A point's line geometry is found the way compensation finds an item's attitude: the
 //! stored star samples are SLERP-interpolated at `t` and compensated through the catalog
 //! ([`attitude::resolve`]), and the satellite's J2000 state comes from the stored orbit
-//! (Hermite). The Earth's orientation is `frames::r_wgs84_from_j2000(t, None)`: there is no
-//! EOP store yet, so UT1 = UTC, no polar motion, and every answer says `"eop": "none"`.
+//! (Hermite). The Earth's orientation is `frames::r_wgs84_from_j2000` with the stored EOP
+//! (`POST /v1/admin/eop`, `alfe eop load`) when they cover the request's times, answering
+//! `"eop": "finals2000A"`; otherwise UT1 = UTC, no polar motion, and `"eop": "none"`.
 //! The camera is the configured one (in the realised body frame), light as a physical signal
 //! ([`LightModel::default`]).
 
@@ -21,6 +22,7 @@ use super::error::ErrorBody;
 use super::extract::ApiJson;
 use super::{ApiError, ApiResult, AppState};
 use crate::catalog::CatalogSnapshot;
+use crate::domain::eop::EopTable;
 use crate::domain::frames::{self, EarthOrientation};
 use crate::domain::geolocation::{
     AccuracyStats, Camera, Geodetic, LightModel, LineGeometry, accuracy_stats, geolocate,
@@ -254,6 +256,7 @@ struct Line {
 /// pixels of one image line share their time, and the frame rotation dominates the cost.
 struct Lines<'a> {
     pair: Pair,
+    eop: Option<&'a EopTable>,
     context: &'a Context,
     track: Option<OrbitTrack>,
     snapshot: &'a CatalogSnapshot,
@@ -267,9 +270,11 @@ impl<'a> Lines<'a> {
         context: &'a Context,
         snapshot: &'a CatalogSnapshot,
         settings: Settings,
+        eop: Option<&'a EopTable>,
     ) -> Self {
         Self {
             pair,
+            eop,
             context,
             track: attitude::orbit_track(context, settings),
             snapshot,
@@ -313,7 +318,10 @@ impl<'a> Lines<'a> {
             other => other,
         })?;
         let base = LineGeometry {
-            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(t, None),
+            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
+                t,
+                self.eop.and_then(|table| table.interpolate(t)).as_ref(),
+            ),
             r_j2000_from_body: compensated.r_j2000_from_body_initial,
             position_j2000_m: position,
             velocity_j2000_mps: velocity,
@@ -375,6 +383,7 @@ fn missed(e: crate::domain::Error) -> Unresolved {
 /// The shared inputs of a request's computation, owned so it can move to a blocking thread.
 struct Job {
     pair: Pair,
+    eop: Option<Arc<EopTable>>,
     targets: Vec<Target>,
     context: Context,
     snapshot: Arc<CatalogSnapshot>,
@@ -395,6 +404,7 @@ impl Job {
             .collect();
         Ok(Self {
             pair,
+            eop: state.eop_table(),
             context: attitude::load_context(state, &items).await?,
             targets,
             snapshot: state.catalog.snapshot(),
@@ -418,7 +428,29 @@ impl Job {
     }
 
     fn lines(&self) -> Lines<'_> {
-        Lines::new(self.pair, &self.context, &self.snapshot, self.settings)
+        Lines::new(
+            self.pair,
+            &self.context,
+            &self.snapshot,
+            self.settings,
+            self.eop.as_deref(),
+        )
+    }
+
+    /// `"finals2000A"` when the stored EOP cover every point's time, else `"none"`
+    /// (UT1 = UTC, no polar motion), as CONTRACT asks.
+    fn eop_label(&self) -> &'static str {
+        match &self.eop {
+            Some(table)
+                if self
+                    .targets
+                    .iter()
+                    .all(|t| table.interpolate(t.t).is_some()) =>
+            {
+                "finals2000A"
+            }
+            _ => "none",
+        }
     }
 
     fn geolocate(&self, compensated: bool) -> ApiResult<Vec<GeodeticDto>> {
@@ -458,10 +490,15 @@ impl Job {
         for (index, (target, reference)) in self.targets.iter().zip(references).enumerate() {
             let errors = lines.at(target.t).and_then(|line| {
                 // The ground-track direction: the satellite's Earth-fixed velocity.
-                let (_, track) = EarthOrientation::exact(target.t, None).state_wgs84_from_j2000(
-                    &line.initial.position_j2000_m,
-                    &line.initial.velocity_j2000_mps,
-                );
+                let eop = self
+                    .eop
+                    .as_deref()
+                    .and_then(|table| table.interpolate(target.t));
+                let (_, track) = EarthOrientation::exact(target.t, eop.as_ref())
+                    .state_wgs84_from_j2000(
+                        &line.initial.position_j2000_m,
+                        &line.initial.velocity_j2000_mps,
+                    );
                 let error = |geometry: &LineGeometry| {
                     geolocate(
                         geometry,
@@ -537,15 +574,11 @@ async fn geolocate_points(
     }
     let compensated = request.compensated.unwrap_or(true);
     let count = targets.len() as u64;
-    let points = Job::load(&state, pair, targets)
-        .await?
-        .run(move |job| job.geolocate(compensated))
-        .await?;
+    let job = Job::load(&state, pair, targets).await?;
+    let eop = job.eop_label();
+    let points = job.run(move |job| job.geolocate(compensated)).await?;
     metrics::counter!("alfe_geolocations_total").increment(count);
-    Ok(Json(GeolocateResponseDto {
-        points,
-        eop: "none",
-    }))
+    Ok(Json(GeolocateResponseDto { points, eop }))
 }
 
 /// Geolocation accuracy against check points (eq 16–17), before and after compensation.

@@ -43,6 +43,8 @@ pub struct Inner {
     /// Woken when a calibration is stored, so the catalog refreshes at once.
     pub versions_changed: Notify,
     pub metrics: metrics_exporter_prometheus::PrometheusHandle,
+    /// The stored Earth orientation parameters, if any were loaded.
+    pub eop: std::sync::RwLock<Option<Arc<crate::domain::eop::EopTable>>>,
 }
 
 impl std::ops::Deref for AppState {
@@ -62,7 +64,28 @@ impl AppState {
             jobs_queued: Notify::new(),
             versions_changed: Notify::new(),
             metrics: ops::metrics_handle(),
+            eop: std::sync::RwLock::new(None),
         }))
+    }
+
+    /// The Earth orientation table in use, if any.
+    pub fn eop_table(&self) -> Option<Arc<crate::domain::eop::EopTable>> {
+        self.eop.read().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// Load the stored EOP rows into memory (at start, and after an upload).
+    pub async fn reload_eop(&self) -> Result<(), crate::storage::StoreError> {
+        let rows = self.store.eop().await?;
+        let table = if rows.len() >= 2 {
+            crate::domain::eop::EopTable::from_samples(rows)
+                .map(Arc::new)
+                .map_err(|e| crate::storage::StoreError::Corrupt(format!("stored EOP: {e}")))?
+                .into()
+        } else {
+            None
+        };
+        *self.eop.write().unwrap_or_else(|e| e.into_inner()) = table;
+        Ok(())
     }
 }
 

@@ -133,6 +133,7 @@ impl TestApp {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let addr = listener.local_addr().unwrap();
         let state = AppState::new(store, config);
+        state.reload_eop().await.expect("loading stored EOP");
         let (stop, stopped) = watch::channel(false);
         let tasks = alfe::jobs::spawn_all(&state, &stopped);
         let router = app(state.clone());
