@@ -55,12 +55,41 @@ pub struct CompensationItemDto {
 }
 
 /// A single item, or `{"items": [...]}`.
+///
+/// The single item's fields are spelled out rather than `#[serde(flatten)]`ed: flatten
+/// buffers every field through an intermediate value, which costs a single request a
+/// good share of its time.
 #[derive(Debug, Clone, Default, Deserialize, utoipa::ToSchema)]
 pub struct CompensationRequestDto {
     pub items: Option<Vec<CompensationItemDto>>,
-    #[serde(flatten)]
-    #[schema(inline)]
-    pub single: CompensationItemDto,
+    #[schema(example = "ss12")]
+    pub pair: Option<String>,
+    #[schema(example = "2022-01-02T03:46:10.25Z")]
+    pub t: Option<String>,
+    pub arg_lat_deg: Option<f64>,
+    pub lat_deg: Option<f64>,
+    pub pass: Option<String>,
+    pub q_j2000_from_sensor: Option<SensorQuaternionsDto>,
+}
+
+impl CompensationRequestDto {
+    /// The items of a batch, or the request itself as one item.
+    fn into_items(self) -> (Vec<CompensationItemDto>, bool) {
+        match self.items {
+            Some(items) => (items, false),
+            None => (
+                vec![CompensationItemDto {
+                    pair: self.pair,
+                    t: self.t,
+                    arg_lat_deg: self.arg_lat_deg,
+                    lat_deg: self.lat_deg,
+                    pass: self.pass,
+                    q_j2000_from_sensor: self.q_j2000_from_sensor,
+                }],
+                true,
+            ),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
@@ -522,10 +551,7 @@ async fn compensate(
     State(state): State<AppState>,
     ApiJson(request): ApiJson<CompensationRequestDto>,
 ) -> ApiResult<Response> {
-    let (dtos, single) = match request.items {
-        Some(items) => (items, false),
-        None => (vec![request.single], true),
-    };
+    let (dtos, single) = request.into_items();
     let max = state.config.server.max_compensation_items;
     if dtos.len() > max {
         return Err(ApiError::too_large(format!(
