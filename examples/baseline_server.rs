@@ -1,8 +1,8 @@
 //! The baseline of `scripts/bench_http.sh`: a trivial axum server on the same tokio runtime as
 //! `alfe serve` (`Runtime::new()`, multi-thread, one worker per core) whose one route,
 //! `POST /v1/attitude/compensate`, parses the request body as JSON into a `serde_json::Value`
-//! and answers a small JSON object (bodies up to 64 MiB, as alfe). alfe's single-compensation throughput and latency are
-//! compared with it in the same run.
+//! and answers a small JSON object (bodies up to 64 MiB, as alfe). alfe's compensation
+//! throughput and latency are compared with it in the same run.
 //!
 //! `cargo run --release --example baseline_server -- 127.0.0.1:18081`
 

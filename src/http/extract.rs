@@ -14,7 +14,7 @@ use super::error::ApiError;
 /// A body sent as plain `application/json` is parsed by `serde_json` directly. `axum::Json`
 /// parses through `serde_path_to_error`, which copies the name of every object key it passes
 /// into a fresh `String` so that an error can name the bad field's path: on a 100 000-item
-/// compensation batch that is ~1.5 M allocations. Here axum's parser runs only when the fast
+/// compensation batch that is ~1.4 M allocations. Here axum's parser runs only when the fast
 /// parse failed, to word the error exactly as before (with the path); any other content type
 /// goes to `axum::Json` unchanged, so acceptance and rejections are the same as axum's.
 #[derive(Debug, Clone, Copy, Default)]
