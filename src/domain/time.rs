@@ -288,15 +288,46 @@ impl FromStr for Instant {
 
 impl fmt::Display for Instant {
     /// RFC 3339 UTC with `Z`, with the shortest fraction that is exact.
+    /// Written digit by digit into a stack buffer: batch answers print 100 000 of these.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let (y, mo, d, h, mi, s, ns) = self.to_utc();
-        write!(f, "{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}")?;
-        if ns != 0 {
-            let frac = format!("{ns:09}");
-            write!(f, ".{}", frac.trim_end_matches('0'))?;
+        if !(0..=9999).contains(&y) {
+            // Outside RFC 3339's four-digit years: still readable, never silently wrong.
+            return write!(f, "{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}.{ns:09}Z");
         }
-        f.write_str("Z")
+        let mut buf = *b"0000-00-00T00:00:00.000000000Z";
+        let mut put = |at: usize, width: usize, mut v: u32| {
+            for i in (at..at + width).rev() {
+                buf[i] = b'0' + (v % 10) as u8;
+                v /= 10;
+            }
+        };
+        put(0, 4, y as u32);
+        put(5, 2, u32::from(mo));
+        put(8, 2, u32::from(d));
+        put(11, 2, u32::from(h));
+        put(14, 2, u32::from(mi));
+        put(17, 2, u32::from(s));
+        let end = if ns == 0 {
+            19
+        } else {
+            put(20, 9, ns);
+            let digits = 9 - decimal_trailing_zeros(ns);
+            20 + digits as usize
+        };
+        buf[end] = b'Z';
+        f.write_str(std::str::from_utf8(&buf[..=end]).expect("ASCII digits"))
     }
+}
+
+/// Decimal trailing zeros of a non-zero nanosecond count (at most 8).
+fn decimal_trailing_zeros(mut v: u32) -> u32 {
+    let mut zeros = 0;
+    while v != 0 && v % 10 == 0 {
+        v /= 10;
+        zeros += 1;
+    }
+    zeros
 }
 
 impl TryFrom<String> for Instant {
