@@ -323,7 +323,7 @@ impl fmt::Display for Instant {
 /// Decimal trailing zeros of a non-zero nanosecond count (at most 8).
 fn decimal_trailing_zeros(mut v: u32) -> u32 {
     let mut zeros = 0;
-    while v != 0 && v % 10 == 0 {
+    while v != 0 && v.is_multiple_of(10) {
         v /= 10;
         zeros += 1;
     }
