@@ -301,20 +301,13 @@ fn score_against_truth(
     // so that what is scored is the model alone.
     let geometries = PairGeometries::new(installed, params.lfe.solver)?;
     let mut true_lfe = PerModelPair::<Vec<(f64, YawRollPitch)>>::default();
-    for e in cal_truth
-        .iter()
-        .filter(|e| e.valid.ss1 && e.valid.ss2 && e.valid.ss3)
-    {
+    for e in cal_truth.iter().filter(|e| e.all_valid()) {
         let z = crate::domain::PerSensor::from_fn(|s| {
             boresight_of(&simulator.noise_free_q_j2000_from_sensor(e, s))
         });
-        let solve = |pair: Pair| {
-            let (a, b) = pair.sensors();
-            geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))
-        };
-        let r23 = solve(Pair::Ss23)?;
+        let solved = geometries.solve(&z)?;
         for pair in Pair::NON_REFERENCE {
-            let d = YawRollPitch::from_rotation(&(solve(pair)?.inverse() * r23));
+            let d = YawRollPitch::from_rotation(&(solved.get(pair).inverse() * solved.ss23));
             true_lfe
                 .get_mut(pair)
                 .expect("non-reference pair")

@@ -8,7 +8,7 @@ use super::model::{
     SpatialModel, SplineConfig,
 };
 use super::orbit::OrbitTrack;
-use super::rotation::{YawRollPitch, boresight_of};
+use super::rotation::YawRollPitch;
 use super::telemetry::{AlignedTelemetry, OrbitSample, StarSample};
 use super::{Error, Instant, Pair, PerModelPair};
 
@@ -156,16 +156,12 @@ pub fn mode_difference_rms(
         let Ok(u) = orbit.arg_lat_deg_at(telemetry.t[i]) else {
             continue;
         };
-        let z = telemetry
-            .q_j2000_from_sensor
-            .map(|_, q| boresight_of(&q[i]));
-        let solve = |pair: Pair| {
-            let (a, b) = pair.sensors();
-            geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))
+        let Ok(solved) = geometries.solve(&PairGeometries::boresights(telemetry, i)) else {
+            continue;
         };
-        let Ok(r23) = solve(Pair::Ss23) else { continue };
+        let r23 = solved.ss23;
         for pair in Pair::NON_REFERENCE {
-            let Ok(mut r_p) = solve(pair) else { continue };
+            let mut r_p = *solved.get(pair);
             if let Some(model) = models.and_then(|m| m.get(pair)) {
                 r_p = super::compensation::compensate(&r_p, model.eval(u));
             }

@@ -11,14 +11,14 @@
 
 use std::ops::Range;
 
-use nalgebra::Rotation3;
+use nalgebra::{Rotation3, Vector3};
 
 use super::attitude::{PairGeometry, PairSolver};
 use super::installation::Installations;
 use super::orbit::OrbitTrack;
 use super::rotation::{ARCSEC, YawRollPitch, angle_between, boresight, boresight_of};
 use super::telemetry::AlignedTelemetry;
-use super::{Error, Instant, Pair, PerModelPair, PerPair};
+use super::{Error, Instant, Pair, PerModelPair, PerPair, PerSensor};
 
 /// Parameters of the extraction.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -110,6 +110,26 @@ impl PairGeometries {
     pub fn get(&self, pair: Pair) -> &PairGeometry {
         self.0.get(pair)
     }
+
+    /// The three measured J2000 boresights at `telemetry` row `row`.
+    pub fn boresights(telemetry: &AlignedTelemetry, row: usize) -> PerSensor<Vector3<f64>> {
+        telemetry
+            .q_j2000_from_sensor
+            .map(|_, q| boresight_of(&q[row]))
+    }
+
+    /// `R_j2000_from_body` of every pair from the three measured J2000 boresights.
+    pub fn solve(&self, z: &PerSensor<Vector3<f64>>) -> Result<PerPair<Rotation3<f64>>, Error> {
+        let solve = |pair: Pair| {
+            let (a, b) = pair.sensors();
+            self.get(pair).r_j2000_from_body(z.get(a), z.get(b))
+        };
+        Ok(PerPair {
+            ss12: solve(Pair::Ss12)?,
+            ss13: solve(Pair::Ss13)?,
+            ss23: solve(Pair::Ss23)?,
+        })
+    }
 }
 
 /// Extract the LFE of ss12 and ss13 relative to ss23 (eq 7), and the eq (1) signal.
@@ -141,14 +161,12 @@ pub fn extract_lfe(
         let Ok(u) = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps) else {
             continue;
         };
-        let z = telemetry
-            .q_j2000_from_sensor
-            .map(|_, q| boresight_of(&q[i]));
-        let solve = |pair: Pair| {
-            let (a, b) = pair.sensors();
-            geometries.get(pair).r_j2000_from_body(z.get(a), z.get(b))
-        };
-        let (Ok(r12), Ok(r13), Ok(r23)) = (solve(Pair::Ss12), solve(Pair::Ss13), solve(Pair::Ss23))
+        let z = PairGeometries::boresights(telemetry, i);
+        let Ok(PerPair {
+            ss12: r12,
+            ss13: r13,
+            ss23: r23,
+        }) = geometries.solve(&z)
         else {
             continue; // parallel boresights: this epoch carries no attitude
         };
