@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use nalgebra::{Rotation3, UnitQuaternion};
 use reqwest::StatusCode;
-use serde_json::{Value, json};
+use serde_json::json;
 
 use alfe::domain::frames;
 use alfe::domain::geolocation::{Camera, Geodetic, LightModel, LineGeometry, geolocate, project};
@@ -17,7 +17,7 @@ use alfe::domain::{Instant, Pair};
 use alfe::files::BATCH_SIZE;
 use alfe::report::config_for;
 use alfe::wire::{OrbitBatchDto, OrbitSampleDto, StarBatchDto, StarSampleDto};
-use common::{ADMIN_TOKEN, Backend, Database, TestApp};
+use common::{Backend, Database, TestApp, post_body, post_json, recalibrate};
 
 /// A day to calibrate on and a few hours of hold-out.
 const HOURS: f64 = 27.0;
@@ -25,63 +25,6 @@ const CALIBRATION_HOURS: f64 = 24.0;
 const GSD_M: f64 = 20.0;
 /// Check points per pair, spread over the hold-out.
 const CHECK_POINTS: usize = 300;
-
-async fn post_json(
-    app: &TestApp,
-    path: &str,
-    body: &Value,
-    token: Option<&str>,
-) -> (StatusCode, Value) {
-    let mut request = app.client.post(app.url(path)).json(body);
-    if let Some(token) = token {
-        request = request.bearer_auth(token);
-    }
-    let response = request.send().await.unwrap();
-    let status = response.status();
-    (status, response.json().await.unwrap_or(Value::Null))
-}
-
-async fn post_body(app: &TestApp, path: &str, body: Vec<u8>) {
-    let response = app
-        .client
-        .post(app.url(path))
-        .header("content-type", "application/json")
-        .body(body)
-        .send()
-        .await
-        .unwrap();
-    let status = response.status();
-    let body: Value = response.json().await.unwrap_or(Value::Null);
-    assert_eq!(status, StatusCode::OK, "{body}");
-}
-
-async fn recalibrate(app: &TestApp, start: Instant, end: Instant) {
-    let (status, job) = post_json(
-        app,
-        "/v1/admin/recalibrations",
-        &json!({"start": start.to_string(), "end": end.to_string()}),
-        Some(ADMIN_TOKEN),
-    )
-    .await;
-    assert_eq!(status, StatusCode::ACCEPTED, "{job}");
-    let id = job["job_id"].as_str().unwrap().to_owned();
-    for _ in 0..1200 {
-        let response = app
-            .client
-            .get(app.url(&format!("/v1/admin/recalibrations/{id}")))
-            .bearer_auth(ADMIN_TOKEN)
-            .send()
-            .await
-            .unwrap();
-        let job: Value = response.json().await.unwrap();
-        match job["status"].as_str().unwrap() {
-            "succeeded" => return,
-            "failed" => panic!("recalibration failed: {job}"),
-            _ => tokio::time::sleep(Duration::from_millis(200)).await,
-        }
-    }
-    panic!("recalibration did not finish in 240 s");
-}
 
 /// The camera the service is configured with (the realised body frame).
 fn camera_of(simulator: &Simulator) -> Camera {
@@ -129,7 +72,8 @@ async fn chain() -> Rms {
             samples: chunk.iter().map(OrbitSampleDto::from).collect(),
         })
         .unwrap();
-        post_body(&app, "/v1/telemetry/orbit", body).await;
+        let (status, answer) = post_body(&app, "/v1/telemetry/orbit", body).await;
+        assert_eq!(status, StatusCode::OK, "{answer}");
     }
     for (k, chunk) in span.star_samples.chunks(BATCH_SIZE).enumerate() {
         let body = serde_json::to_vec(&StarBatchDto {
@@ -137,7 +81,8 @@ async fn chain() -> Rms {
             samples: chunk.iter().map(StarSampleDto::from).collect(),
         })
         .unwrap();
-        post_body(&app, "/v1/telemetry/star-sensors", body).await;
+        let (status, answer) = post_body(&app, "/v1/telemetry/star-sensors", body).await;
+        assert_eq!(status, StatusCode::OK, "{answer}");
     }
     let split = start.plus_seconds(CALIBRATION_HOURS * 3600.0);
     recalibrate(&app, start, split.plus_seconds(-0.25)).await;

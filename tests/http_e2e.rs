@@ -17,7 +17,9 @@ use alfe::domain::{Instant, Pair};
 use alfe::files::BATCH_SIZE;
 use alfe::report::config_for;
 use alfe::wire::{OrbitBatchDto, OrbitSampleDto, StarBatchDto, StarSampleDto};
-use common::{ADMIN_TOKEN, Backend, Database, TestApp};
+use common::{
+    ADMIN_TOKEN, Backend, Database, TestApp, get_json, post_body, post_json, recalibrate,
+};
 
 const HOURS: f64 = 30.0;
 const CALIBRATION_HOURS: f64 = 24.0;
@@ -76,44 +78,6 @@ fn config() -> Config {
     config_for(&fixture().simulator)
 }
 
-async fn post_body(app: &TestApp, path: &str, body: Vec<u8>) -> (StatusCode, Value) {
-    let response = app
-        .client
-        .post(app.url(path))
-        .header("content-type", "application/json")
-        .body(body)
-        .send()
-        .await
-        .unwrap();
-    let status = response.status();
-    (status, response.json().await.unwrap_or(Value::Null))
-}
-
-async fn post_json(
-    app: &TestApp,
-    path: &str,
-    body: &Value,
-    token: Option<&str>,
-) -> (StatusCode, Value) {
-    let mut request = app.client.post(app.url(path)).json(body);
-    if let Some(token) = token {
-        request = request.bearer_auth(token);
-    }
-    let response = request.send().await.unwrap();
-    let status = response.status();
-    (status, response.json().await.unwrap_or(Value::Null))
-}
-
-async fn get_json(app: &TestApp, path: &str, token: Option<&str>) -> (StatusCode, Value) {
-    let mut request = app.client.get(app.url(path));
-    if let Some(token) = token {
-        request = request.bearer_auth(token);
-    }
-    let response = request.send().await.unwrap();
-    let status = response.status();
-    (status, response.json().await.unwrap_or(Value::Null))
-}
-
 /// Ingest everything, four batches in flight at a time.
 async fn ingest_all(app: &TestApp) {
     let f = fixture();
@@ -149,33 +113,6 @@ async fn ingest_all(app: &TestApp) {
             assert_eq!(body["replayed"], false, "{body}");
         }
     }
-}
-
-async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
-    let (status, job) = post_json(
-        app,
-        "/v1/admin/recalibrations",
-        &json!({"start": start.to_string(), "end": end.to_string()}),
-        Some(ADMIN_TOKEN),
-    )
-    .await;
-    assert_eq!(status, StatusCode::ACCEPTED, "{job}");
-    let id = job["job_id"].as_str().unwrap().to_owned();
-    for _ in 0..600 {
-        let (status, job) = get_json(
-            app,
-            &format!("/v1/admin/recalibrations/{id}"),
-            Some(ADMIN_TOKEN),
-        )
-        .await;
-        assert_eq!(status, StatusCode::OK);
-        match job["status"].as_str().unwrap() {
-            "succeeded" => return job,
-            "failed" => panic!("recalibration failed: {job}"),
-            _ => tokio::time::sleep(Duration::from_millis(200)).await,
-        }
-    }
-    panic!("recalibration did not finish in 120 s");
 }
 
 fn quaternion(v: &Value) -> UnitQuaternion<f64> {

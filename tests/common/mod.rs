@@ -6,12 +6,16 @@
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
 use sqlx::Connection;
 use tokio::sync::watch;
 
 use alfe::config::Config;
+use alfe::domain::Instant;
 use alfe::http::{AppState, app};
+use reqwest::StatusCode;
+use serde_json::{Value, json};
 
 pub const DEFAULT_POSTGRES_URL: &str = "postgres://postgres@127.0.0.1:5432/test";
 
@@ -168,4 +172,70 @@ impl TestApp {
             let _ = task.await;
         }
     }
+}
+
+pub async fn post_body(app: &TestApp, path: &str, body: Vec<u8>) -> (StatusCode, Value) {
+    let response = app
+        .client
+        .post(app.url(path))
+        .header("content-type", "application/json")
+        .body(body)
+        .send()
+        .await
+        .unwrap();
+    let status = response.status();
+    (status, response.json().await.unwrap_or(Value::Null))
+}
+
+pub async fn post_json(
+    app: &TestApp,
+    path: &str,
+    body: &Value,
+    token: Option<&str>,
+) -> (StatusCode, Value) {
+    let mut request = app.client.post(app.url(path)).json(body);
+    if let Some(token) = token {
+        request = request.bearer_auth(token);
+    }
+    let response = request.send().await.unwrap();
+    let status = response.status();
+    (status, response.json().await.unwrap_or(Value::Null))
+}
+
+pub async fn get_json(app: &TestApp, path: &str, token: Option<&str>) -> (StatusCode, Value) {
+    let mut request = app.client.get(app.url(path));
+    if let Some(token) = token {
+        request = request.bearer_auth(token);
+    }
+    let response = request.send().await.unwrap();
+    let status = response.status();
+    (status, response.json().await.unwrap_or(Value::Null))
+}
+
+/// Queue a recalibration and wait until it succeeds; the finished job.
+pub async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
+    let (status, job) = post_json(
+        app,
+        "/v1/admin/recalibrations",
+        &json!({"start": start.to_string(), "end": end.to_string()}),
+        Some(ADMIN_TOKEN),
+    )
+    .await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{job}");
+    let id = job["job_id"].as_str().unwrap().to_owned();
+    for _ in 0..600 {
+        let (status, job) = get_json(
+            app,
+            &format!("/v1/admin/recalibrations/{id}"),
+            Some(ADMIN_TOKEN),
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK);
+        match job["status"].as_str().unwrap() {
+            "succeeded" => return job,
+            "failed" => panic!("recalibration failed: {job}"),
+            _ => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    }
+    panic!("recalibration did not finish in 120 s");
 }
