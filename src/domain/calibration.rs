@@ -73,6 +73,14 @@ impl PairModels {
             ModelFamily::PeriodicSpline => SpatialModel::PeriodicSpline(self.spline.clone()),
         }
     }
+
+    /// The residuals of the model [`Self::chosen`] returns.
+    pub fn chosen_residuals(&self, family: ModelFamily) -> PerAngle<ResidualStats> {
+        match family {
+            ModelFamily::PiecewiseFourier => self.fourier_residuals,
+            ModelFamily::PeriodicSpline => self.spline_residuals,
+        }
+    }
 }
 
 /// The outcome of one calibration window.

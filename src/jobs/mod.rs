@@ -46,10 +46,6 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
         .into_iter()
         .map(|pair| {
             let m = calibration.models.get(pair).expect("non-reference pair");
-            let residual_arcsec = match params.family {
-                crate::domain::calibration::ModelFamily::PiecewiseFourier => m.fourier_residuals,
-                crate::domain::calibration::ModelFamily::PeriodicSpline => m.spline_residuals,
-            };
             ModelVersion {
                 id: String::new(),
                 pair,
@@ -60,7 +56,7 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
                 harmonics: params.fourier.harmonics as u32,
                 family: params.family,
                 model: m.chosen(params.family),
-                residual_arcsec,
+                residual_arcsec: m.chosen_residuals(params.family),
                 fourier: SpatialModel::PiecewiseFourier(m.fourier.clone()),
                 fourier_residual_arcsec: m.fourier_residuals,
                 installation_id: String::new(),
