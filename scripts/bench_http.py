@@ -105,9 +105,7 @@ def upload(url, concurrency, files, pid=None):
         # on PostgreSQL the database server's CPU is part of "others"
         **shares,
     )
-    print(json.dumps(result))
-    if totals["failed"]:
-        sys.exit(1)
+    return result
 
 
 def parse_t(text):
@@ -229,11 +227,9 @@ def recalibrate(url, token, start, end):
             break
         if time.perf_counter() - started > 900:
             sys.exit("recalibration did not finish in 900 s")
-        time.sleep(0.25)
+        time.sleep(0.05)
     job["wall_s"] = round(time.perf_counter() - started, 3)
-    print(json.dumps(job))
-    if job["status"] != "succeeded":
-        sys.exit(1)
+    return job
 
 
 def cpu_seconds(pid):
@@ -465,11 +461,17 @@ def main():
     command, args = sys.argv[1], sys.argv[2:]
     if command == "upload":
         pid = int(os.environ["SERVER_PID"]) if os.environ.get("SERVER_PID") else None
-        upload(args[0], int(args[1]), args[2:], pid)
+        result = upload(args[0], int(args[1]), args[2:], pid)
+        print(json.dumps(result))
+        if result["failed"]:
+            sys.exit(1)
     elif command == "bodies":
         bodies(args[0], args[1])
     elif command == "recalibrate":
-        recalibrate(*args)
+        job = recalibrate(*args)
+        print(json.dumps(job))
+        if job["status"] != "succeeded":
+            sys.exit(1)
     elif command == "time-post":
         time_post(args[0], args[1], int(args[2]), int(args[3]) if len(args) > 3 else None)
     elif command == "wait":

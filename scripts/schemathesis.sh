@@ -3,7 +3,7 @@
 #
 #   scripts/schemathesis.sh
 #
-# 1. installs schemathesis from PyPI into target/py-schemathesis (once);
+# 1. installs schemathesis 4.32.5 from PyPI into target/py-schemathesis (once);
 # 2. simulates HOURS of telemetry (`alfe simulate`) and writes a config from its alfe.toml with
 #    a temp SQLite file, a free loopback port and an admin token;
 # 3. starts `alfe serve`, ingests the simulated batches (`alfe ingest`) and recalibrates over
@@ -11,7 +11,8 @@
 # 4. runs `schemathesis run http://127.0.0.1:PORT/openapi.json` with the admin token on every
 #    request and the checks: no 5xx, documented status codes, documented content types, and
 #    bodies matching the response schemas;
-# 5. stops the server on exit. Outputs (config, server log, schemathesis output and reports)
+# 5. fails when schemathesis does or when the server logged a panic or a 5xx;
+# 6. stops the server on exit. Outputs (config, server log, schemathesis output and reports)
 #    in target/schemathesis/.
 #
 # Knobs (environment): ALFE (binary; default target/debug/alfe, built if missing, else
@@ -50,7 +51,7 @@ fi
 if [[ ! -x $ST ]]; then
   log "installing schemathesis into $VENV"
   python3 -m venv "$VENV"
-  "$VENV/bin/pip" install -q schemathesis
+  "$VENV/bin/pip" install -q schemathesis==4.32.5
 fi
 log "$("$ST" --version)"
 
@@ -129,6 +130,7 @@ set -e
 if grep -qE 'panicked|request failed' "$OUT/serve.log"; then
   log "server log has errors (see $OUT/serve.log):"
   grep -E 'panicked|request failed' "$OUT/serve.log" | head -n 20 >&2
+  [[ $rc != 0 ]] || rc=1
 fi
 log "schemathesis exit code $rc; output in $OUT"
 exit "$rc"

@@ -2,7 +2,8 @@
 # The one command that passes alfe's tests on a fresh machine.
 # It makes sure a PostgreSQL server answers on 127.0.0.1:5432 (installing it from
 # Debian's packages when missing), that headless Chromium and the Python CCSDS parsers are
-# there, then runs every check: format, lints, and all tests.
+# there, then runs every check: format, lints, all tests, and schemathesis against the served
+# OpenAPI description (scripts/schemathesis.sh, which installs it into target/ from PyPI).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -51,3 +52,5 @@ cargo clippy --all-targets --locked -- -D warnings
 echo "== cargo test"
 cargo test --all-targets --locked
 cargo test --doc --locked
+echo "== schemathesis against /openapi.json (bad input: no 5xx, every answer as documented)"
+ALFE=$PWD/target/debug/alfe scripts/schemathesis.sh

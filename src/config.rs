@@ -3,6 +3,8 @@
 //! The TOML shape is CONTRACT's; keys beyond it (`[calibration]` tuning, the
 //! satellite's altitude) have defaults, so a contract-only file is complete.
 
+use std::fmt;
+
 use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 
@@ -114,17 +116,51 @@ impl Default for JobsConfig {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DatabaseConfig {
     pub url: String,
 }
 
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+impl DatabaseConfig {
+    /// The URL without its password, for logs and messages.
+    pub fn redacted_url(&self) -> String {
+        let url = &self.url;
+        match (url.find("://"), url.rfind('@')) {
+            (Some(scheme), Some(at)) if at > scheme => {
+                let credentials = &url[scheme + 3..at];
+                let user = credentials.split(':').next().unwrap_or("");
+                format!("{}{user}:***{}", &url[..scheme + 3], &url[at..])
+            }
+            _ => url.clone(),
+        }
+    }
+}
+
+// Secrets never print, not even through `{:?}` of the whole configuration.
+impl fmt::Debug for DatabaseConfig {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("DatabaseConfig")
+            .field("url", &self.redacted_url())
+            .finish()
+    }
+}
+
+#[derive(Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AuthConfig {
     pub admin_token: String,
     pub read_token: String,
+}
+
+impl fmt::Debug for AuthConfig {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let shown = |token: &str| if token.is_empty() { "<none>" } else { "<redacted>" };
+        f.debug_struct("AuthConfig")
+            .field("admin_token", &shown(&self.admin_token))
+            .field("read_token", &shown(&self.read_token))
+            .finish()
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -514,6 +550,22 @@ harmonics = 8
                 .unwrap_err()
                 .to_string()
                 .contains("segments")
+        );
+    }
+
+    #[test]
+    fn debug_output_hides_tokens_and_database_passwords() {
+        let mut config = Config::shipped();
+        config.auth.admin_token = "admin-s3cret".into();
+        config.database.url = "postgres://alfe:db-s3cret@db:5432/alfe".into();
+        let shown = format!("{config:?}");
+        assert!(!shown.contains("s3cret"), "{shown}");
+        assert!(shown.contains("admin_token: \"<redacted>\""), "{shown}");
+        assert!(shown.contains("read_token: \"<none>\""), "{shown}");
+        assert!(shown.contains("postgres://alfe:***@db:5432/alfe"), "{shown}");
+        assert_eq!(
+            DatabaseConfig { url: "sqlite://alfe.db?mode=rwc".into() }.redacted_url(),
+            "sqlite://alfe.db?mode=rwc"
         );
     }
 }

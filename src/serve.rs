@@ -12,11 +12,11 @@ use crate::storage;
 pub async fn serve(config: Config) -> anyhow::Result<()> {
     let store = storage::connect(&config.database.url)
         .await
-        .with_context(|| format!("opening the database {}", redact(&config.database.url)))?;
+        .with_context(|| format!("opening the database {}", config.database.redacted_url()))?;
     let listener = tokio::net::TcpListener::bind(&config.server.listen)
         .await
         .with_context(|| format!("listening on {}", config.server.listen))?;
-    tracing::info!(listen = %config.server.listen, database = %redact(&config.database.url), "alfe serving");
+    tracing::info!(listen = %config.server.listen, database = %config.database.redacted_url(), "alfe serving");
     let state = AppState::new(store, config);
     state.reload_eop().await.context("loading the stored EOP")?;
     let (stop, stopped) = watch::channel(false);
@@ -31,18 +31,6 @@ pub async fn serve(config: Config) -> anyhow::Result<()> {
     }
     tracing::info!("alfe stopped");
     Ok(())
-}
-
-/// A database URL without its password, for logs.
-pub fn redact(url: &str) -> String {
-    match (url.find("://"), url.rfind('@')) {
-        (Some(scheme), Some(at)) if at > scheme => {
-            let credentials = &url[scheme + 3..at];
-            let user = credentials.split(':').next().unwrap_or("");
-            format!("{}{user}:***{}", &url[..scheme + 3], &url[at..])
-        }
-        _ => url.to_owned(),
-    }
 }
 
 async fn shutdown_signal() {

@@ -94,23 +94,62 @@ pub struct StarSampleDto {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct StarBatchDto {
+    /// Names the batch for idempotent replays (1 to 200 characters).
+    #[schema(min_length = 1, max_length = 200)]
     pub batch_id: String,
+    #[schema(min_items = 1)]
     pub samples: Vec<StarSampleDto>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OrbitSampleDto {
     pub t: String,
+    #[serde(deserialize_with = "three_numbers")]
+    #[schema(min_items = 3, max_items = 3)]
     pub position_m: [f64; 3],
+    #[serde(deserialize_with = "three_numbers")]
+    #[schema(min_items = 3, max_items = 3)]
     pub velocity_mps: [f64; 3],
+}
+
+/// Exactly three numbers. serde's own `[f64; 3]` reports a fourth element as trailing
+/// characters, a syntax error (400); a wrong length is a schema error (422) like any other.
+fn three_numbers<'de, D: Deserializer<'de>>(deserializer: D) -> Result<[f64; 3], D::Error> {
+    struct Three;
+    impl<'de> serde::de::Visitor<'de> for Three {
+        type Value = [f64; 3];
+        fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+            f.write_str("an array of 3 numbers")
+        }
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<[f64; 3], A::Error> {
+            let mut out = [0.0; 3];
+            for (k, slot) in out.iter_mut().enumerate() {
+                *slot = seq
+                    .next_element()?
+                    .ok_or_else(|| serde::de::Error::invalid_length(k, &self))?;
+            }
+            let mut len = 3;
+            while seq.next_element::<serde::de::IgnoredAny>()?.is_some() {
+                len += 1;
+            }
+            if len > 3 {
+                return Err(serde::de::Error::invalid_length(len, &self));
+            }
+            Ok(out)
+        }
+    }
+    deserializer.deserialize_seq(Three)
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OrbitBatchDto {
+    /// Names the batch for idempotent replays (1 to 200 characters).
+    #[schema(min_length = 1, max_length = 200)]
     pub batch_id: String,
     /// `J2000` (or `WGS84`).
     #[schema(example = "J2000")]
     pub frame: String,
+    #[schema(min_items = 1)]
     pub samples: Vec<OrbitSampleDto>,
 }
 

@@ -10,6 +10,8 @@
 //!    job is reclaimed once its lease expires and succeeds exactly once.
 //! 4. Two service instances on one PostgreSQL database: every job runs exactly once, and
 //!    both instances' workers claim jobs.
+//! 5. Secrets in logs: at `RUST_LOG=trace`, with tokens right, wrong and misplaced, the
+//!    service's log holds no token and no database password.
 //!
 //! RELIABILITY.md records what these tests observed.
 
@@ -121,6 +123,11 @@ struct Service {
 impl Service {
     /// Start `alfe serve --config FILE` on a free port and wait until `/healthz` answers.
     async fn start(config: &Config, dir: &Path, name: &str) -> Self {
+        Self::start_logging(config, dir, name, "info").await
+    }
+
+    /// [`Service::start`] with the log filter `rust_log` (`RUST_LOG`).
+    async fn start_logging(config: &Config, dir: &Path, name: &str, rust_log: &str) -> Self {
         let mut config = config.clone();
         let port = free_port();
         config.server.listen = format!("127.0.0.1:{port}");
@@ -139,7 +146,7 @@ impl Service {
                 .env_remove("ALFE_LISTEN")
                 .env_remove("ALFE_ADMIN_TOKEN")
                 .env_remove("ALFE_READ_TOKEN")
-                .env("RUST_LOG", "info")
+                .env("RUST_LOG", rust_log)
                 .env("NO_COLOR", "1")
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
@@ -1213,6 +1220,88 @@ async fn two_instances_run_each_job_once() {
          {all_done_s:.1} s after queueing; {TWO_INSTANCE_JOBS} installations, {TWO_INSTANCE_JOBS} \
          models per pair; setup {setup_s:.1} s, test {:.1} s",
         clock.elapsed().as_secs_f64()
+    );
+    database.drop_it().await;
+}
+
+// ---------------------------------------------------------------------------------------
+// 5. No secrets in the logs
+
+/// `url` with `password` added to its user, when it names a user and no password yet.
+fn with_password(url: &str, password: &str) -> Option<String> {
+    let (scheme, rest) = url.split_once("://")?;
+    let (user, host) = rest.split_once('@')?;
+    (!user.contains(':')).then(|| format!("{scheme}://{user}:{password}@{host}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn no_token_or_password_reaches_the_logs() {
+    let _serial = serial().await;
+    let database = Database::fresh(Backend::Postgres).await;
+    // Trust authentication ignores the password, so the service runs with one in its URL.
+    let db_password = unique_name("dbpass");
+    let url = with_password(&database.url(), &db_password)
+        .expect("ALFE_TEST_POSTGRES_URL names a user and no password");
+    let admin_token = unique_name("admintok");
+    let read_token = unique_name("readtok");
+    let wrong_token = unique_name("wrongtok");
+    let query_secret = unique_name("querytok");
+    let mut config = service_config(&url, 60.0);
+    config.auth.admin_token = admin_token.clone();
+    config.auth.read_token = read_token.clone();
+    let dir = TempDir::new("alfe_faults_logs");
+    let service = Service::start_logging(&config, &dir.0, "logs", "trace").await;
+    let client = client();
+    let send = async |method: reqwest::Method, path: &str, token: &str, body: Option<Vec<u8>>| {
+        let mut request = client
+            .request(method, service.url(path))
+            .bearer_auth(token)
+            .header("content-type", "application/json");
+        if let Some(body) = body {
+            request = request.body(body);
+        }
+        request.send().await.unwrap().status()
+    };
+
+    let batch = star_body("logs-batch", &span().star_samples[..300]);
+    let recalibration = serde_json::to_vec(&json!({
+        "start": start().to_string(),
+        "end": start().plus_seconds(3600.0).to_string(),
+    }))
+    .unwrap();
+    use reqwest::Method;
+    let answers = [
+        send(Method::GET, "/v1/models", &read_token, None).await,
+        send(Method::GET, "/v1/models", &wrong_token, None).await,
+        send(Method::GET, &format!("/v1/models?access_token={query_secret}"), &admin_token, None).await,
+        send(Method::POST, "/v1/telemetry/star-sensors", &read_token, Some(batch)).await,
+        send(Method::POST, "/v1/admin/recalibrations", &read_token, Some(recalibration.clone())).await,
+        send(Method::POST, "/v1/admin/recalibrations", &admin_token, Some(recalibration)).await,
+        send(Method::GET, "/v1/installations", &wrong_token, None).await,
+    ];
+    use StatusCode as S;
+    assert_eq!(
+        answers,
+        [S::OK, S::UNAUTHORIZED, S::OK, S::OK, S::UNAUTHORIZED, S::ACCEPTED, S::UNAUTHORIZED]
+    );
+    drop(service);
+
+    let log = std::fs::read_to_string(dir.0.join("logs.log")).unwrap();
+    // The log is the verbose one: requests, the database driver and the job are in it.
+    for expected in ["alfe serving", "/v1/models", "/v1/admin/recalibrations", "request", "sqlx"] {
+        assert!(log.contains(expected), "the trace log lacks {expected:?}");
+    }
+    for secret in [&db_password, &admin_token, &read_token, &wrong_token, &query_secret] {
+        if let Some(line) = log.lines().find(|l| l.contains(secret.as_str())) {
+            panic!("a secret is in the log: {line}");
+        }
+    }
+    assert!(!log.to_ascii_lowercase().contains("bearer "), "an Authorization header is in the log");
+    eprintln!(
+        "FAULT no_token_or_password_reaches_the_logs: {} lines, {} bytes of trace log; none of 5 \
+         secrets in it",
+        log.lines().count(),
+        log.len()
     );
     database.drop_it().await;
 }

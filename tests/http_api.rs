@@ -152,6 +152,14 @@ async fn malformed_and_oversized_requests_get_contract_errors() {
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
         assert_error_shape(&body, "unknown_frame");
 
+        // Valid JSON of the wrong shape is a 422, whatever the length of a 3-vector.
+        for velocity in [json!([0, 7.5e3, 0, 1]), json!([0, 7.5e3]), json!("fast")] {
+            let orbit = json!({"batch_id": "o", "frame": "J2000", "samples": [{"t": "2022-01-01T00:00:00Z", "position_m": [7e6, 0, 0], "velocity_mps": velocity}]});
+            let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/orbit", Some(&orbit), None).await;
+            assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{velocity}: {body}");
+            assert_error_shape(&body, "invalid_body");
+        }
+
         let bad_items = json!({"items": [{"pair": "ss99", "t": "2022-01-01T00:00:00Z"}, {"pair": "ss12", "t": "now", "arg_lat_deg": 400.0}]});
         let (status, body) = send(app, reqwest::Method::POST, "/v1/attitude/compensate", Some(&bad_items), None).await;
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
@@ -169,6 +177,64 @@ async fn malformed_and_oversized_requests_get_contract_errors() {
         assert_error_shape(&body, "unknown_name");
     })
     .await;
+}
+
+/// A request over `request_timeout_s` is answered 503 and leaves its batch whole or absent:
+/// the same batch sent again to a service without the tight limit is either a replay of all
+/// of it or stored in full, never topped up.
+async fn request_time_limit_answers_503_and_leaves_no_half_batch(backend: Backend) {
+    let first: alfe::domain::Instant = "2022-01-01T00:00:00Z".parse().unwrap();
+    let samples: Vec<Value> = (0..10_000)
+        .map(|k| {
+            let mut s = sample(["ss1", "ss2", "ss3"][k % 3], 0);
+            s["t"] = json!(first.plus_seconds((k / 3) as f64 * 0.25).to_string());
+            s
+        })
+        .collect();
+    let batch = json!({"batch_id": "slow", "samples": samples});
+    let database = Database::fresh(backend).await;
+
+    let mut tight = Config::shipped();
+    tight.server.request_timeout_s = 0.001;
+    let app = TestApp::spawn(tight, &database).await;
+    let response = app
+        .client
+        .post(app.url("/v1/telemetry/star-sensors"))
+        .json(&batch)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert!(response.headers().contains_key("retry-after"));
+    let body: Value = response.json().await.unwrap();
+    assert_error_shape(&body, "unavailable");
+    assert!(body["error"]["message"].as_str().unwrap().contains("longer than 0.001 s"), "{body}");
+    app.stop().await;
+
+    let app = TestApp::spawn(Config::shipped(), &database).await;
+    let (status, answer) =
+        send(&app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&batch), None).await;
+    assert_eq!(status, StatusCode::OK, "{answer}");
+    let replayed = answer["replayed"].as_bool().unwrap();
+    let expected = if replayed {
+        json!({"batch_id": "slow", "accepted": 0, "duplicates": 0, "replayed": true})
+    } else {
+        json!({"batch_id": "slow", "accepted": 10_000, "duplicates": 0, "replayed": false})
+    };
+    assert_eq!(answer, expected);
+    eprintln!("{backend:?}: after the 503 the batch was {}", if replayed { "stored whole" } else { "absent" });
+    app.stop().await;
+    database.drop_it().await;
+}
+
+#[tokio::test]
+async fn request_time_limit_answers_503_and_leaves_no_half_batch_on_sqlite() {
+    request_time_limit_answers_503_and_leaves_no_half_batch(Backend::Sqlite).await;
+}
+
+#[tokio::test]
+async fn request_time_limit_answers_503_and_leaves_no_half_batch_on_postgres() {
+    request_time_limit_answers_503_and_leaves_no_half_batch(Backend::Postgres).await;
 }
 
 #[tokio::test]

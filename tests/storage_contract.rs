@@ -1527,8 +1527,20 @@ async fn cached_store_sees_another_replicas_batches_within_the_stamp_period() {
     let period = Duration::from_millis(300);
     let replica = CachedStore::new(inner.clone(), 1.0, period);
     let eager = CachedStore::new(inner.clone(), 1.0, Duration::ZERO);
+    // A narrow read's first miss on a block reads only its rows, the second also starts
+    // reading the block in the background; from then on the block is served from memory.
     assert!(replica.star_samples(start, end).await.unwrap().is_empty());
     assert!(eager.star_samples(start, end).await.unwrap().is_empty());
+    assert_eq!((replica.cached_blocks(), eager.cached_blocks()), (0, 0));
+    assert!(replica.star_samples(start, end).await.unwrap().is_empty());
+    assert!(eager.star_samples(start, end).await.unwrap().is_empty());
+    for _ in 0..500 {
+        if replica.cached_blocks() == 1 && eager.cached_blocks() == 1 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!((replica.cached_blocks(), eager.cached_blocks()), (1, 1));
 
     let theirs = star_samples(start, 40, 0.25);
     other.ingest_star_batch("theirs", &theirs).await.unwrap();

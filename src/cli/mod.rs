@@ -354,7 +354,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                 .with_context(|| {
                     format!(
                         "storing EOP in {}",
-                        crate::serve::redact(&config.database.url)
+                        config.database.redacted_url()
                     )
                 })?;
             let (first, last) = table.range();
@@ -362,7 +362,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Migrate { config } => {
             let config = config_from_env(config.as_deref())?;
-            let url = crate::serve::redact(&config.database.url);
+            let url = config.database.redacted_url();
             runtime()?.block_on(async {
                 crate::storage::connect(&config.database.url)
                     .await

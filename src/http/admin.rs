@@ -66,8 +66,10 @@ pub struct RecalibrationRequestDto {
     #[schema(example = "2022-01-02T00:00:00Z")]
     pub end: String,
     /// K; the configured value when absent.
+    #[schema(minimum = 1, maximum = 360)]
     pub segments: Option<u32>,
     /// J; the configured value when absent.
+    #[schema(maximum = 64)]
     pub harmonics: Option<u32>,
 }
 

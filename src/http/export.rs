@@ -50,7 +50,8 @@ pub struct ExportQuery {
     #[param(required = true, example = "2022-01-02T03:10:00Z")]
     pub end: Option<String>,
     /// Seconds between epochs, > 0 (rounded to the nanosecond).
-    #[param(required = true, example = 0.25)]
+    // Kept as text, so a bad value gets this route's own 422 rather than the extractor's 400.
+    #[param(required = true, value_type = f64, example = 0.25)]
     pub step_s: Option<String>,
 }
 

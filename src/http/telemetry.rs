@@ -122,7 +122,17 @@ async fn ingest_star_sensors(
     post,
     path = "/v1/telemetry/orbit",
     tag = "telemetry",
-    request_body = OrbitBatchDto,
+    request_body(
+        description = "A JSON batch, or a CCSDS OEM 2.0 file (KVN) whose segments are all \
+            EME2000 or all ITRF",
+        content((OrbitBatchDto = "application/json"), (String = "application/ccsds-oem"))
+    ),
+    params((
+        "batch_id" = Option<String>,
+        Query,
+        description = "An OEM's batch id; `oem-` and the 128-bit FNV-1a hash of its bytes when \
+            absent (JSON batches carry theirs in the body)"
+    )),
     responses(
         (status = 200, description = "Stored, or replayed", body = IngestResponse),
         (status = 400, description = "Malformed JSON", body = ErrorBody),

@@ -128,6 +128,7 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
 
 async fn calibrate_job(state: &AppState, job: &Job) -> anyhow::Result<NewCalibration> {
     let request = job.request;
+    let loading = WallInstant::now();
     let star = state
         .store
         .star_samples(request.start, request.end)
@@ -141,11 +142,23 @@ async fn calibrate_job(state: &AppState, job: &Job) -> anyhow::Result<NewCalibra
         )
         .await
         .context("loading orbit samples")?;
+    let load_s = loading.elapsed().as_secs_f64();
     let ground = state.config.ground_installations()?;
     let params = job_params(state, &request);
+    let job_id = job.id.clone();
     tokio::task::spawn_blocking(move || {
+        let fitting = WallInstant::now();
         let calibration = calibrate(&star, &orbit, &ground, &params)
             .with_context(|| format!("calibrating {} to {}", request.start, request.end))?;
+        // Operators (and scripts/scale_run.py) read where a job's time goes from this line.
+        tracing::info!(
+            job = %job_id,
+            star_samples = star.len(),
+            orbit_samples = orbit.len(),
+            load_s,
+            fit_s = fitting.elapsed().as_secs_f64(),
+            "calibration computed"
+        );
         Ok(new_calibration(&calibration, &params))
     })
     .await

@@ -13,8 +13,15 @@
 //! replica sees another's telemetry within that period, as it sees its model versions.
 //! Long reads (beyond a quarter of the capacity: a calibration's day) bypass the cache, so
 //! they never evict what the compensation traffic uses.
+//!
+//! Misses. A narrow read (one compensation's few seconds of star samples and two minutes of
+//! orbit) that finds its block not in memory reads just its own rows. The second such miss
+//! on a block starts reading the whole block in the background. So a production line that
+//! works through an image soon reads from memory, while a client asking about random times
+//! over a month pays a narrow read each time, not a 10-minute block's (~10 ms on PostgreSQL)
+//! and evicts nothing. Wider reads wait for their blocks, which they mostly use.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant as WallInstant};
 
@@ -35,6 +42,12 @@ const BLOCK_NS: i64 = BLOCK_S * 1_000_000_000;
 /// Reads spanning more than this fraction of the capacity go straight to the database.
 const MAX_CACHED_READ_FRACTION: usize = 4;
 
+/// Reads up to this long do not wait for a missing block (see the module's "Misses").
+const NARROW_READ_S: f64 = 180.0;
+
+/// Touched-once blocks remembered, per block of capacity, before the memory is cleared.
+const TOUCHES_KEPT: usize = 4;
+
 /// One block's stored samples, as the inner store returned them.
 #[derive(Debug, Default)]
 struct Block {
@@ -44,15 +57,29 @@ struct Block {
     orbit: Vec<OrbitSample>,
 }
 
+type Cell = Arc<OnceCell<Arc<Block>>>;
+
+/// Which rows a read wants. One compensation reads both kinds from the same block, so
+/// touches are counted per kind: its star read and its orbit read are one touch each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+enum Rows {
+    Star,
+    Orbit,
+}
+
 #[derive(Debug)]
 struct Slot {
-    block: Arc<OnceCell<Arc<Block>>>,
+    block: Cell,
     last_used: u64,
+    /// The background read of this block, if one was started.
+    fill: Option<tokio::task::JoinHandle<()>>,
 }
 
 #[derive(Debug, Default)]
 struct Blocks {
     slots: HashMap<i64, Slot>,
+    /// Blocks a narrow read of star or orbit rows met once while they were not cached.
+    touched: HashSet<(i64, Rows)>,
     clock: u64,
     stamp: Option<String>,
     stamp_checked: Option<WallInstant>,
@@ -71,12 +98,16 @@ fn block_of(t: Instant) -> i64 {
     t.tai_nanos().div_euclid(BLOCK_NS)
 }
 
-fn block_span(block: i64) -> (Instant, Instant) {
+async fn load_block(inner: &dyn Store, block: i64) -> Result<Arc<Block>, StoreError> {
     let start = block * BLOCK_NS;
-    (
+    let (from, to) = (
         Instant::from_tai_nanos(start),
         Instant::from_tai_nanos(start + BLOCK_NS - 1),
-    )
+    );
+    Ok(Arc::new(Block {
+        star: inner.star_samples(from, to).await?,
+        orbit: inner.orbit_samples(from, to).await?,
+    }))
 }
 
 impl CachedStore {
@@ -115,55 +146,84 @@ impl CachedStore {
         Ok(())
     }
 
-    /// The slot of `block`, created empty when missing; evicts the least recently used
-    /// block beyond the capacity.
-    fn slot(&self, block: i64) -> Arc<OnceCell<Arc<Block>>> {
-        let mut blocks = self.lock();
-        blocks.clock += 1;
-        let clock = blocks.clock;
-        if let Some(slot) = blocks.slots.get_mut(&block) {
-            slot.last_used = clock;
-            return Arc::clone(&slot.block);
-        }
-        if blocks.slots.len() >= self.capacity_blocks
-            && let Some(oldest) = blocks
-                .slots
-                .iter()
-                .min_by_key(|(_, s)| s.last_used)
-                .map(|(k, _)| *k)
-        {
-            blocks.slots.remove(&oldest);
-        }
-        let cell = Arc::new(OnceCell::new());
-        blocks.slots.insert(
-            block,
-            Slot {
-                block: Arc::clone(&cell),
-                last_used: clock,
-            },
-        );
-        cell
+    /// Blocks in memory now (for tests and operators).
+    pub fn cached_blocks(&self) -> usize {
+        let blocks = self.lock();
+        blocks.slots.values().filter(|s| s.block.initialized()).count()
     }
 
-    /// The blocks covering `start..=end`, read from the inner store where missing. Requests
-    /// for a block being read wait for that one read.
-    async fn blocks(&self, start: Instant, end: Instant) -> Result<Vec<Arc<Block>>, StoreError> {
+    /// The slot of `block`, created empty when missing; evicts the least recently used
+    /// block beyond the capacity.
+    fn slot(&self, block: i64) -> Cell {
+        insert_slot(&mut self.lock(), block, self.capacity_blocks)
+    }
+
+    /// The slot of `block` for a narrow read: as [`CachedStore::slot`], except that a block
+    /// not in the cache gets a slot only on its second touch. One-off reads at random times
+    /// then evict nothing and start no block reads.
+    fn admitted_slot(&self, block: i64, rows: Rows) -> Option<Cell> {
+        let mut blocks = self.lock();
+        if !blocks.slots.contains_key(&block) && !blocks.touched.remove(&(block, rows)) {
+            if blocks.touched.len() >= TOUCHES_KEPT * self.capacity_blocks {
+                blocks.touched.clear();
+            }
+            blocks.touched.insert((block, rows));
+            return None;
+        }
+        Some(insert_slot(&mut blocks, block, self.capacity_blocks))
+    }
+
+    /// The blocks covering `start..=end`, read from the inner store where missing; requests
+    /// for a block being read wait for that one read. `None` for a narrow read that met a
+    /// block not in memory (which may now be on its way, read in the background).
+    async fn blocks(
+        &self,
+        start: Instant,
+        end: Instant,
+        rows: Rows,
+    ) -> Result<Option<Vec<Arc<Block>>>, StoreError> {
         self.check_stamp().await?;
         let mut out = Vec::new();
-        for block in block_of(start)..=block_of(end) {
-            let cell = self.slot(block);
-            let loaded = cell
-                .get_or_try_init(|| async {
-                    let (from, to) = block_span(block);
-                    Ok::<_, StoreError>(Arc::new(Block {
-                        star: self.inner.star_samples(from, to).await?,
-                        orbit: self.inner.orbit_samples(from, to).await?,
-                    }))
-                })
-                .await?;
-            out.push(Arc::clone(loaded));
+        if end.seconds_since(start) > NARROW_READ_S {
+            for block in block_of(start)..=block_of(end) {
+                let cell = self.slot(block);
+                let loaded = cell
+                    .get_or_try_init(|| load_block(&*self.inner, block))
+                    .await?;
+                out.push(Arc::clone(loaded));
+            }
+            return Ok(Some(out));
         }
-        Ok(out)
+        let mut missing = false;
+        for block in block_of(start)..=block_of(end) {
+            match self.admitted_slot(block, rows) {
+                Some(cell) => match cell.get() {
+                    Some(loaded) => out.push(Arc::clone(loaded)),
+                    None => {
+                        missing = true;
+                        self.fill_in_background(block, cell);
+                    }
+                },
+                None => missing = true,
+            }
+        }
+        Ok((!missing).then_some(out))
+    }
+
+    /// Read `block` into `cell` on a task of its own, unless such a read is under way.
+    fn fill_in_background(&self, block: i64, cell: Cell) {
+        let mut blocks = self.lock();
+        let Some(slot) = blocks.slots.get_mut(&block) else {
+            return;
+        };
+        if slot.fill.as_ref().is_some_and(|fill| !fill.is_finished()) {
+            return;
+        }
+        let inner = Arc::clone(&self.inner);
+        slot.fill = Some(tokio::spawn(async move {
+            // A failed read leaves the cell empty: the next narrow read starts another.
+            let _ = cell.get_or_try_init(|| load_block(&*inner, block)).await;
+        }));
     }
 
     /// Drop the blocks `samples` fall in (called after a batch commits).
@@ -180,6 +240,36 @@ impl CachedStore {
         let blocks = block_of(end) - block_of(start) + 1;
         end >= start && blocks <= (self.capacity_blocks / MAX_CACHED_READ_FRACTION).max(1) as i64
     }
+}
+
+/// The slot of `block` in `blocks`, created empty when missing; evicts the least recently
+/// used block beyond `capacity`.
+fn insert_slot(blocks: &mut Blocks, block: i64, capacity: usize) -> Cell {
+    blocks.clock += 1;
+    let clock = blocks.clock;
+    if let Some(slot) = blocks.slots.get_mut(&block) {
+        slot.last_used = clock;
+        return Arc::clone(&slot.block);
+    }
+    if blocks.slots.len() >= capacity
+        && let Some(oldest) = blocks
+            .slots
+            .iter()
+            .min_by_key(|(_, s)| s.last_used)
+            .map(|(k, _)| *k)
+    {
+        blocks.slots.remove(&oldest);
+    }
+    let cell = Arc::new(OnceCell::new());
+    blocks.slots.insert(
+        block,
+        Slot {
+            block: Arc::clone(&cell),
+            last_used: clock,
+            fill: None,
+        },
+    );
+    cell
 }
 
 /// The items of consecutive sorted blocks with `start <= t <= end`.
@@ -238,8 +328,10 @@ impl Store for CachedStore {
         if !self.is_short(start, end) {
             return self.inner.star_samples(start, end).await;
         }
-        let blocks = self.blocks(start, end).await?;
-        Ok(gather(&blocks, |b| &b.star, |s| s.t, start, end))
+        match self.blocks(start, end, Rows::Star).await? {
+            Some(blocks) => Ok(gather(&blocks, |b| &b.star, |s| s.t, start, end)),
+            None => self.inner.star_samples(start, end).await,
+        }
     }
 
     async fn orbit_samples(
@@ -250,8 +342,10 @@ impl Store for CachedStore {
         if !self.is_short(start, end) {
             return self.inner.orbit_samples(start, end).await;
         }
-        let blocks = self.blocks(start, end).await?;
-        Ok(gather(&blocks, |b| &b.orbit, |s| s.t, start, end))
+        match self.blocks(start, end, Rows::Orbit).await? {
+            Some(blocks) => Ok(gather(&blocks, |b| &b.orbit, |s| s.t, start, end)),
+            None => self.inner.orbit_samples(start, end).await,
+        }
     }
 
     async fn star_samples_around(
