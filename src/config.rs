@@ -155,7 +155,13 @@ pub struct AuthConfig {
 
 impl fmt::Debug for AuthConfig {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let shown = |token: &str| if token.is_empty() { "<none>" } else { "<redacted>" };
+        let shown = |token: &str| {
+            if token.is_empty() {
+                "<none>"
+            } else {
+                "<redacted>"
+            }
+        };
         f.debug_struct("AuthConfig")
             .field("admin_token", &shown(&self.admin_token))
             .field("read_token", &shown(&self.read_token))
@@ -562,9 +568,15 @@ harmonics = 8
         assert!(!shown.contains("s3cret"), "{shown}");
         assert!(shown.contains("admin_token: \"<redacted>\""), "{shown}");
         assert!(shown.contains("read_token: \"<none>\""), "{shown}");
-        assert!(shown.contains("postgres://alfe:***@db:5432/alfe"), "{shown}");
+        assert!(
+            shown.contains("postgres://alfe:***@db:5432/alfe"),
+            "{shown}"
+        );
         assert_eq!(
-            DatabaseConfig { url: "sqlite://alfe.db?mode=rwc".into() }.redacted_url(),
+            DatabaseConfig {
+                url: "sqlite://alfe.db?mode=rwc".into()
+            }
+            .redacted_url(),
             "sqlite://alfe.db?mode=rwc"
         );
     }

@@ -95,9 +95,8 @@ pub struct StarSampleDto {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct StarBatchDto {
     /// Names the batch for idempotent replays (1 to 200 characters).
-    #[schema(min_length = 1, max_length = 200)]
+    #[schema(min_length = 1, max_length = 200, example = "ss-2022-01-02T03")]
     pub batch_id: String,
-    #[schema(min_items = 1)]
     pub samples: Vec<StarSampleDto>,
 }
 
@@ -144,12 +143,11 @@ fn three_numbers<'de, D: Deserializer<'de>>(deserializer: D) -> Result<[f64; 3],
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OrbitBatchDto {
     /// Names the batch for idempotent replays (1 to 200 characters).
-    #[schema(min_length = 1, max_length = 200)]
+    #[schema(min_length = 1, max_length = 200, example = "orbit-2022-01-02")]
     pub batch_id: String,
     /// `J2000` (or `WGS84`).
     #[schema(example = "J2000")]
     pub frame: String,
-    #[schema(min_items = 1)]
     pub samples: Vec<OrbitSampleDto>,
 }
 

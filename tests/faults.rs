@@ -1273,30 +1273,77 @@ async fn no_token_or_password_reaches_the_logs() {
     let answers = [
         send(Method::GET, "/v1/models", &read_token, None).await,
         send(Method::GET, "/v1/models", &wrong_token, None).await,
-        send(Method::GET, &format!("/v1/models?access_token={query_secret}"), &admin_token, None).await,
-        send(Method::POST, "/v1/telemetry/star-sensors", &read_token, Some(batch)).await,
-        send(Method::POST, "/v1/admin/recalibrations", &read_token, Some(recalibration.clone())).await,
-        send(Method::POST, "/v1/admin/recalibrations", &admin_token, Some(recalibration)).await,
+        send(
+            Method::GET,
+            &format!("/v1/models?access_token={query_secret}"),
+            &admin_token,
+            None,
+        )
+        .await,
+        send(
+            Method::POST,
+            "/v1/telemetry/star-sensors",
+            &read_token,
+            Some(batch),
+        )
+        .await,
+        send(
+            Method::POST,
+            "/v1/admin/recalibrations",
+            &read_token,
+            Some(recalibration.clone()),
+        )
+        .await,
+        send(
+            Method::POST,
+            "/v1/admin/recalibrations",
+            &admin_token,
+            Some(recalibration),
+        )
+        .await,
         send(Method::GET, "/v1/installations", &wrong_token, None).await,
     ];
     use StatusCode as S;
     assert_eq!(
         answers,
-        [S::OK, S::UNAUTHORIZED, S::OK, S::OK, S::UNAUTHORIZED, S::ACCEPTED, S::UNAUTHORIZED]
+        [
+            S::OK,
+            S::UNAUTHORIZED,
+            S::OK,
+            S::OK,
+            S::UNAUTHORIZED,
+            S::ACCEPTED,
+            S::UNAUTHORIZED
+        ]
     );
     drop(service);
 
     let log = std::fs::read_to_string(dir.0.join("logs.log")).unwrap();
     // The log is the verbose one: requests, the database driver and the job are in it.
-    for expected in ["alfe serving", "/v1/models", "/v1/admin/recalibrations", "request", "sqlx"] {
+    for expected in [
+        "alfe serving",
+        "/v1/models",
+        "/v1/admin/recalibrations",
+        "request",
+        "sqlx",
+    ] {
         assert!(log.contains(expected), "the trace log lacks {expected:?}");
     }
-    for secret in [&db_password, &admin_token, &read_token, &wrong_token, &query_secret] {
+    for secret in [
+        &db_password,
+        &admin_token,
+        &read_token,
+        &wrong_token,
+        &query_secret,
+    ] {
         if let Some(line) = log.lines().find(|l| l.contains(secret.as_str())) {
             panic!("a secret is in the log: {line}");
         }
     }
-    assert!(!log.to_ascii_lowercase().contains("bearer "), "an Authorization header is in the log");
+    assert!(
+        !log.to_ascii_lowercase().contains("bearer "),
+        "an Authorization header is in the log"
+    );
     eprintln!(
         "FAULT no_token_or_password_reaches_the_logs: {} lines, {} bytes of trace log; none of 5 \
          secrets in it",

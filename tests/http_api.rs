@@ -179,50 +179,96 @@ async fn malformed_and_oversized_requests_get_contract_errors() {
     .await;
 }
 
+/// Request time limits from 1 ms (the answer is always a 503) up to past a batch's ingest
+/// time, so some requests are cut off inside the store's transaction.
+const TIGHT_LIMITS_S: [f64; 7] = [0.001, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16];
+
 /// A request over `request_timeout_s` is answered 503 and leaves its batch whole or absent:
-/// the same batch sent again to a service without the tight limit is either a replay of all
-/// of it or stored in full, never topped up.
+/// each batch sent again to a service without the tight limit is either a replay of all of it
+/// or stored in full, never topped up.
 async fn request_time_limit_answers_503_and_leaves_no_half_batch(backend: Backend) {
     let first: alfe::domain::Instant = "2022-01-01T00:00:00Z".parse().unwrap();
-    let samples: Vec<Value> = (0..10_000)
-        .map(|k| {
-            let mut s = sample(["ss1", "ss2", "ss3"][k % 3], 0);
-            s["t"] = json!(first.plus_seconds((k / 3) as f64 * 0.25).to_string());
-            s
-        })
-        .collect();
-    let batch = json!({"batch_id": "slow", "samples": samples});
+    let batch = |k: usize| {
+        let samples: Vec<Value> = (0..10_000)
+            .map(|n| {
+                let mut s = sample(["ss1", "ss2", "ss3"][n % 3], 0);
+                let t = first.plus_seconds(k as f64 * 3600.0 + (n / 3) as f64 * 0.25);
+                s["t"] = json!(t.to_string());
+                s
+            })
+            .collect();
+        json!({"batch_id": format!("slow-{k}"), "samples": samples})
+    };
     let database = Database::fresh(backend).await;
-
-    let mut tight = Config::shipped();
-    tight.server.request_timeout_s = 0.001;
-    let app = TestApp::spawn(tight, &database).await;
-    let response = app
-        .client
-        .post(app.url("/v1/telemetry/star-sensors"))
-        .json(&batch)
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
-    assert!(response.headers().contains_key("retry-after"));
-    let body: Value = response.json().await.unwrap();
-    assert_error_shape(&body, "unavailable");
-    assert!(body["error"]["message"].as_str().unwrap().contains("longer than 0.001 s"), "{body}");
-    app.stop().await;
+    let mut answered = Vec::new();
+    for (k, limit_s) in TIGHT_LIMITS_S.into_iter().enumerate() {
+        let mut tight = Config::shipped();
+        tight.server.request_timeout_s = limit_s;
+        let app = TestApp::spawn(tight, &database).await;
+        let response = app
+            .client
+            .post(app.url("/v1/telemetry/star-sensors"))
+            .json(&batch(k))
+            .send()
+            .await
+            .unwrap();
+        let status = response.status();
+        let has_retry_after = response.headers().contains_key("retry-after");
+        let body: Value = response.json().await.unwrap();
+        if status == StatusCode::SERVICE_UNAVAILABLE {
+            assert!(has_retry_after);
+            assert_error_shape(&body, "unavailable");
+            let message = body["error"]["message"].as_str().unwrap();
+            assert!(
+                message.contains(&format!("longer than {limit_s} s")),
+                "{body}"
+            );
+        } else {
+            assert_eq!(status, StatusCode::OK, "{limit_s} s: {body}");
+        }
+        answered.push(status);
+        app.stop().await;
+    }
+    assert_eq!(
+        answered[0],
+        StatusCode::SERVICE_UNAVAILABLE,
+        "1 ms is always too short"
+    );
 
     let app = TestApp::spawn(Config::shipped(), &database).await;
-    let (status, answer) =
-        send(&app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&batch), None).await;
-    assert_eq!(status, StatusCode::OK, "{answer}");
-    let replayed = answer["replayed"].as_bool().unwrap();
-    let expected = if replayed {
-        json!({"batch_id": "slow", "accepted": 0, "duplicates": 0, "replayed": true})
-    } else {
-        json!({"batch_id": "slow", "accepted": 10_000, "duplicates": 0, "replayed": false})
-    };
-    assert_eq!(answer, expected);
-    eprintln!("{backend:?}: after the 503 the batch was {}", if replayed { "stored whole" } else { "absent" });
+    let mut outcomes = Vec::new();
+    for (k, status) in answered.iter().enumerate() {
+        let (resent, answer) = send(
+            &app,
+            reqwest::Method::POST,
+            "/v1/telemetry/star-sensors",
+            Some(&batch(k)),
+            None,
+        )
+        .await;
+        assert_eq!(resent, StatusCode::OK, "{answer}");
+        let replayed = answer["replayed"].as_bool().unwrap();
+        let expected = if replayed {
+            json!({"batch_id": format!("slow-{k}"), "accepted": 0, "duplicates": 0, "replayed": true})
+        } else {
+            json!({"batch_id": format!("slow-{k}"), "accepted": 10_000, "duplicates": 0, "replayed": false})
+        };
+        assert_eq!(
+            answer, expected,
+            "after {status} within {} s",
+            TIGHT_LIMITS_S[k]
+        );
+        if *status == StatusCode::OK {
+            assert!(replayed, "a batch acknowledged with 200 is stored");
+        }
+        let state = if replayed { "stored whole" } else { "absent" };
+        outcomes.push(format!(
+            "{} s: {} then {state}",
+            TIGHT_LIMITS_S[k],
+            status.as_u16()
+        ));
+    }
+    eprintln!("{backend:?}: {}", outcomes.join("; "));
     app.stop().await;
     database.drop_it().await;
 }

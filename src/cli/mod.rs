@@ -351,12 +351,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     let store = crate::storage::connect(&config.database.url).await?;
                     store.store_eop(table.samples()).await
                 })
-                .with_context(|| {
-                    format!(
-                        "storing EOP in {}",
-                        config.database.redacted_url()
-                    )
-                })?;
+                .with_context(|| format!("storing EOP in {}", config.database.redacted_url()))?;
             let (first, last) = table.range();
             println!("stored {rows} EOP rows, {first} to {last}");
         }

@@ -149,7 +149,11 @@ impl CachedStore {
     /// Blocks in memory now (for tests and operators).
     pub fn cached_blocks(&self) -> usize {
         let blocks = self.lock();
-        blocks.slots.values().filter(|s| s.block.initialized()).count()
+        blocks
+            .slots
+            .values()
+            .filter(|s| s.block.initialized())
+            .count()
     }
 
     /// The slot of `block`, created empty when missing; evicts the least recently used
