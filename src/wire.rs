@@ -284,6 +284,25 @@ mod tests {
     }
 
     #[test]
+    fn a_vector_of_the_wrong_length_is_a_data_error_not_a_syntax_error() {
+        let sample = |position: &str| {
+            format!(
+                r#"{{"t": "2022-01-01T00:00:00Z", "position_m": {position}, "velocity_mps": [0, 7500, 0]}}"#
+            )
+        };
+        for position in ["[7e6, 0, 0, 1]", "[7e6, 0]", "[]", "\"far\""] {
+            let e = serde_json::from_str::<OrbitSampleDto>(&sample(position)).unwrap_err();
+            assert_eq!(
+                e.classify(),
+                serde_json::error::Category::Data,
+                "{position}: {e}"
+            );
+        }
+        let dto: OrbitSampleDto = serde_json::from_str(&sample("[7e6, 1, 2]")).unwrap();
+        assert_eq!(dto.position_m, [7e6, 1.0, 2.0]);
+    }
+
+    #[test]
     fn orbit_samples_must_be_finite_and_outside_the_earth() {
         let dto = |x: f64| OrbitSampleDto {
             t: "2022-01-01T00:00:00Z".into(),
