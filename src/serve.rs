@@ -33,6 +33,64 @@ pub async fn serve(config: Config) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The service running in the background of this process: `alfe demo`'s, and the tests'.
+/// It binds `config.server.listen` (`127.0.0.1:0` picks a free port) and runs until
+/// [`Background::stop`].
+#[derive(Debug)]
+pub struct Background {
+    /// `http://` and the bound address.
+    pub base: String,
+    pub state: AppState,
+    stop: watch::Sender<bool>,
+    server: tokio::task::JoinHandle<std::io::Result<()>>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Background {
+    pub async fn start(config: Config) -> anyhow::Result<Self> {
+        let store = storage::connect(&config.database.url)
+            .await
+            .with_context(|| format!("opening {}", config.database.redacted_url()))?;
+        let listener = tokio::net::TcpListener::bind(&config.server.listen)
+            .await
+            .with_context(|| format!("listening on {}", config.server.listen))?;
+        let addr = listener.local_addr().context("the bound address")?;
+        let state = AppState::new(store, config);
+        state.reload_eop().await.context("loading stored EOP")?;
+        let (stop, stopped) = watch::channel(false);
+        let tasks = jobs::spawn_all(&state, &stopped);
+        let router = app(state.clone());
+        let mut shutdown = stopped.clone();
+        let server = tokio::spawn(async move {
+            axum::serve(listener, router)
+                .with_graceful_shutdown(async move {
+                    let _ = shutdown.wait_for(|stop| *stop).await;
+                })
+                .await
+        });
+        Ok(Self {
+            base: format!("http://{addr}"),
+            state,
+            stop,
+            server,
+            tasks,
+        })
+    }
+
+    /// Finish in-flight requests and the background loops.
+    pub async fn stop(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(true);
+        self.server
+            .await
+            .context("the server task")?
+            .context("serving HTTP")?;
+        for task in self.tasks {
+            let _ = task.await;
+        }
+        Ok(())
+    }
+}
+
 async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;

@@ -10,12 +10,10 @@ use serde_json::{Value, json};
 use alfe::ccsds::{Aem, Header, OEM_MEDIA_TYPE, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::calibration::ModelFamily;
-use alfe::domain::model::{FourierConfig, PiecewiseFourier, SpatialModel};
-use alfe::domain::rotation::YawRollPitch;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor};
 use alfe::storage::{InstallationVersion, ModelVersion, NewCalibration};
 use alfe::wire::{StarBatchDto, StarSampleDto};
-use common::{Backend, Database, TestApp, post_json};
+use common::{Backend, Database, TestApp, fourier_model, post_json};
 
 /// The first telemetry epoch; star samples run for [`STAR_S`] seconds at 1 Hz.
 fn t0() -> Instant {
@@ -86,27 +84,6 @@ async fn post_oem(app: &TestApp, query: &str, body: String) -> (StatusCode, Valu
         .unwrap();
     let status = response.status();
     (status, response.json().await.unwrap_or(Value::Null))
-}
-
-fn fourier_model(scale: f64) -> SpatialModel {
-    let u: Vec<f64> = (0..2_000).map(|i| i as f64 * 0.18).collect();
-    let values: Vec<YawRollPitch> = u
-        .iter()
-        .map(|&u| {
-            let r = u.to_radians();
-            YawRollPitch {
-                yaw: scale * r.sin(),
-                roll: scale * 0.5 * (2.0 * r).cos() + 0.1,
-                pitch: -scale * 0.25 * (3.0 * r).sin(),
-            }
-        })
-        .collect();
-    let config = FourierConfig {
-        segments: 4,
-        harmonics: 2,
-        ..FourierConfig::default()
-    };
-    SpatialModel::from(PiecewiseFourier::fit(&u, &values, &config).unwrap())
 }
 
 /// A calibration of a day before the telemetry, with models of a few arcsec.

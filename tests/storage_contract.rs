@@ -16,8 +16,6 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use sqlx::Connection;
 
 use alfe::domain::calibration::ModelFamily;
-use alfe::domain::model::{FourierConfig, PiecewiseFourier, SpatialModel};
-use alfe::domain::rotation::YawRollPitch;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 use alfe::storage::{
     CachedStore, InstallationVersion, JobRequest, JobStatus, ModelVersion, NewCalibration, PgStore,
@@ -29,7 +27,7 @@ use alfe::storage::{
 
 mod common;
 
-use common::{Database, unique_name};
+use common::{Database, fourier_model, unique_name};
 
 /// A store under test, and the fresh database it lives in.
 enum Backend {
@@ -222,29 +220,6 @@ fn orbit_samples(start: Instant, count: usize, step_s: f64) -> Vec<OrbitSample> 
 fn sorted_star(mut samples: Vec<StarSample>) -> Vec<StarSample> {
     samples.sort_by_key(|s| (s.t, s.sensor));
     samples
-}
-
-fn fourier_model(scale: f64) -> SpatialModel {
-    let u: Vec<f64> = (0..2_000).map(|i| i as f64 * 0.18).collect();
-    let values: Vec<YawRollPitch> = u
-        .iter()
-        .map(|&u| {
-            let r = u.to_radians();
-            YawRollPitch {
-                yaw: scale * r.sin(),
-                roll: scale * 0.5 * (2.0 * r).cos() + 0.1,
-                pitch: -scale * 0.25 * (3.0 * r).sin(),
-            }
-        })
-        .collect();
-    let config = FourierConfig {
-        segments: 4,
-        harmonics: 2,
-        ..FourierConfig::default()
-    };
-    SpatialModel::from(
-        PiecewiseFourier::fit(&u, &values, &config).unwrap_or_else(|e| panic!("fit: {e}")),
-    )
 }
 
 fn calibration(epoch: Instant, scale: f64) -> NewCalibration {

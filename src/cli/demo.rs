@@ -21,7 +21,6 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion};
 use serde::Deserialize;
 use serde_json::{Value, json};
-use tokio::sync::watch;
 
 use super::client::Client;
 use super::ingest::{IngestOptions, IngestSummary, discover, ingest};
@@ -35,8 +34,8 @@ use crate::domain::rotation::YawRollPitch;
 use crate::domain::simulator::{Simulator, SimulatorConfig};
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Pair, PerModelPair, PerSensor, StarSample};
-use crate::http::{AppState, app};
 use crate::report::{SimulationManifest, config_for, params_from};
+use crate::serve::Background;
 use crate::wire::QuaternionDto;
 
 /// Ground sample distance of the check-point errors, m (705 km · 2e-5 / 0.7).
@@ -98,59 +97,6 @@ pub struct DemoReport {
     pub compensated: PerModelPair<(usize, YawRollPitch)>,
     pub accuracy: Vec<AccuracyRow>,
     pub steps: Vec<(String, Duration)>,
-}
-
-/// The in-process service.
-struct Service {
-    base: String,
-    state: AppState,
-    stop: watch::Sender<bool>,
-    server: tokio::task::JoinHandle<std::io::Result<()>>,
-    tasks: Vec<tokio::task::JoinHandle<()>>,
-}
-
-impl Service {
-    async fn start(config: Config) -> anyhow::Result<Self> {
-        let store = crate::storage::connect(&config.database.url)
-            .await
-            .with_context(|| format!("opening {}", config.database.url))?;
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .context("listening on a loopback port")?;
-        let addr = listener.local_addr().context("the loopback address")?;
-        let state = AppState::new(store, config);
-        state.reload_eop().await.context("loading stored EOP")?;
-        let (stop, stopped) = watch::channel(false);
-        let tasks = crate::jobs::spawn_all(&state, &stopped);
-        let router = app(state.clone());
-        let mut shutdown = stopped.clone();
-        let server = tokio::spawn(async move {
-            axum::serve(listener, router)
-                .with_graceful_shutdown(async move {
-                    let _ = shutdown.wait_for(|stop| *stop).await;
-                })
-                .await
-        });
-        Ok(Self {
-            base: format!("http://{addr}"),
-            state,
-            stop,
-            server,
-            tasks,
-        })
-    }
-
-    async fn stop(self) -> anyhow::Result<()> {
-        let _ = self.stop.send(true);
-        self.server
-            .await
-            .context("the server task")?
-            .context("serving HTTP")?;
-        for task in self.tasks {
-            let _ = task.await;
-        }
-        Ok(())
-    }
 }
 
 /// Removes a temporary data directory when dropped.
@@ -359,7 +305,7 @@ pub async fn run(options: &DemoOptions) -> anyhow::Result<DemoReport> {
     config.jobs.poll_interval_s = 0.2;
     config.compensation.catalog_refresh_s = 0.5;
     std::fs::write(data_dir.join("alfe.toml"), config.to_toml()).context("writing alfe.toml")?;
-    let service = Service::start(config.clone()).await?;
+    let service = Background::start(config.clone()).await?;
     let client = Client::new(&service.base, Some(config.auth.admin_token.clone()))?;
     steps.end(
         bar,
@@ -408,7 +354,7 @@ async fn chain(
     options: &DemoOptions,
     steps: &mut Steps,
     client: &Client,
-    service: &Service,
+    service: &Background,
     simulator: &Simulator,
     span: &crate::domain::simulator::SimulatedSpan,
     config: &Config,

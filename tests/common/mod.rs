@@ -3,17 +3,16 @@
 
 #![allow(dead_code, reason = "each test binary uses a different part")]
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use sqlx::Connection;
-use tokio::sync::watch;
 
 use alfe::config::Config;
 use alfe::domain::Instant;
-use alfe::http::{AppState, app};
+use alfe::http::AppState;
+use alfe::serve::Background;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
@@ -113,12 +112,9 @@ pub const ADMIN_TOKEN: &str = "admin-secret";
 /// A running service on a loopback port, with its background loops.
 pub struct TestApp {
     pub base: String,
-    pub addr: SocketAddr,
     pub client: reqwest::Client,
     pub state: AppState,
-    stop: watch::Sender<bool>,
-    server: tokio::task::JoinHandle<()>,
-    tasks: Vec<tokio::task::JoinHandle<()>>,
+    service: Background,
 }
 
 impl TestApp {
@@ -131,33 +127,14 @@ impl TestApp {
         }
         config.jobs.poll_interval_s = 0.2;
         config.compensation.catalog_refresh_s = 0.5;
-        let store = alfe::storage::connect(&config.database.url)
+        let service = Background::start(config)
             .await
-            .unwrap_or_else(|e| panic!("opening {}: {e}", config.database.url));
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let addr = listener.local_addr().unwrap();
-        let state = AppState::new(store, config);
-        state.reload_eop().await.expect("loading stored EOP");
-        let (stop, stopped) = watch::channel(false);
-        let tasks = alfe::jobs::spawn_all(&state, &stopped);
-        let router = app(state.clone());
-        let mut shutdown = stopped.clone();
-        let server = tokio::spawn(async move {
-            axum::serve(listener, router)
-                .with_graceful_shutdown(async move {
-                    let _ = shutdown.wait_for(|stop| *stop).await;
-                })
-                .await
-                .unwrap();
-        });
+            .unwrap_or_else(|e| panic!("starting the service on {}: {e:#}", database.url()));
         Self {
-            base: format!("http://{addr}"),
-            addr,
+            base: service.base.clone(),
             client: reqwest::Client::new(),
-            state,
-            stop,
-            server,
-            tasks,
+            state: service.state.clone(),
+            service,
         }
     }
 
@@ -166,11 +143,7 @@ impl TestApp {
     }
 
     pub async fn stop(self) {
-        let _ = self.stop.send(true);
-        let _ = self.server.await;
-        for task in self.tasks {
-            let _ = task.await;
-        }
+        self.service.stop().await.expect("stopping the service");
     }
 }
 
@@ -268,4 +241,30 @@ pub async fn ingest_span(
         let (status, answer) = post_body(app, "/v1/telemetry/star-sensors", body).await;
         assert_eq!(status, StatusCode::OK, "{answer}");
     }
+}
+
+/// A piecewise Fourier model fitted to a smooth synthetic LFE of amplitude `scale` (arcsec).
+pub fn fourier_model(scale: f64) -> alfe::domain::model::SpatialModel {
+    use alfe::domain::model::{FourierConfig, PiecewiseFourier, SpatialModel};
+    use alfe::domain::rotation::YawRollPitch;
+    let u: Vec<f64> = (0..2_000).map(|i| i as f64 * 0.18).collect();
+    let values: Vec<YawRollPitch> = u
+        .iter()
+        .map(|&u| {
+            let r = u.to_radians();
+            YawRollPitch {
+                yaw: scale * r.sin(),
+                roll: scale * 0.5 * (2.0 * r).cos() + 0.1,
+                pitch: -scale * 0.25 * (3.0 * r).sin(),
+            }
+        })
+        .collect();
+    let config = FourierConfig {
+        segments: 4,
+        harmonics: 2,
+        ..FourierConfig::default()
+    };
+    SpatialModel::from(
+        PiecewiseFourier::fit(&u, &values, &config).unwrap_or_else(|e| panic!("fit: {e}")),
+    )
 }
