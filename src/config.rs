@@ -9,7 +9,7 @@ use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::attitude::PairSolver;
-use crate::domain::calibration::ModelFamily;
+use crate::domain::calibration::{CalibrationParams, ModelFamily};
 use crate::domain::installation::Installations;
 use crate::domain::lfe::LfeConfig;
 use crate::domain::versions::VersionPolicy;
@@ -446,6 +446,18 @@ impl Config {
     pub fn camera_rotation(&self) -> Result<UnitQuaternion<f64>, ConfigError> {
         UnitQuaternion::try_from(self.satellite.camera.q_body_from_camera)
             .map_err(|e| invalid("satellite.camera.q_body_from_camera", e))
+    }
+
+    /// The core's parameters with the configured K, J and model family.
+    pub fn calibration_params(&self) -> CalibrationParams {
+        let mut params = CalibrationParams {
+            lfe: self.lfe(),
+            family: self.calibration.model,
+            ..CalibrationParams::default()
+        };
+        params.fourier.segments = self.calibration.segments;
+        params.fourier.harmonics = self.calibration.harmonics;
+        params
     }
 
     pub fn lfe(&self) -> LfeConfig {

@@ -1,6 +1,7 @@
 //! alfe: removes the attitude low-frequency error (ALFE) of a multi-star-sensor
 //! Earth-observation satellite. See README.md for the service around this library.
 
+pub mod app;
 pub mod catalog;
 pub mod ccsds;
 pub mod checkpoints;
@@ -13,5 +14,6 @@ pub mod http;
 pub mod jobs;
 pub mod report;
 pub mod serve;
+pub mod service;
 pub mod storage;
 pub mod wire;

@@ -176,7 +176,7 @@ pub fn report_from_samples(
         .context("no samples")?
         .plus_seconds(1e-9);
     let split = start.plus_seconds(calibration_hours * 3600.0).min(end);
-    let params = params_from(config);
+    let params = config.calibration_params();
 
     let cal_star = window(star, |s: &StarSample| s.t, start, split);
     let cal_orbit = window(
@@ -254,18 +254,6 @@ pub fn report_from_samples(
         table5_holdout,
         truth,
     })
-}
-
-/// The core's parameters from a service configuration.
-pub fn params_from(config: &Config) -> CalibrationParams {
-    let mut params = CalibrationParams {
-        lfe: config.lfe(),
-        family: config.calibration.model,
-        ..CalibrationParams::default()
-    };
-    params.fourier.segments = config.calibration.segments;
-    params.fourier.harmonics = config.calibration.harmonics;
-    params
 }
 
 fn models_of(

@@ -4,10 +4,15 @@
 use anyhow::Context;
 use tokio::sync::watch;
 
+use crate::app::App;
 use crate::config::Config;
-use crate::http::{AppState, app};
-use crate::jobs;
 use crate::storage;
+use crate::{dashboard, http, jobs};
+
+/// The HTTP application: the API and the dashboard's pages.
+fn router(app: &App) -> axum::Router {
+    http::app(app.clone(), dashboard::router(app.clone()))
+}
 
 pub async fn serve(config: Config) -> anyhow::Result<()> {
     let store = storage::connect(&config.database.url)
@@ -17,11 +22,10 @@ pub async fn serve(config: Config) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("listening on {}", config.server.listen))?;
     tracing::info!(listen = %config.server.listen, database = %config.database.redacted_url(), "alfe serving");
-    let state = AppState::new(store, config);
-    state.reload_eop().await.context("loading the stored EOP")?;
+    let app = App::start(store, config).await?;
     let (stop, stopped) = watch::channel(false);
-    let tasks = jobs::spawn_all(&state, &stopped);
-    axum::serve(listener, app(state))
+    let tasks = jobs::spawn_all(&app, &stopped);
+    axum::serve(listener, router(&app))
         .with_graceful_shutdown(shutdown_signal())
         .await
         .context("serving HTTP")?;
@@ -40,7 +44,7 @@ pub async fn serve(config: Config) -> anyhow::Result<()> {
 pub struct Background {
     /// `http://` and the bound address.
     pub base: String,
-    pub state: AppState,
+    pub app: App,
     stop: watch::Sender<bool>,
     server: tokio::task::JoinHandle<std::io::Result<()>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
@@ -55,11 +59,10 @@ impl Background {
             .await
             .with_context(|| format!("listening on {}", config.server.listen))?;
         let addr = listener.local_addr().context("the bound address")?;
-        let state = AppState::new(store, config);
-        state.reload_eop().await.context("loading stored EOP")?;
+        let app = App::start(store, config).await?;
         let (stop, stopped) = watch::channel(false);
-        let tasks = jobs::spawn_all(&state, &stopped);
-        let router = app(state.clone());
+        let tasks = jobs::spawn_all(&app, &stopped);
+        let router = router(&app);
         let mut shutdown = stopped.clone();
         let server = tokio::spawn(async move {
             axum::serve(listener, router)
@@ -70,7 +73,7 @@ impl Background {
         });
         Ok(Self {
             base: format!("http://{addr}"),
-            state,
+            app,
             stop,
             server,
             tasks,

@@ -302,7 +302,7 @@ async fn ingest_resumes_with_replays_and_export_writes_a_parseable_aem() {
     let split = start.plus_seconds(3.0 * 3600.0);
     recalibrate(&app, start, split.plus_seconds(-0.25)).await;
     for _ in 0..50 {
-        if app.state.catalog.snapshot().model_count == 2 {
+        if app.state.catalog().snapshot().model_count == 2 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;

@@ -225,7 +225,7 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
         .collect();
     assert_eq!(model_ids.len(), 2, "{job}");
     for _ in 0..50 {
-        if app.state.catalog.snapshot().model_count == 2 {
+        if app.state.catalog().snapshot().model_count == 2 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -301,10 +301,16 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
     }
 
     // A version whose window's telemetry is gone draws only the model.
-    let stored = app.state.store.model(&model_ids[0]).await.unwrap().unwrap();
+    let stored = app
+        .state
+        .store()
+        .model(&model_ids[0])
+        .await
+        .unwrap()
+        .unwrap();
     let installation = app
         .state
-        .store
+        .store()
         .installation(&stored.installation_id)
         .await
         .unwrap()
@@ -320,7 +326,7 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
     old_model.window_end = shift(stored.window_end);
     let saved = app
         .state
-        .store
+        .store()
         .save_calibration(&NewCalibration {
             installation: old_installation,
             models: vec![old_model],

@@ -139,7 +139,7 @@ async fn with_data(check: impl AsyncFnOnce(&TestApp)) {
     let database = Database::fresh(Backend::Sqlite).await;
     let app = TestApp::spawn(Config::shipped(), &database).await;
     app.state
-        .store
+        .store()
         .save_calibration(&calibration())
         .await
         .unwrap();
@@ -148,11 +148,11 @@ async fn with_data(check: impl AsyncFnOnce(&TestApp)) {
     tokio::time::sleep(std::time::Duration::from_millis(700)).await;
     for _ in 0..50 {
         app.state
-            .catalog
-            .refresh(app.state.store.as_ref())
+            .catalog()
+            .refresh(app.state.store())
             .await
             .unwrap();
-        if app.state.catalog.snapshot().model_count == 2 {
+        if app.state.catalog().snapshot().model_count == 2 {
             break;
         }
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
@@ -328,7 +328,7 @@ async fn aem_export_parses_back_to_the_compensated_attitudes() {
         let aem = Aem::parse(&body).unwrap();
         assert_eq!(aem.segments.len(), 1);
         let segment = &aem.segments[0];
-        assert_eq!(segment.object_name, app.state.config.satellite.name);
+        assert_eq!(segment.object_name, app.state.config().satellite.name);
         assert_eq!(segment.attitudes.len(), expected.len());
         for ((t, q), e) in segment.attitudes.iter().zip(&expected) {
             assert_eq!(t.to_string(), e["t"].as_str().unwrap());
@@ -425,7 +425,7 @@ async fn oem_ingest_is_all_or_nothing_and_idempotent() {
     );
     let stored = app
         .state
-        .store
+        .store()
         .orbit_samples(states[0].t, states[29].t)
         .await
         .unwrap();
@@ -470,7 +470,7 @@ async fn oem_ingest_is_all_or_nothing_and_idempotent() {
     assert_eq!(body["error"]["details"][0]["index"], 3, "{body}");
     let stored = app
         .state
-        .store
+        .store()
         .orbit_samples(bad[0].t, bad[4].t)
         .await
         .unwrap();
@@ -506,7 +506,7 @@ async fn oem_ingest_is_all_or_nothing_and_idempotent() {
     );
     let stored = app
         .state
-        .store
+        .store()
         .orbit_samples(earth_fixed[0].t, earth_fixed[4].t)
         .await
         .unwrap();

@@ -47,7 +47,7 @@ async fn serve(config: SimulatorConfig) -> Served {
     let split = start.plus_seconds(CALIBRATION_HOURS * 3600.0);
     recalibrate(&app, start, split.plus_seconds(-0.25)).await;
     for _ in 0..50 {
-        if app.state.catalog.snapshot().model_count == 2 {
+        if app.state.catalog().snapshot().model_count == 2 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;

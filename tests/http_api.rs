@@ -84,7 +84,7 @@ async fn invalid_batch_stores_nothing_and_replay_is_idempotent(backend: Backend)
         assert_eq!(body, json!({"batch_id": "b-1", "accepted": 40, "duplicates": 0, "replayed": false}));
         let stored = app
             .state
-            .store
+            .store()
             .star_samples("2022-01-01T00:00:00Z".parse().unwrap(), "2022-01-01T00:01:00Z".parse().unwrap())
             .await
             .unwrap();

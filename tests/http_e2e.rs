@@ -176,7 +176,7 @@ async fn full_chain(backend: Backend) {
 
     // Wait until the catalog has the new versions.
     for _ in 0..50 {
-        if app.state.catalog.snapshot().model_count == 2 {
+        if app.state.catalog().snapshot().model_count == 2 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -382,12 +382,12 @@ async fn full_chain(backend: Backend) {
     assert_eq!(indices, [7, 12_000, 19_999]);
 
     // The daily scheduler queues the one day not calibrated yet (day 2), once.
-    let queued = alfe::jobs::schedule_daily(&app.state, 100_000)
+    let queued = alfe::service::calibration::schedule_daily(&app.state, 100_000)
         .await
         .unwrap();
     assert_eq!(queued.len(), 1, "{queued:?}");
     assert_eq!(queued[0].request.start, split);
-    let again = alfe::jobs::schedule_daily(&app.state, 100_000)
+    let again = alfe::service::calibration::schedule_daily(&app.state, 100_000)
         .await
         .unwrap();
     assert!(again.is_empty(), "{again:?}");
@@ -415,7 +415,7 @@ async fn full_chain(backend: Backend) {
     assert_eq!(epochs.len(), 2);
     assert!(epochs[0] > epochs[1], "newest first: {epochs:?}");
     assert!(
-        alfe::jobs::schedule_daily(&app.state, 100_000)
+        alfe::service::calibration::schedule_daily(&app.state, 100_000)
             .await
             .unwrap()
             .is_empty()

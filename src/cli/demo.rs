@@ -5,7 +5,7 @@
 //! compensation of the hold-out → geolocation of simulated check points, and the paper's
 //! Tables 5–7 before and after.
 //!
-//! The service is the real one (`AppState`, the router, the job worker, SQLite in the data
+//! The service is the real one (`App`, the router, the job worker, SQLite in the data
 //! directory) started on `127.0.0.1:0`, and every step goes through its HTTP API with the
 //! same client operators use, so the demo is also a smoke test of a deployment. Only the
 //! mode-difference table is computed here, with the installation and model versions the
@@ -34,7 +34,7 @@ use crate::domain::rotation::YawRollPitch;
 use crate::domain::simulator::{Simulator, SimulatorConfig};
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Pair, PerModelPair, PerSensor, StarSample};
-use crate::report::{SimulationManifest, config_for, params_from};
+use crate::report::{SimulationManifest, config_for};
 use crate::serve::Background;
 use crate::wire::QuaternionDto;
 
@@ -391,7 +391,7 @@ async fn chain(
     let job = recalibrate(client, start, split.plus_seconds(-0.25)).await?;
     // The compensation catalog picks new versions up on its refresh.
     for _ in 0..100 {
-        if service.state.catalog.snapshot().model_count >= 2 {
+        if service.app.catalog().snapshot().model_count >= 2 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -441,7 +441,7 @@ async fn chain(
         .filter(|s| s.t >= split)
         .cloned()
         .collect();
-    let params = params_from(config);
+    let params = config.calibration_params();
     let ground = config.ground_installations()?;
     let orbit_samples = span.orbit_samples.clone();
     let lfe = params.lfe;

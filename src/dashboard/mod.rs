@@ -15,47 +15,48 @@
 pub mod html;
 pub mod svg;
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use axum::Router;
 use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
-use axum::middleware;
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::get;
 use serde::Deserialize;
 
+use crate::app::{AccuracyRecord, App};
+use crate::domain::geolocation::AccuracyStats;
 use crate::domain::lfe::extract_lfe;
 use crate::domain::model::{PerAngle, ResidualStats};
 use crate::domain::orbit::OrbitTrack;
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, Pair, Sensor, YawRollPitch};
-use crate::http::geolocation::{AccuracyResponseDto, AccuracyStatsDto};
-use crate::http::{AppState, auth};
-use crate::jobs::utc_day_start;
+use crate::service::calibration::{Window, load_window, utc_day_start};
 use crate::storage::{DailyCoverage, JobStatus, ModelVersion, StoreError};
 use html::{date, escape, num, page, short_time, table, url_encode};
 use svg::{BandChart, BandRow, BarChart, HeatMap, LineChart, PALETTE, Series, SeriesStyle};
 
-/// Accuracy results kept in memory for `/accuracy`.
-pub const ACCURACY_KEPT: usize = 50;
 /// Model versions whose recomputed LFE is kept in memory.
 const LFE_CACHE_ENTRIES: usize = 16;
 /// Points of the denoised LFE drawn per angle.
 const LFE_PLOT_POINTS: usize = 2000;
-/// Orbit loaded beyond a model's window, as the recalibration job does.
-const ORBIT_MARGIN_S: f64 = 120.0;
 /// Jobs listed on the overview.
 const JOBS_LISTED: u32 = 20;
 /// Columns of the evolution heat maps (u step 360 / N degrees).
 const EVOLUTION_COLUMNS: usize = 120;
 
-/// What the dashboard keeps in memory (part of [`AppState`]).
+/// The dashboard's state: the application and what the pages keep in memory.
+#[derive(Debug, Clone)]
+struct Pages {
+    app: App,
+    caches: Arc<Caches>,
+}
+
+/// What the pages keep in memory.
 #[derive(Debug, Default)]
-pub struct DashboardState {
-    accuracy: Mutex<VecDeque<AccuracyRecord>>,
+struct Caches {
     lfe: Mutex<HashMap<String, Arc<LfePlot>>>,
     /// The last timeline computed: its day, the telemetry stamp it saw, the result.
     timeline: Mutex<Option<(Instant, String, Arc<Timeline>)>>,
@@ -65,47 +66,17 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// One `/v1/accuracy` answer as the dashboard remembers it.
-#[derive(Debug, Clone)]
-pub struct AccuracyRecord {
-    pub at: Instant,
-    pub pair: Pair,
-    pub gsd_m: f64,
-    pub initial: AccuracyStatsDto,
-    pub compensated: AccuracyStatsDto,
-}
-
-impl AppState {
-    /// Remember an accuracy result for the dashboard (the newest [`ACCURACY_KEPT`]).
-    pub fn record_accuracy(&self, pair: Pair, gsd_m: f64, result: &AccuracyResponseDto) {
-        let mut kept = lock(&self.dashboard.accuracy);
-        kept.push_front(AccuracyRecord {
-            at: crate::storage::now(),
-            pair,
-            gsd_m,
-            initial: result.initial,
-            compensated: result.compensated,
-        });
-        kept.truncate(ACCURACY_KEPT);
-    }
-
-    /// The remembered accuracy results, newest first.
-    pub fn accuracy_records(&self) -> Vec<AccuracyRecord> {
-        lock(&self.dashboard.accuracy).iter().cloned().collect()
-    }
-}
-
-/// The dashboard's routes, behind the read token.
-pub fn router(state: &AppState) -> Router<AppState> {
+/// The dashboard's routes (`http::app` puts them behind the read token).
+pub fn router(app: App) -> Router {
     Router::new()
         .route("/", get(overview))
         .route("/models/{id}", get(model_page))
         .route("/evolution", get(evolution))
         .route("/accuracy", get(accuracy))
-        .route_layer(middleware::from_fn_with_state(
-            state.clone(),
-            auth::require_read,
-        ))
+        .with_state(Pages {
+            app,
+            caches: Arc::default(),
+        })
 }
 
 /// A page that could not be rendered, as an HTML error page.
@@ -168,7 +139,7 @@ struct DayQuery {
     day: Option<String>,
 }
 
-async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) -> PageResult {
+async fn overview(State(state): State<Pages>, Query(query): Query<DayQuery>) -> PageResult {
     let requested_day = match query.day.as_deref().filter(|d| !d.is_empty()) {
         None => None,
         Some(d) => Some(format!("{d}T00:00:00Z").parse::<Instant>().map_err(|_| {
@@ -178,13 +149,13 @@ async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) 
             )
         })?),
     };
-    let models = state.store.models(None).await?;
-    let installations = state.store.installations().await?;
-    let jobs = state.store.jobs(JOBS_LISTED).await?;
+    let models = state.app.store().models(None).await?;
+    let installations = state.app.store().installations().await?;
+    let jobs = state.app.store().jobs(JOBS_LISTED).await?;
     // Every day from 2000 to a year ahead (coverage answers from its per-day table).
     let far_past = Instant::from_utc(2000, 1, 1, 0, 0, 0, 0).expect("a valid date");
     let ahead = utc_day_start(crate::storage::now().plus_seconds(366.0 * 86_400.0));
-    let coverage = state.store.coverage(far_past, ahead).await?;
+    let coverage = state.app.store().coverage(far_past, ahead).await?;
 
     let mut body = String::from("<h1>Overview</h1>");
     body.push_str("<h2>Latest model versions</h2>");
@@ -551,9 +522,9 @@ impl Timeline {
 }
 
 /// The day's timeline, cached until the telemetry changes.
-async fn timeline_of(state: &AppState, day: Instant) -> Result<Arc<Timeline>, StoreError> {
-    let stamp = state.store.telemetry_stamp().await?;
-    if let Some((d, s, t)) = lock(&state.dashboard.timeline).as_ref()
+async fn timeline_of(state: &Pages, day: Instant) -> Result<Arc<Timeline>, StoreError> {
+    let stamp = state.app.store().telemetry_stamp().await?;
+    if let Some((d, s, t)) = lock(&state.caches.timeline).as_ref()
         && *d == day
         && *s == stamp
     {
@@ -566,7 +537,8 @@ async fn timeline_of(state: &AppState, day: Instant) -> Result<Arc<Timeline>, St
     while from < day_end {
         let to = from.plus_seconds(3600.0).min(day_end);
         let samples = state
-            .store
+            .app
+            .store()
             .star_samples(from, Instant::from_tai_nanos(to.tai_nanos() - 1))
             .await?;
         if !samples.is_empty() {
@@ -580,7 +552,7 @@ async fn timeline_of(state: &AppState, day: Instant) -> Result<Arc<Timeline>, St
         from = to;
     }
     let timeline = Arc::new(timeline);
-    *lock(&state.dashboard.timeline) = Some((day, stamp, Arc::clone(&timeline)));
+    *lock(&state.caches.timeline) = Some((day, stamp, Arc::clone(&timeline)));
     Ok(timeline)
 }
 
@@ -661,35 +633,31 @@ pub struct LfePlot {
 
 /// Recompute (or recall) the LFE over `model`'s window; `Err` says why there is none.
 async fn lfe_of(
-    state: &AppState,
+    state: &Pages,
     model: &ModelVersion,
 ) -> Result<Result<Arc<LfePlot>, String>, StoreError> {
-    if let Some(hit) = lock(&state.dashboard.lfe).get(&model.id) {
+    if let Some(hit) = lock(&state.caches.lfe).get(&model.id) {
         return Ok(Ok(Arc::clone(hit)));
     }
-    let Some(installation) = state.store.installation(&model.installation_id).await? else {
+    let Some(installation) = state
+        .app
+        .store()
+        .installation(&model.installation_id)
+        .await?
+    else {
         return Ok(Err(format!(
             "installation version {} is not stored",
             model.installation_id
         )));
     };
-    let star = state
-        .store
-        .star_samples(model.window_start, model.window_end)
-        .await?;
+    let Window { star, orbit } =
+        load_window(&state.app, model.window_start, model.window_end).await?;
     if star.is_empty() {
         return Ok(Err(
             "the star-sensor telemetry of this window is no longer stored".into(),
         ));
     }
-    let orbit = state
-        .store
-        .orbit_samples(
-            model.window_start.plus_seconds(-ORBIT_MARGIN_S),
-            model.window_end.plus_seconds(ORBIT_MARGIN_S),
-        )
-        .await?;
-    let params = crate::report::params_from(&state.config);
+    let params = state.app.config().calibration_params();
     let installations = installation.installations();
     let (pair, spatial) = (model.pair, model.model.clone());
     let computed = tokio::task::spawn_blocking(move || -> Result<LfePlot, String> {
@@ -721,7 +689,7 @@ async fn lfe_of(
     Ok(match computed {
         Ok(plot) => {
             let plot = Arc::new(plot);
-            let mut cache = lock(&state.dashboard.lfe);
+            let mut cache = lock(&state.caches.lfe);
             if cache.len() >= LFE_CACHE_ENTRIES
                 && let Some(evict) = cache.keys().next().cloned()
             {
@@ -747,8 +715,8 @@ fn u_ticks() -> Vec<(f64, String)> {
         .collect()
 }
 
-async fn model_page(State(state): State<AppState>, Path(id): Path<String>) -> PageResult {
-    let Some(model) = state.store.model(&id).await? else {
+async fn model_page(State(state): State<Pages>, Path(id): Path<String>) -> PageResult {
+    let Some(model) = state.app.store().model(&id).await? else {
         return Err(PageError(
             StatusCode::NOT_FOUND,
             format!("no model version {id:?}"),
@@ -891,7 +859,7 @@ struct PairQuery {
     pair: Option<String>,
 }
 
-async fn evolution(State(state): State<AppState>, Query(query): Query<PairQuery>) -> PageResult {
+async fn evolution(State(state): State<Pages>, Query(query): Query<PairQuery>) -> PageResult {
     let name = query.pair.as_deref().unwrap_or("ss12");
     let pair = name
         .parse::<Pair>()
@@ -903,7 +871,7 @@ async fn evolution(State(state): State<AppState>, Query(query): Query<PairQuery>
                 format!("pair must be ss12 or ss13, got {name:?}"),
             )
         })?;
-    let mut models = state.store.models(Some(pair)).await?;
+    let mut models = state.app.store().models(Some(pair)).await?;
     models.sort_by_key(|m| (m.epoch, m.created_at));
     let mut body = format!(
         "<h1>Evolution of the {} LFE (Fig. 3)</h1><p>",
@@ -985,8 +953,8 @@ async fn evolution(State(state): State<AppState>, Query(query): Query<PairQuery>
 
 // ---------------------------------------------------------------- accuracy
 
-async fn accuracy(State(state): State<AppState>) -> PageResult {
-    let records = state.accuracy_records();
+async fn accuracy(State(state): State<Pages>) -> PageResult {
+    let records = state.app.accuracy_records();
     let mut body = String::from("<h1>Geolocation accuracy (Tables 6–7, Fig. 7)</h1>");
     if records.is_empty() {
         body.push_str(
@@ -1024,7 +992,7 @@ async fn accuracy(State(state): State<AppState>) -> PageResult {
         width: 1100.0,
         height: 340.0,
     }));
-    let stats_cells = |s: &AccuracyStatsDto| vec![num(s.m_x, 3), num(s.m_y, 3), num(s.m_xy, 3)];
+    let stats_cells = |s: &AccuracyStats| vec![num(s.m_x, 3), num(s.m_y, 3), num(s.m_xy, 3)];
     let rows: Vec<Vec<String>> = latest
         .iter()
         .map(|r| {

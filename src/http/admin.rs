@@ -9,14 +9,13 @@ use utoipa_axum::routes;
 
 use super::error::ErrorBody;
 use super::extract::ApiJson;
-use super::{ApiError, ApiResult, AppState};
+use super::{ApiError, ApiResult};
+use crate::app::App;
 use crate::domain::Instant;
+use crate::service::{calibration, telemetry, versions};
 use crate::storage::{Job, JobRequest, JobStatus};
 
-/// The longest window one recalibration may cover.
-const MAX_WINDOW_DAYS: f64 = 7.0;
-
-pub fn router() -> OpenApiRouter<AppState> {
+pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new()
         .routes(routes!(request_recalibration, list_recalibrations))
         .routes(routes!(get_recalibration))
@@ -46,11 +45,10 @@ pub struct EopLoaded {
     ),
     security(("bearer" = []))
 )]
-async fn load_eop(State(state): State<AppState>, body: String) -> ApiResult<Json<EopLoaded>> {
+async fn load_eop(State(app): State<App>, body: String) -> ApiResult<Json<EopLoaded>> {
     let table = crate::domain::eop::parse_finals2000a(&body)?;
+    let rows = telemetry::load_eop(&app, &table).await?;
     let samples = table.samples();
-    let rows = state.store.store_eop(samples).await?;
-    state.reload_eop().await?;
     Ok(Json(EopLoaded {
         rows,
         first_mjd: samples[0].mjd,
@@ -113,36 +111,18 @@ impl From<Job> for JobDto {
     }
 }
 
-fn parse_request(state: &AppState, dto: &RecalibrationRequestDto) -> ApiResult<JobRequest> {
+fn parse_request(app: &App, dto: &RecalibrationRequestDto) -> ApiResult<JobRequest> {
     let time = |field: &str, s: &str| {
         s.parse::<Instant>()
             .map_err(|e| ApiError::unprocessable("invalid_time", format!("{field}: {e}")))
     };
     let (start, end) = (time("start", &dto.start)?, time("end", &dto.end)?);
-    let span_days = end.seconds_since(start) / 86_400.0;
-    if !(span_days > 0.0 && span_days <= MAX_WINDOW_DAYS) {
-        return Err(ApiError::unprocessable(
-            "invalid_window",
-            format!("end must be after start and at most {MAX_WINDOW_DAYS} days later"),
-        ));
-    }
-    let segments = dto
-        .segments
-        .unwrap_or(state.config.calibration.segments as u32);
-    let harmonics = dto
-        .harmonics
-        .unwrap_or(state.config.calibration.harmonics as u32);
-    if !(1..=360).contains(&segments) || harmonics > 64 {
-        return Err(ApiError::unprocessable(
-            "invalid_model",
-            "segments must be 1 to 360 and harmonics 0 to 64",
-        ));
-    }
-    Ok(JobRequest {
-        start,
-        end,
-        segments,
-        harmonics,
+    calibration::job_request(app, start, end, dto.segments, dto.harmonics).map_err(|e| {
+        let code = match e {
+            calibration::RequestError::Window => "invalid_window",
+            calibration::RequestError::Model => "invalid_model",
+        };
+        ApiError::unprocessable(code, e.to_string())
     })
 }
 
@@ -163,14 +143,11 @@ fn parse_request(state: &AppState, dto: &RecalibrationRequestDto) -> ApiResult<J
     security(("bearer" = []))
 )]
 async fn request_recalibration(
-    State(state): State<AppState>,
+    State(app): State<App>,
     ApiJson(dto): ApiJson<RecalibrationRequestDto>,
 ) -> ApiResult<(StatusCode, Json<JobDto>)> {
-    let request = parse_request(&state, &dto)?;
-    let (job, created) = state.store.enqueue_job(&request).await?;
-    if created {
-        state.jobs_queued.notify_one();
-    }
+    let request = parse_request(&app, &dto)?;
+    let (job, _) = calibration::enqueue(&app, &request).await?;
     Ok((StatusCode::ACCEPTED, Json(job.into())))
 }
 
@@ -186,8 +163,8 @@ async fn request_recalibration(
     ),
     security(("bearer" = []))
 )]
-async fn list_recalibrations(State(state): State<AppState>) -> ApiResult<Json<Vec<JobDto>>> {
-    let jobs = state.store.jobs(100).await?;
+async fn list_recalibrations(State(app): State<App>) -> ApiResult<Json<Vec<JobDto>>> {
+    let jobs = versions::recent_jobs(&app).await?;
     Ok(Json(jobs.into_iter().map(JobDto::from).collect()))
 }
 
@@ -206,12 +183,10 @@ async fn list_recalibrations(State(state): State<AppState>) -> ApiResult<Json<Ve
     security(("bearer" = []))
 )]
 async fn get_recalibration(
-    State(state): State<AppState>,
+    State(app): State<App>,
     Path(job_id): Path<String>,
 ) -> ApiResult<Json<JobDto>> {
-    let job = state
-        .store
-        .job(&job_id)
+    let job = versions::job(&app, &job_id)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no recalibration job {job_id:?}")))?;
     Ok(Json(job.into()))

@@ -18,18 +18,17 @@ use utoipa_axum::routes;
 use super::body::ChunkedBody;
 use super::error::ErrorBody;
 use super::extract::{self, ApiJson};
-use super::{ApiError, ApiResult, AppState};
-use crate::catalog::{CatalogSnapshot, Compensated, CompensationError};
-use crate::domain::orbit::{
-    OrbitTrack, Pass, arg_lat_deg_from_latitude, pass_of_arg_lat, wrap_deg,
-};
+use super::{ApiError, ApiResult};
+use crate::app::App;
+use crate::domain::orbit::Pass;
 use crate::domain::rotation::YawRollPitch;
-use crate::domain::smoothing::interpolated_at;
-use crate::domain::versions::VersionPolicy;
-use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
+use crate::domain::{Instant, Pair, PerSensor, Sensor};
+use crate::service::compensation::{
+    BLOCKING_THRESHOLD, BatchError, Failures, Item, ItemFailure, Position, Prepared, Resolved,
+};
 use crate::wire::{Parsed, QuaternionDto, SampleError};
 
-pub fn router() -> OpenApiRouter<AppState> {
+pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new().routes(routes!(compensate))
 }
 
@@ -126,7 +125,11 @@ pub struct CompensationResultDto<'a> {
 }
 
 impl<'a> CompensationResultDto<'a> {
-    pub(super) fn new(item: &Item, compensated: Compensated<'a>, arg_lat_deg: f64) -> Self {
+    pub(super) fn new(item: &Item, resolved: Resolved<'a>) -> Self {
+        let Resolved {
+            compensated,
+            arg_lat_deg,
+        } = resolved;
         Self {
             t: item.t,
             pair: item.pair,
@@ -160,21 +163,8 @@ pub enum CompensationResponseDto<'a> {
     Batch(CompensationBatchDto<'a>),
 }
 
-/// Where an item's orbit position comes from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) enum Position {
-    ArgLat(f64),
-    Latitude { lat_deg: f64, pass: Option<Pass> },
-    FromOrbit,
-}
-
-/// An item parsed at the boundary.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub(super) struct Item {
-    pub(super) pair: Pair,
-    pub(super) t: Instant,
-    pub(super) position: Position,
-    pub(super) quaternions: Option<(UnitQuaternion<f64>, UnitQuaternion<f64>)>,
+fn to_dto(r: &Rotation3<f64>) -> QuaternionDto {
+    UnitQuaternion::from_rotation_matrix(r).into()
 }
 
 fn parse_item(
@@ -291,282 +281,35 @@ fn parse_item(
     })
 }
 
-/// The stored telemetry and orbit around a batch's times.
-#[derive(Debug, Default)]
-pub(super) struct Context {
-    /// Valid samples per sensor, sorted by time.
-    pub(super) star: PerSensor<Vec<(Instant, UnitQuaternion<f64>)>>,
-    pub(super) orbit: Vec<OrbitSample>,
-}
-
-/// Gap between item times that starts a new storage query.
-const CLUSTER_GAP_S: f64 = 600.0;
-
-pub(super) async fn load_context(state: &AppState, items: &[Item]) -> ApiResult<Context> {
-    load_context_around(state, items, state.config.compensation.max_telemetry_gap_s).await
-}
-
-/// [`load_context`] with the star samples within `star_margin_s` of each item's time.
-pub(super) async fn load_context_around(
-    state: &AppState,
-    items: &[Item],
-    star_margin_s: f64,
-) -> ApiResult<Context> {
-    let mut context = Context::default();
-    let orbit_margin = state.config.compensation.max_orbit_gap_s;
-    for (need_star, margin) in [(true, star_margin_s), (false, orbit_margin)] {
-        let mut times: Vec<Instant> = items
-            .iter()
-            .filter(|i| {
-                if need_star {
-                    i.quaternions.is_none()
-                } else {
-                    matches!(
-                        i.position,
-                        Position::FromOrbit | Position::Latitude { pass: None, .. }
-                    )
-                }
-            })
-            .map(|i| i.t)
-            .collect();
-        times.sort();
-        let mut start = 0;
-        while start < times.len() {
-            let mut end = start;
-            while end + 1 < times.len() && times[end + 1].seconds_since(times[end]) <= CLUSTER_GAP_S
-            {
-                end += 1;
-            }
-            let (from, to) = (
-                times[start].plus_seconds(-margin),
-                times[end].plus_seconds(margin),
-            );
-            if need_star {
-                let samples: Vec<StarSample> = state.store.star_samples(from, to).await?;
-                for s in samples.into_iter().filter(|s| s.valid) {
-                    context
-                        .star
-                        .get_mut(s.sensor)
-                        .push((s.t, s.q_j2000_from_sensor));
-                }
-            } else {
-                context
-                    .orbit
-                    .extend(state.store.orbit_samples(from, to).await?);
-            }
-            start = end + 1;
-        }
-    }
-    Ok(context)
-}
-
-fn to_dto(r: &Rotation3<f64>) -> QuaternionDto {
-    UnitQuaternion::from_rotation_matrix(r).into()
-}
-
-/// The configuration compensation reads.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Settings {
-    policy: VersionPolicy,
-    inclination_deg: f64,
-    altitude_m: f64,
-    pub(super) max_telemetry_gap_s: f64,
-    max_orbit_gap_s: f64,
-}
-
-impl Settings {
-    pub(super) fn of(state: &AppState) -> Self {
-        let c = &state.config;
-        Self {
-            policy: c.calibration.version_policy,
-            inclination_deg: c.satellite.inclination_deg,
-            altitude_m: c.satellite.altitude_m,
-            max_telemetry_gap_s: c.compensation.max_telemetry_gap_s,
-            max_orbit_gap_s: c.compensation.max_orbit_gap_s,
-        }
-    }
-}
-
-/// Why one item could not be resolved.
-#[derive(Debug, Clone, PartialEq)]
-pub(super) enum Unresolved {
-    /// No model or installation version yet: the whole request is a 409.
-    NoModel(String),
-    /// The item's own problem: its field and the reason, for the 422 `details`.
-    Field(&'static str, String),
-}
-
-/// The stored orbit of `context` as a track, if there is any usable one.
-pub(super) fn orbit_track(context: &Context, settings: Settings) -> Option<OrbitTrack> {
-    if context.orbit.is_empty() {
-        None
-    } else {
-        OrbitTrack::new(&context.orbit, settings.max_orbit_gap_s).ok()
-    }
-}
-
-/// One item's compensation and argument of latitude u: u from the item or the stored
-/// orbit, quaternions from the item or the stored telemetry, then the catalog. Shared by
-/// compensation and geolocation so both see the same attitude for the same `(pair, t)`.
-pub(super) fn resolve<'s>(
-    item: &Item,
-    context: &Context,
-    track: Option<&OrbitTrack>,
-    snapshot: &'s CatalogSnapshot,
-    settings: Settings,
-) -> Result<(Compensated<'s>, f64), Unresolved> {
-    let Settings {
-        policy,
-        inclination_deg,
-        altitude_m,
-        max_telemetry_gap_s,
-        max_orbit_gap_s: _,
-    } = settings;
-    let orbit_u = || -> Result<f64, String> {
-        let track = track.ok_or_else(|| format!("no stored orbit around {}", item.t))?;
-        track.arg_lat_deg_at(item.t).map_err(|e| e.to_string())
+/// Each item's failure as the 422 `details` name it: the field the client can change.
+pub(super) fn item_error(index: usize, failure: ItemFailure) -> SampleError {
+    let field = match failure {
+        ItemFailure::Position(_) => "arg_lat_deg",
+        ItemFailure::Telemetry(_) => "q_j2000_from_sensor",
+        ItemFailure::Version(_) | ItemFailure::NoModel(_) => "pair",
     };
-    let u = match item.position {
-        Position::ArgLat(u) => Ok(u),
-        Position::Latitude {
-            lat_deg,
-            pass: Some(pass),
-        } => arg_lat_deg_from_latitude(lat_deg, pass, inclination_deg, altitude_m)
-            .map_err(|e| e.to_string()),
-        Position::Latitude {
-            lat_deg,
-            pass: None,
-        } => orbit_u()
-            .map_err(|e| {
-                format!("pass is missing and cannot be taken from the orbit ({e}): send pass")
-            })
-            .and_then(|u| {
-                arg_lat_deg_from_latitude(lat_deg, pass_of_arg_lat(u), inclination_deg, altitude_m)
-                    .map_err(|e| e.to_string())
-            }),
-        Position::FromOrbit => orbit_u()
-            .map_err(|e| format!("{e}: send arg_lat_deg or lat_deg + pass, or ingest the orbit")),
-    };
-    let u = match u {
-        Ok(u) => wrap_deg(u),
-        Err(reason) => return Err(Unresolved::Field("arg_lat_deg", reason)),
-    };
-    let (a, b) = item.pair.sensors();
-    let quaternions = match item.quaternions {
-        Some(q) => Ok(q),
-        None => interpolated_at(context.star.get(a), item.t, max_telemetry_gap_s)
-            .map_err(|e| format!("{a}: {e}"))
-            .and_then(|qa| {
-                interpolated_at(context.star.get(b), item.t, max_telemetry_gap_s)
-                    .map(|qb| (qa, qb))
-                    .map_err(|e| format!("{b}: {e}"))
-            }),
-    };
-    let (qa, qb) = match quaternions {
-        Ok(q) => q,
-        Err(reason) => return Err(Unresolved::Field("q_j2000_from_sensor", reason)),
-    };
-    match snapshot.compensate(item.pair, item.t, &qa, &qb, u, policy) {
-        Ok(c) => Ok((c, u)),
-        Err(e @ (CompensationError::NoModel(_) | CompensationError::NoInstallation)) => {
-            Err(Unresolved::NoModel(e.to_string()))
-        }
-        Err(e) => Err(Unresolved::Field("pair", e.to_string())),
+    SampleError {
+        index,
+        field: field.to_owned(),
+        reason: failure.to_string(),
     }
 }
 
-/// What a run of items could not do, by item index; shared with geolocation, whose points
-/// fail the same two ways.
-#[derive(Debug, Default)]
-pub(super) struct Failures {
-    no_model: Option<String>,
-    fields: Vec<SampleError>,
-}
-
-impl Failures {
-    pub(super) fn record(&mut self, index: usize, why: Unresolved) {
-        match why {
-            Unresolved::NoModel(message) => {
-                self.no_model.get_or_insert(message);
-            }
-            Unresolved::Field(field, reason) => self.fields.push(SampleError {
-                index,
-                field: field.to_owned(),
-                reason,
-            }),
-        }
-    }
-
-    fn merge(&mut self, other: Failures) {
-        if self.no_model.is_none() {
-            self.no_model = other.no_model;
-        }
-        self.fields.extend(other.fields);
-    }
-
-    fn is_empty(&self) -> bool {
-        self.no_model.is_none() && self.fields.is_empty()
-    }
-
-    /// 409 when a model is missing (nothing the items could fix), else the 422 `invalid`
-    /// makes of every item's reason; `None` when nothing failed.
-    pub(super) fn into_error_with(
-        self,
-        invalid: impl FnOnce(Vec<SampleError>) -> ApiError,
-    ) -> Option<ApiError> {
-        if let Some(message) = self.no_model {
-            return Some(ApiError::new(
-                axum::http::StatusCode::CONFLICT,
-                "no_model",
-                message,
-            ));
-        }
-        (!self.fields.is_empty()).then(|| invalid(self.fields))
-    }
-
-    fn into_error(self) -> Option<ApiError> {
-        self.into_error_with(|fields| {
-            ApiError::unprocessable(
-                "invalid_items",
-                format!("{} items cannot be compensated", fields.len()),
-            )
-            .with_details(fields)
-        })
-    }
-}
-
-/// Everything one compensation needs besides its items; shared by the threads of a batch.
-struct Batch<'a> {
-    context: &'a Context,
-    track: Option<&'a OrbitTrack>,
-    snapshot: &'a CatalogSnapshot,
-    settings: Settings,
-}
-
-impl Batch<'_> {
-    /// The items starting at `first_index`, as the comma-separated JSON of their results.
-    /// After the first failure nothing more is written, but every failure is still recorded.
-    fn write_results(&self, first_index: usize, items: &[Item]) -> Result<Vec<u8>, Failures> {
-        let mut json = Vec::with_capacity(items.len() * RESULT_JSON_BYTES);
-        let mut failures = Failures::default();
-        for (k, item) in items.iter().enumerate() {
-            match resolve(item, self.context, self.track, self.snapshot, self.settings) {
-                Ok((c, u)) if failures.is_empty() => {
-                    if k > 0 {
-                        json.push(b',');
-                    }
-                    serde_json::to_writer(&mut json, &CompensationResultDto::new(item, c, u))
-                        .expect("a result serialises to a Vec");
-                }
-                Ok(_) => {}
-                Err(why) => failures.record(first_index + k, why),
-            }
-        }
-        if failures.is_empty() {
-            Ok(json)
-        } else {
-            Err(failures)
-        }
+/// 409 when a model is missing (nothing the items could fix), else a 422 naming each item.
+fn refused(e: BatchError) -> ApiError {
+    match e {
+        BatchError::Store(e) => e.into(),
+        BatchError::NoModel(message) => ApiError::no_model(message),
+        BatchError::Items(items) => ApiError::unprocessable(
+            "invalid_items",
+            format!("{} items cannot be compensated", items.len()),
+        )
+        .with_details(
+            items
+                .into_iter()
+                .map(|(index, failure)| item_error(index, failure))
+                .collect::<Vec<_>>(),
+        ),
     }
 }
 
@@ -574,60 +317,20 @@ impl Batch<'_> {
 /// once, so a 45 MB answer is not grown by doubling (each growth copies what was written).
 const RESULT_JSON_BYTES: usize = 512;
 
-/// Below this many items a batch is answered on the request's own task.
-const BLOCKING_THRESHOLD: usize = 256;
-
-/// Items per thread below which splitting a batch costs more than it saves.
-const MIN_ITEMS_PER_THREAD: usize = 4096;
-
-/// `{"results": [..]}` for a batch: the items are cut into one contiguous chunk per core,
-/// each compensated and serialised on its own thread, and the chunks sent in request order
-/// as they are. Serialising is most of a large batch's time.
-fn batch_body(
-    items: &[Item],
-    context: &Context,
-    snapshot: &CatalogSnapshot,
-    settings: Settings,
-) -> Result<ChunkedBody, ApiError> {
-    let track = orbit_track(context, settings);
-    let batch = Batch {
-        context,
-        track: track.as_ref(),
-        snapshot,
-        settings,
-    };
-    let threads = std::thread::available_parallelism()
-        .map_or(1, std::num::NonZero::get)
-        .min(items.len() / MIN_ITEMS_PER_THREAD)
-        .max(1);
-    let chunk_len = items.len().div_ceil(threads).max(1);
-    let chunks: Vec<Result<Vec<u8>, Failures>> = if threads == 1 {
-        vec![batch.write_results(0, items)]
-    } else {
-        std::thread::scope(|scope| {
-            let batch = &batch;
-            let handles: Vec<_> = items
-                .chunks(chunk_len)
-                .enumerate()
-                .map(|(k, chunk)| scope.spawn(move || batch.write_results(k * chunk_len, chunk)))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("a compensation thread panicked"))
-                .collect()
-        })
-    };
-    let mut failures = Failures::default();
-    let mut parts = Vec::with_capacity(chunks.len());
-    for chunk in chunks {
-        match chunk {
-            Ok(json) => parts.push(json),
-            Err(f) => failures.merge(f),
-        }
-    }
-    if let Some(error) = failures.into_error() {
-        return Err(error);
-    }
+/// `{"results": [..]}` for a batch: each chunk of items is compensated and serialised on
+/// its own thread, and the chunks sent in request order as they are. Serialising is most
+/// of a large batch's time.
+fn batch_body(prepared: &Prepared) -> Result<ChunkedBody, BatchError> {
+    let parts = prepared.write_chunks(
+        |items| Vec::with_capacity(items * RESULT_JSON_BYTES),
+        |json: &mut Vec<u8>, item, resolved| {
+            if !json.is_empty() {
+                json.push(b',');
+            }
+            serde_json::to_writer(&mut *json, &CompensationResultDto::new(item, resolved))
+                .expect("a result serialises to a Vec");
+        },
+    )?;
     let mut body = ChunkedBody::default();
     body.push(Bytes::from_static(b"{\"results\":["));
     for (k, part) in parts.into_iter().filter(|p| !p.is_empty()).enumerate() {
@@ -694,11 +397,11 @@ impl<S: Send + Sync> FromRequest<S> for CompensationBody {
     security((), ("bearer" = []))
 )]
 async fn compensate(
-    State(state): State<AppState>,
+    State(app): State<App>,
     CompensationBody(request): CompensationBody,
 ) -> ApiResult<Response> {
     let (dtos, single) = request.into_items();
-    let max = state.config.server.max_compensation_items;
+    let max = app.config().server.max_compensation_items;
     if dtos.len() > max {
         return Err(ApiError::too_large(format!(
             "at most {max} items per request, got {}",
@@ -718,32 +421,32 @@ async fn compensate(
         )
         .with_details(errors));
     }
-    let context = load_context(&state, &items).await?;
-    let snapshot = state.catalog.snapshot();
-    let settings = Settings::of(&state);
     let count = items.len() as u64;
+    let prepared = Prepared::load(&app, items).await?;
     if single {
-        let item = &items[0];
-        let track = orbit_track(&context, settings);
-        let result = resolve(item, &context, track.as_ref(), &snapshot, settings)
-            .map(|(c, u)| CompensationResultDto::new(item, c, u))
-            .map_err(|why| {
+        let item = &prepared.items()[0];
+        let result = prepared
+            .resolve(item)
+            .map(|resolved| CompensationResultDto::new(item, resolved))
+            .map_err(|failure| {
                 let mut failures = Failures::default();
-                failures.record(0, why);
-                failures
-                    .into_error()
-                    .expect("a recorded failure is an error")
+                failures.record_item(0, failure);
+                let refusal = failures
+                    .into_result()
+                    .expect_err("a recorded failure is an error");
+                refused(refusal.into())
             })?;
         metrics::counter!("alfe_compensations_total").increment(count);
         return Ok(Json(result).into_response());
     }
-    let body = if items.len() >= BLOCKING_THRESHOLD {
-        tokio::task::spawn_blocking(move || batch_body(&items, &context, &snapshot, settings))
+    let body = if prepared.items().len() >= BLOCKING_THRESHOLD {
+        tokio::task::spawn_blocking(move || batch_body(&prepared))
             .await
-            .map_err(|e| ApiError::internal(format!("compensation task failed: {e}")))??
+            .map_err(|e| ApiError::internal(format!("compensation task failed: {e}")))?
     } else {
-        batch_body(&items, &context, &snapshot, settings)?
-    };
+        batch_body(&prepared)
+    }
+    .map_err(refused)?;
     metrics::counter!("alfe_compensations_total").increment(count);
     Ok((
         [(

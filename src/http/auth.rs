@@ -7,7 +7,8 @@ use axum::middleware::Next;
 use axum::response::Response;
 use subtle::ConstantTimeEq;
 
-use super::{ApiError, AppState};
+use super::ApiError;
+use crate::app::App;
 
 fn bearer(request: &Request) -> Option<&str> {
     request
@@ -26,11 +27,11 @@ pub fn token_matches(given: &str, expected: &str) -> bool {
 }
 
 pub async fn require_admin(
-    State(state): State<AppState>,
+    State(app): State<App>,
     request: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    let expected = &state.config.auth.admin_token;
+    let expected = &app.config().auth.admin_token;
     if expected.is_empty() {
         return Err(ApiError::new(
             axum::http::StatusCode::UNAUTHORIZED,
@@ -45,11 +46,11 @@ pub async fn require_admin(
 }
 
 pub async fn require_read(
-    State(state): State<AppState>,
+    State(app): State<App>,
     request: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    let expected = &state.config.auth.read_token;
+    let expected = &app.config().auth.read_token;
     if expected.is_empty() {
         return Ok(next.run(request).await);
     }
@@ -57,7 +58,7 @@ pub async fn require_read(
     match bearer(&request) {
         Some(token)
             if token_matches(token, expected)
-                || token_matches(token, &state.config.auth.admin_token) =>
+                || token_matches(token, &app.config().auth.admin_token) =>
         {
             Ok(next.run(request).await)
         }

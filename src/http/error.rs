@@ -60,6 +60,11 @@ impl ApiError {
         Self::new(StatusCode::UNPROCESSABLE_ENTITY, code, message)
     }
 
+    /// 409: no model or installation version yet (a recalibration is needed first).
+    pub fn no_model(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::CONFLICT, "no_model", message)
+    }
+
     pub fn not_found(message: impl Into<String>) -> Self {
         Self::new(StatusCode::NOT_FOUND, "not_found", message)
     }

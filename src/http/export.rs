@@ -21,17 +21,17 @@ use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::attitude::{
-    CompensationBatchDto, CompensationResultDto, Item, Position, Settings, Unresolved,
-    load_context, orbit_track, resolve,
-};
+use super::attitude::{CompensationBatchDto, CompensationResultDto, item_error};
 use super::error::ErrorBody;
-use super::{ApiError, ApiResult, AppState};
+use super::{ApiError, ApiResult};
+use crate::app::App;
 use crate::ccsds::{AEM_MEDIA_TYPE, Aem, AemSegment, CcsdsError, Header, OEM_MEDIA_TYPE, Oem};
 use crate::domain::{Instant, Pair};
+use crate::service::compensation::{BatchError, Item};
+use crate::service::export::{attitude_series, grid};
 use crate::wire::{OrbitBatchDto, OrbitSampleDto, QuaternionDto};
 
-pub fn router() -> OpenApiRouter<AppState> {
+pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new().routes(routes!(export_attitude))
 }
 
@@ -68,8 +68,38 @@ struct ParamError {
 struct EpochError {
     index: usize,
     t: Instant,
-    field: &'static str,
+    field: String,
     reason: String,
+}
+
+/// 409 without a model; else a 422 naming each epoch that cannot be compensated.
+fn refused(e: BatchError, items: &[Item]) -> ApiError {
+    match e {
+        BatchError::Store(e) => e.into(),
+        BatchError::NoModel(message) => ApiError::no_model(message),
+        BatchError::Items(failures) => ApiError::unprocessable(
+            "invalid_items",
+            format!(
+                "{} of {} epochs cannot be compensated",
+                failures.len(),
+                items.len()
+            ),
+        )
+        .with_details(
+            failures
+                .into_iter()
+                .map(|(index, failure)| {
+                    let error = item_error(index, failure);
+                    EpochError {
+                        index,
+                        t: items[index].t,
+                        field: error.field,
+                        reason: error.reason,
+                    }
+                })
+                .collect::<Vec<_>>(),
+        ),
+    }
 }
 
 /// The representations `GET /v1/attitude` answers in.
@@ -181,18 +211,8 @@ fn parse_query(query: ExportQuery, max_items: usize) -> ApiResult<(Pair, Vec<Ins
         )
         .with_details(errors));
     };
-    let span = i128::from(end.tai_nanos()) - i128::from(start.tai_nanos());
-    let count = span / i128::from(step_ns) + 1;
-    if count > max_items as i128 {
-        return Err(ApiError::too_large(format!(
-            "{count} epochs from {start} to {end} every {} s; at most {max_items} per request: \
-             use a larger step_s or a shorter span",
-            step_ns as f64 * 1e-9
-        )));
-    }
-    let epochs = (0..count as i64)
-        .map(|k| Instant::from_tai_nanos(start.tai_nanos() + k * step_ns))
-        .collect();
+    let epochs =
+        grid(start, end, step_ns, max_items).map_err(|e| ApiError::too_large(e.to_string()))?;
     Ok((pair, epochs))
 }
 
@@ -317,7 +337,7 @@ fn aem(satellite: &str, results: &[CompensationResultDto<'_>]) -> Aem {
     security((), ("bearer" = []))
 )]
 async fn export_attitude(
-    State(state): State<AppState>,
+    State(app): State<App>,
     headers: HeaderMap,
     query: Result<Query<ExportQuery>, QueryRejection>,
 ) -> ApiResult<Response> {
@@ -333,50 +353,18 @@ async fn export_attitude(
             ),
         )
     })?;
-    let (pair, epochs) = parse_query(query, state.config.server.max_compensation_items)?;
-    let items: Vec<Item> = epochs
-        .iter()
-        .map(|&t| Item {
-            pair,
-            t,
-            position: Position::FromOrbit,
-            quaternions: None,
-        })
-        .collect();
-    let context = load_context(&state, &items).await?;
-    let snapshot = state.catalog.snapshot();
-    let settings = Settings::of(&state);
-    let satellite = state.config.satellite.name.clone();
-    let count = items.len() as u64;
+    let (pair, epochs) = parse_query(query, app.config().server.max_compensation_items)?;
+    let prepared = attitude_series(&app, pair, &epochs).await?;
+    let satellite = app.config().satellite.name.clone();
+    let count = epochs.len() as u64;
     let body = tokio::task::spawn_blocking(move || {
-        let track = orbit_track(&context, settings);
-        let mut results = Vec::with_capacity(items.len());
-        let mut errors = Vec::new();
-        for (index, item) in items.iter().enumerate() {
-            match resolve(item, &context, track.as_ref(), &snapshot, settings) {
-                Ok((c, u)) => results.push(CompensationResultDto::new(item, c, u)),
-                Err(Unresolved::NoModel(message)) => {
-                    return Err(ApiError::new(StatusCode::CONFLICT, "no_model", message));
-                }
-                Err(Unresolved::Field(field, reason)) => errors.push(EpochError {
-                    index,
-                    t: item.t,
-                    field,
-                    reason,
-                }),
-            }
-        }
-        if !errors.is_empty() {
-            return Err(ApiError::unprocessable(
-                "invalid_items",
-                format!(
-                    "{} of {} epochs cannot be compensated",
-                    errors.len(),
-                    items.len()
-                ),
-            )
-            .with_details(errors));
-        }
+        let results: Vec<CompensationResultDto<'_>> = prepared
+            .resolve_all()
+            .map_err(|e| refused(e, prepared.items()))?
+            .into_iter()
+            .zip(prepared.items())
+            .map(|(resolved, item)| CompensationResultDto::new(item, resolved))
+            .collect();
         render(format, &satellite, &results)
     })
     .await
@@ -438,24 +426,24 @@ fn oem_error(e: CcsdsError) -> ApiError {
 /// The batch id is the `batch_id` query parameter, else `oem-` and the 128-bit FNV-1a hash
 /// of the body, so re-sending the same file is a replay. The samples keep file order across
 /// segments, so a 422's `index` counts data lines from the top of the file.
-pub async fn oem_ingest(State(state): State<AppState>, request: Request, next: Next) -> Response {
+pub async fn oem_ingest(State(app): State<App>, request: Request, next: Next) -> Response {
     if request.method() != Method::POST
         || request.uri().path() != "/v1/telemetry/orbit"
         || !is_media_type(request.headers(), OEM_MEDIA_TYPE)
     {
         return next.run(request).await;
     }
-    match oem_as_json(&state, request).await {
+    match oem_as_json(&app, request).await {
         Ok(request) => next.run(request).await,
         Err(e) => e.into_response(),
     }
 }
 
-async fn oem_as_json(state: &AppState, request: Request) -> ApiResult<Request> {
+async fn oem_as_json(app: &App, request: Request) -> ApiResult<Request> {
     let (mut parts, body) = request.into_parts();
     let Query(query) = Query::<OemQuery>::try_from_uri(&parts.uri)
         .map_err(|e| ApiError::bad_request(e.body_text()))?;
-    let limit = state.config.server.max_body_bytes;
+    let limit = app.config().server.max_body_bytes;
     let bytes = axum::body::to_bytes(body, limit)
         .await
         .map_err(|e| ApiError::too_large(format!("request body is too large: {e}")))?;

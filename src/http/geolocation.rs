@@ -1,15 +1,6 @@
-//! `POST /v1/geolocate` and `POST /v1/accuracy` (METHOD steps 7–8, eq 15–17).
-//!
-//! A point's line geometry is found the way compensation finds an item's attitude: the
-//! stored star samples are SLERP-interpolated at `t` and compensated through the catalog
-//! ([`attitude::resolve`]), and the satellite's J2000 state comes from the stored orbit
-//! (Hermite). The Earth's orientation is `frames::r_wgs84_from_j2000` with the stored EOP
-//! (`POST /v1/admin/eop`, `alfe eop load`) when they cover the request's times, answering
-//! `"eop": "finals2000A"`; otherwise UT1 = UTC, no polar motion, and `"eop": "none"`.
-//! The camera is the configured one (in the realised body frame), light as a physical signal
-//! ([`LightModel::default`]).
-
-use std::sync::Arc;
+//! `POST /v1/geolocate` and `POST /v1/accuracy` (METHOD steps 7–8, eq 15–17): the points
+//! are checked here and geolocated by `service::geolocation`. The answer's `"eop"` is
+//! `"finals2000A"` when the stored EOP cover the request's times, else `"none"`.
 
 use axum::Json;
 use axum::extract::State;
@@ -17,23 +8,16 @@ use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::attitude::{self, Context, Failures, Item, Position, Settings, Unresolved};
 use super::error::ErrorBody;
 use super::extract::ApiJson;
-use super::{ApiError, ApiResult, AppState};
-use crate::catalog::CatalogSnapshot;
-use crate::domain::eop::EopTable;
-use crate::domain::frames::{self, EarthOrientation};
-use crate::domain::geolocation::{
-    AccuracyStats, Camera, Geodetic, LightModel, LineGeometry, accuracy_stats, geolocate,
-    point_error_px,
-};
-use crate::domain::orbit::OrbitTrack;
-use crate::domain::smoothing::smoothed_at;
-use crate::domain::{Instant, Pair, Sensor};
+use super::{ApiError, ApiResult};
+use crate::app::App;
+use crate::domain::geolocation::{AccuracyStats, Camera, Geodetic};
+use crate::domain::{Instant, Pair};
+use crate::service::geolocation::{self, GeolocationError, PointFailure, Target};
 use crate::wire::SampleError;
 
-pub fn router() -> OpenApiRouter<AppState> {
+pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new()
         .routes(routes!(geolocate_points))
         .routes(routes!(accuracy))
@@ -42,10 +26,6 @@ pub fn router() -> OpenApiRouter<AppState> {
 /// The terrain heights `intersect_ellipsoid` accepts, checked at the boundary so a bad
 /// height is reported against its field.
 const HEIGHT_RANGE_M: std::ops::Range<f64> = -11_000.0..100_000.0;
-
-/// Requests at least this large are computed on a blocking thread: each point costs a
-/// frame rotation and an ellipsoid intersection, which would stall the async workers.
-const BLOCKING_THRESHOLD: usize = 256;
 
 /// One pixel to geolocate.
 #[derive(Debug, Clone, Deserialize, utoipa::ToSchema)]
@@ -155,44 +135,19 @@ pub struct AccuracyResponseDto {
     pub compensated: AccuracyStatsDto,
 }
 
-/// A point parsed at the boundary.
-#[derive(Debug, Clone, Copy)]
-struct Target {
-    t: Instant,
-    sample: f64,
-    height_m: f64,
-}
-
 fn parse_pair(pair: &str) -> ApiResult<Pair> {
     pair.parse::<Pair>()
         .map_err(|e| ApiError::unprocessable("invalid_pair", format!("pair: {e}")))
 }
 
-fn check_count(state: &AppState, n: usize) -> ApiResult<()> {
-    let max = state.config.server.max_compensation_items;
+fn check_count(app: &App, n: usize) -> ApiResult<()> {
+    let max = app.config().server.max_compensation_items;
     if n > max {
         return Err(ApiError::too_large(format!(
             "at most {max} points per request, got {n}"
         )));
     }
     Ok(())
-}
-
-/// The configured camera. The configuration was validated at start-up, so a failure here
-/// is the service's fault, not the client's.
-fn camera(state: &AppState) -> ApiResult<Camera> {
-    let c = &state.config.satellite.camera;
-    let q = state
-        .config
-        .camera_rotation()
-        .map_err(|e| ApiError::internal(e.to_string()))?;
-    Ok(Camera {
-        r_body_from_camera: q.to_rotation_matrix(),
-        focal_length_m: c.focal_length_m,
-        pixel_pitch_m: c.pixel_pitch_m,
-        samples: c.samples,
-        center_sample: c.center_sample,
-    })
 }
 
 /// Checks what can be checked without storage: the time's format, the sample against the
@@ -246,278 +201,30 @@ fn invalid(errors: Vec<SampleError>, what: &str) -> ApiError {
     .with_details(errors)
 }
 
-/// A line's geometry with the initial and the compensated attitude.
-#[derive(Debug, Clone, Copy)]
-struct Line {
-    initial: LineGeometry,
-    compensated: LineGeometry,
-}
-
-/// Finds the line geometry of a pair at any stored time, remembering the last one: the
-/// pixels of one image line share their time, and the frame rotation dominates the cost.
-struct Lines<'a> {
-    pair: Pair,
-    eop: Option<&'a EopTable>,
-    context: &'a Context,
-    track: Option<OrbitTrack>,
-    snapshot: &'a CatalogSnapshot,
-    settings: Settings,
-    /// Half-width of the star-sensor smoothing window, seconds.
-    smoothing_s: f64,
-    last: Option<(Instant, Line)>,
-}
-
-impl<'a> Lines<'a> {
-    fn new(
-        pair: Pair,
-        context: &'a Context,
-        snapshot: &'a CatalogSnapshot,
-        settings: Settings,
-        smoothing_s: f64,
-        eop: Option<&'a EopTable>,
-    ) -> Self {
-        Self {
-            pair,
-            eop,
-            context,
-            track: attitude::orbit_track(context, settings),
-            snapshot,
-            settings,
-            smoothing_s,
-            last: None,
-        }
-    }
-
-    fn at(&mut self, t: Instant) -> Result<Line, Unresolved> {
-        if let Some((last_t, line)) = self.last
-            && last_t == t
-        {
-            return Ok(line);
-        }
-        let track = self
-            .track
-            .as_ref()
-            .ok_or_else(|| Unresolved::Field("t", format!("no stored orbit around {t}")))?;
-        let (position, velocity) = track
-            .state_at(t)
-            .map_err(|e| Unresolved::Field("t", format!("outside the ingested orbit: {e}")))?;
-        let (a, b) = self.pair.sensors();
-        let smoothed = |s: Sensor| {
-            smoothed_at(
-                self.context.star.get(s),
-                t,
-                self.smoothing_s,
-                self.settings.max_telemetry_gap_s,
-            )
-            .map_err(|e| {
-                Unresolved::Field("t", format!("outside the ingested telemetry: {s}: {e}"))
-            })
-        };
-        let item = Item {
-            pair: self.pair,
-            t,
-            position: Position::FromOrbit,
-            quaternions: Some((smoothed(a)?, smoothed(b)?)),
-        };
-        let (compensated, _) = attitude::resolve(
-            &item,
-            self.context,
-            Some(track),
-            self.snapshot,
-            self.settings,
-        )
-        .map_err(|e| match e {
-            // Both the orbit and the star telemetry are looked up by the point's
-            // time: that is the field the client can change.
-            Unresolved::Field("arg_lat_deg" | "q_j2000_from_sensor", reason) => {
-                Unresolved::Field("t", format!("outside the ingested telemetry: {reason}"))
-            }
-            other => other,
-        })?;
-        let base = LineGeometry {
-            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
-                t,
-                self.eop.and_then(|table| table.interpolate(t)).as_ref(),
-            ),
-            r_j2000_from_body: compensated.r_j2000_from_body_initial,
-            position_j2000_m: position,
-            velocity_j2000_mps: velocity,
-        };
-        let line = Line {
-            initial: base,
-            compensated: LineGeometry {
-                r_j2000_from_body: compensated.r_j2000_from_body,
-                ..base
-            },
-        };
-        self.last = Some((t, line));
-        Ok(line)
-    }
-}
-
-/// A geolocation failure after the boundary checks: the ray missed the Earth.
-fn missed(e: crate::domain::Error) -> Unresolved {
-    Unresolved::Field("sample", e.to_string())
-}
-
-/// The shared inputs of a request's computation, owned so it can move to a blocking thread.
-struct Job {
-    pair: Pair,
-    eop: Option<Arc<EopTable>>,
-    targets: Vec<Target>,
-    context: Context,
-    smoothing_s: f64,
-    snapshot: Arc<CatalogSnapshot>,
-    settings: Settings,
-    camera: Camera,
-}
-
-impl Job {
-    async fn load(state: &AppState, pair: Pair, targets: Vec<Target>) -> ApiResult<Self> {
-        let smoothing_s = state.config.geolocation.attitude_smoothing_s;
-        let items: Vec<Item> = targets
-            .iter()
-            .map(|target| Item {
-                pair,
-                t: target.t,
-                position: Position::FromOrbit,
-                quaternions: None,
-            })
-            .collect();
-        Ok(Self {
-            pair,
-            eop: state.eop_table(),
-            context: attitude::load_context_around(
-                state,
-                &items,
-                smoothing_s + state.config.compensation.max_telemetry_gap_s,
-            )
-            .await?,
-            smoothing_s,
-            targets,
-            snapshot: state.catalog.snapshot(),
-            settings: Settings::of(state),
-            camera: camera(state)?,
-        })
-    }
-
-    /// Runs `f` here for small jobs, on a blocking thread for large ones.
-    async fn run<T: Send + 'static>(
-        self,
-        f: impl FnOnce(&Self) -> ApiResult<T> + Send + 'static,
-    ) -> ApiResult<T> {
-        if self.targets.len() >= BLOCKING_THRESHOLD {
-            tokio::task::spawn_blocking(move || f(&self))
-                .await
-                .map_err(|e| ApiError::internal(format!("geolocation task failed: {e}")))?
-        } else {
-            f(&self)
-        }
-    }
-
-    fn lines(&self) -> Lines<'_> {
-        Lines::new(
-            self.pair,
-            &self.context,
-            &self.snapshot,
-            self.settings,
-            self.smoothing_s,
-            self.eop.as_deref(),
-        )
-    }
-
-    /// `"finals2000A"` when the stored EOP cover every point's time, else `"none"`
-    /// (UT1 = UTC, no polar motion), as CONTRACT asks.
-    fn eop_label(&self) -> &'static str {
-        match &self.eop {
-            Some(table)
-                if self
-                    .targets
-                    .iter()
-                    .all(|t| table.interpolate(t.t).is_some()) =>
-            {
-                "finals2000A"
-            }
-            _ => "none",
-        }
-    }
-
-    fn geolocate(&self, compensated: bool) -> ApiResult<Vec<GeodeticDto>> {
-        let mut lines = self.lines();
-        let mut failures = Failures::default();
-        let mut points = Vec::with_capacity(self.targets.len());
-        for (index, target) in self.targets.iter().enumerate() {
-            let point = lines.at(target.t).and_then(|line| {
-                let geometry = if compensated {
-                    line.compensated
-                } else {
-                    line.initial
-                };
-                geolocate(
-                    &geometry,
-                    &self.camera,
-                    target.sample,
-                    target.height_m,
-                    LightModel::default(),
-                )
-                .map_err(missed)
-            });
-            match point {
-                Ok(p) => points.push(p.into()),
-                Err(e) => failures.record(index, e),
-            }
-        }
-        if let Some(error) = failures.into_error_with(|errors| invalid(errors, "points")) {
-            return Err(error);
-        }
-        Ok(points)
-    }
-
-    /// Eq (16–17) over `references` (one per target), for both attitudes.
-    fn accuracy(&self, references: &[Geodetic], gsd_m: f64) -> ApiResult<AccuracyResponseDto> {
-        let mut lines = self.lines();
-        let mut failures = Failures::default();
-        let (mut initial, mut compensated) = (Vec::new(), Vec::new());
-        for (index, (target, reference)) in self.targets.iter().zip(references).enumerate() {
-            let errors = lines.at(target.t).and_then(|line| {
-                // The ground-track direction: the satellite's Earth-fixed velocity.
-                let eop = self
-                    .eop
-                    .as_deref()
-                    .and_then(|table| table.interpolate(target.t));
-                let (_, track) = EarthOrientation::exact(target.t, eop.as_ref())
-                    .state_wgs84_from_j2000(
-                        &line.initial.position_j2000_m,
-                        &line.initial.velocity_j2000_mps,
-                    );
-                let error = |geometry: &LineGeometry| {
-                    geolocate(
-                        geometry,
-                        &self.camera,
-                        target.sample,
-                        target.height_m,
-                        LightModel::default(),
-                    )
-                    .map(|g| point_error_px(&g, reference, &track, gsd_m))
-                    .map_err(missed)
-                };
-                Ok((error(&line.initial)?, error(&line.compensated)?))
-            });
-            match errors {
-                Ok((i, c)) => {
-                    initial.push(i);
-                    compensated.push(c);
-                }
-                Err(e) => failures.record(index, e),
-            }
-        }
-        if let Some(error) = failures.into_error_with(|errors| invalid(errors, "check points")) {
-            return Err(error);
-        }
-        Ok(AccuracyResponseDto {
-            initial: accuracy_stats(&initial).into(),
-            compensated: accuracy_stats(&compensated).into(),
-        })
+/// 409 without a model; else a 422 naming each point and the field the client can change.
+fn refused(e: GeolocationError, what: &str) -> ApiError {
+    match e {
+        GeolocationError::Store(e) => e.into(),
+        GeolocationError::NoModel(message) => ApiError::no_model(message),
+        GeolocationError::Task(message) => ApiError::internal(message),
+        GeolocationError::Points(points) => invalid(
+            points
+                .into_iter()
+                .map(|(index, failure)| {
+                    let field = match failure {
+                        PointFailure::Time(_) => "t",
+                        PointFailure::Sample(_) => "sample",
+                        PointFailure::Version(_) => "pair",
+                    };
+                    SampleError {
+                        index,
+                        field: field.to_owned(),
+                        reason: failure.to_string(),
+                    }
+                })
+                .collect(),
+            what,
+        ),
     }
 }
 
@@ -540,12 +247,12 @@ impl Job {
     security((), ("bearer" = []))
 )]
 async fn geolocate_points(
-    State(state): State<AppState>,
+    State(app): State<App>,
     ApiJson(request): ApiJson<GeolocateRequestDto>,
 ) -> ApiResult<Json<GeolocateResponseDto>> {
-    check_count(&state, request.points.len())?;
+    check_count(&app, request.points.len())?;
     let pair = parse_pair(&request.pair)?;
-    let camera = camera(&state)?;
+    let camera = app.settings().camera;
     let mut errors = Vec::new();
     let targets: Vec<Target> = request
         .points
@@ -567,12 +274,21 @@ async fn geolocate_points(
         return Err(invalid(errors, "points"));
     }
     let compensated = request.compensated.unwrap_or(true);
-    let count = targets.len() as u64;
-    let job = Job::load(&state, pair, targets).await?;
-    let eop = job.eop_label();
-    let points = job.run(move |job| job.geolocate(compensated)).await?;
-    metrics::counter!("alfe_geolocations_total").increment(count);
-    Ok(Json(GeolocateResponseDto { points, eop }))
+    let geolocated = geolocation::geolocate_points(&app, pair, targets, compensated)
+        .await
+        .map_err(|e| refused(e, "points"))?;
+    Ok(Json(GeolocateResponseDto {
+        points: geolocated
+            .points
+            .into_iter()
+            .map(GeodeticDto::from)
+            .collect(),
+        eop: if geolocated.eop_applied {
+            "finals2000A"
+        } else {
+            "none"
+        },
+    }))
 }
 
 /// Geolocation accuracy against check points (eq 16–17), before and after compensation.
@@ -594,10 +310,10 @@ async fn geolocate_points(
     security((), ("bearer" = []))
 )]
 async fn accuracy(
-    State(state): State<AppState>,
+    State(app): State<App>,
     ApiJson(request): ApiJson<AccuracyRequestDto>,
 ) -> ApiResult<Json<AccuracyResponseDto>> {
-    check_count(&state, request.check_points.len())?;
+    check_count(&app, request.check_points.len())?;
     let pair = parse_pair(&request.pair)?;
     let gsd_m = request.gsd_m;
     if !(gsd_m.is_finite() && gsd_m > 0.0) {
@@ -606,7 +322,7 @@ async fn accuracy(
             format!("gsd_m must be a positive number of metres, got {gsd_m}"),
         ));
     }
-    let camera = camera(&state)?;
+    let camera = app.settings().camera;
     let mut errors = Vec::new();
     let mut references = Vec::with_capacity(request.check_points.len());
     let mut targets = Vec::with_capacity(request.check_points.len());
@@ -647,10 +363,11 @@ async fn accuracy(
     if !errors.is_empty() {
         return Err(invalid(errors, "check points"));
     }
-    Job::load(&state, pair, targets)
-        .await?
-        .run(move |job| job.accuracy(&references, gsd_m))
+    let accuracy = geolocation::accuracy(&app, pair, targets, references, gsd_m)
         .await
-        .inspect(|result| state.record_accuracy(pair, gsd_m, result))
-        .map(Json)
+        .map_err(|e| refused(e, "check points"))?;
+    Ok(Json(AccuracyResponseDto {
+        initial: accuracy.initial.into(),
+        compensated: accuracy.compensated.into(),
+    }))
 }

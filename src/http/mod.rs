@@ -1,4 +1,5 @@
 //! The HTTP shell of CONTRACT.md: one `router()` per resource, assembled by [`app`].
+//! Handlers parse, call `crate::service`, and render; [`ApiError`] is the one error answer.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant as WallInstant};
@@ -7,15 +8,12 @@ use axum::Router;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Request, State};
 use axum::middleware::{self, Next};
 use axum::response::Response;
-use tokio::sync::Notify;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::trace::TraceLayer;
 use utoipa::OpenApi as _;
 use utoipa_axum::router::OpenApiRouter;
 
-use crate::catalog::Catalog;
-use crate::config::Config;
-use crate::storage::Store;
+use crate::app::App;
 
 pub mod admin;
 pub mod attitude;
@@ -30,80 +28,6 @@ pub mod ops;
 pub mod telemetry;
 
 pub use error::{ApiError, ApiResult};
-
-/// Everything a handler can reach.
-#[derive(Debug, Clone)]
-pub struct AppState(Arc<Inner>);
-
-#[derive(Debug)]
-pub struct Inner {
-    pub store: Arc<dyn Store>,
-    pub config: Config,
-    pub catalog: Catalog,
-    /// Woken when a job is queued, so an idle worker starts at once.
-    pub jobs_queued: Notify,
-    /// Woken when a calibration is stored, so the catalog refreshes at once.
-    pub versions_changed: Notify,
-    pub metrics: metrics_exporter_prometheus::PrometheusHandle,
-    /// The stored Earth orientation parameters, if any were loaded.
-    pub eop: std::sync::RwLock<Option<Arc<crate::domain::eop::EopTable>>>,
-    /// What the dashboard keeps in memory (recent accuracy results, caches).
-    pub dashboard: crate::dashboard::DashboardState,
-}
-
-impl std::ops::Deref for AppState {
-    type Target = Inner;
-    fn deref(&self) -> &Inner {
-        &self.0
-    }
-}
-
-impl AppState {
-    /// The state over `store`, which gets the telemetry cache the config asks for.
-    pub fn new(store: Arc<dyn Store>, config: Config) -> Self {
-        let hours = config.compensation.telemetry_cache_hours;
-        let store: Arc<dyn Store> = if hours > 0.0 {
-            Arc::new(crate::storage::CachedStore::new(
-                store,
-                hours,
-                Duration::from_secs_f64(config.compensation.catalog_refresh_s),
-            ))
-        } else {
-            store
-        };
-        let catalog = Catalog::new(config.calibration.solver);
-        Self(Arc::new(Inner {
-            store,
-            config,
-            catalog,
-            jobs_queued: Notify::new(),
-            versions_changed: Notify::new(),
-            metrics: ops::metrics_handle(),
-            eop: std::sync::RwLock::new(None),
-            dashboard: crate::dashboard::DashboardState::default(),
-        }))
-    }
-
-    /// The Earth orientation table in use, if any.
-    pub fn eop_table(&self) -> Option<Arc<crate::domain::eop::EopTable>> {
-        self.eop.read().unwrap_or_else(|e| e.into_inner()).clone()
-    }
-
-    /// Load the stored EOP rows into memory (at start, and after an upload).
-    pub async fn reload_eop(&self) -> Result<(), crate::storage::StoreError> {
-        let rows = self.store.eop().await?;
-        let table = if rows.len() >= 2 {
-            crate::domain::eop::EopTable::from_samples(rows)
-                .map(Arc::new)
-                .map_err(|e| crate::storage::StoreError::Corrupt(format!("stored EOP: {e}")))?
-                .into()
-        } else {
-            None
-        };
-        *self.eop.write().unwrap_or_else(|e| e.into_inner()) = table;
-        Ok(())
-    }
-}
 
 #[derive(utoipa::OpenApi)]
 #[openapi(
@@ -132,27 +56,27 @@ impl utoipa::Modify for BearerScheme {
 }
 
 /// The routes with their OpenAPI description, before state and layers.
-pub fn routes(state: &AppState) -> (Router<AppState>, utoipa::openapi::OpenApi) {
+pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
     let v1_read = OpenApiRouter::new()
         .merge(attitude::router())
         .merge(export::router())
         .merge(geolocation::router())
         .merge(models::router())
         .route_layer(middleware::from_fn_with_state(
-            state.clone(),
+            app.clone(),
             auth::require_read,
         ));
     let v1_ingest = telemetry::router()
         .route_layer(middleware::from_fn_with_state(
-            state.clone(),
+            app.clone(),
             export::oem_ingest,
         ))
         .route_layer(middleware::from_fn_with_state(
-            state.clone(),
+            app.clone(),
             auth::require_read,
         ));
     let v1_admin = admin::router().route_layer(middleware::from_fn_with_state(
-        state.clone(),
+        app.clone(),
         auth::require_admin,
     ));
     OpenApiRouter::with_openapi(ApiDoc::openapi())
@@ -163,12 +87,18 @@ pub fn routes(state: &AppState) -> (Router<AppState>, utoipa::openapi::OpenApi) 
         .split_for_parts()
 }
 
-/// The whole application: routes, `/openapi.json`, limits, request ids, tracing, metrics.
-pub fn app(state: AppState) -> Router {
-    let (router, openapi) = routes(&state);
+/// The whole application: the API's routes, `/openapi.json`, and `pages` (the dashboard's,
+/// behind the read token), with limits, request ids, tracing and metrics around them all.
+pub fn app(app: App, pages: Router) -> Router {
+    let (router, openapi) = routes(&app);
     let openapi = Arc::new(openapi);
+    let pages = pages.route_layer(middleware::from_fn_with_state(
+        app.clone(),
+        auth::require_read,
+    ));
     router
-        .merge(crate::dashboard::router(&state))
+        .with_state(app.clone())
+        .merge(pages)
         .route(
             "/openapi.json",
             axum::routing::get(move || {
@@ -177,8 +107,8 @@ pub fn app(state: AppState) -> Router {
             }),
         )
         .fallback(|| async { ApiError::not_found("no such route") })
-        .layer(middleware::from_fn_with_state(state.clone(), observe))
-        .layer(DefaultBodyLimit::max(state.config.server.max_body_bytes))
+        .layer(middleware::from_fn_with_state(app.clone(), observe))
+        .layer(DefaultBodyLimit::max(app.config().server.max_body_bytes))
         .layer(PropagateRequestIdLayer::x_request_id())
         .layer(
             TraceLayer::new_for_http().make_span_with(|request: &Request| {
@@ -191,11 +121,10 @@ pub fn app(state: AppState) -> Router {
             }),
         )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-        .with_state(state)
 }
 
 /// Request metrics and the request timeout, in one pass.
-async fn observe(State(state): State<AppState>, request: Request, next: Next) -> Response {
+async fn observe(State(app): State<App>, request: Request, next: Next) -> Response {
     use axum::response::IntoResponse;
     let route = request
         .extensions()
@@ -204,14 +133,13 @@ async fn observe(State(state): State<AppState>, request: Request, next: Next) ->
         .unwrap_or_else(|| "unmatched".to_owned());
     let method = request.method().as_str().to_owned();
     let started = WallInstant::now();
-    let timeout = Duration::from_secs_f64(state.config.server.request_timeout_s);
+    let timeout_s = app.config().server.request_timeout_s;
+    let timeout = Duration::from_secs_f64(timeout_s);
     let response = match tokio::time::timeout(timeout, next.run(request)).await {
         Ok(response) => response,
-        Err(_) => ApiError::unavailable(format!(
-            "request took longer than {} s",
-            state.config.server.request_timeout_s
-        ))
-        .into_response(),
+        Err(_) => {
+            ApiError::unavailable(format!("request took longer than {timeout_s} s")).into_response()
+        }
     };
     let status = response.status().as_u16().to_string();
     metrics::counter!("alfe_http_requests_total", "route" => route.clone(), "method" => method, "status" => status)

@@ -7,14 +7,16 @@ use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::error::ErrorBody;
-use super::{ApiError, ApiResult, AppState};
+use super::{ApiError, ApiResult};
+use crate::app::App;
 use crate::domain::calibration::ModelFamily;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, Pair, PerSensor};
+use crate::service::versions;
 use crate::storage::{InstallationVersion, ModelVersion};
 use crate::wire::QuaternionDto;
 
-pub fn router() -> OpenApiRouter<AppState> {
+pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new()
         .routes(routes!(list_models))
         .routes(routes!(get_model))
@@ -102,11 +104,11 @@ pub struct ModelQuery {
     security((), ("bearer" = []))
 )]
 async fn list_models(
-    State(state): State<AppState>,
+    State(app): State<App>,
     Query(query): Query<ModelQuery>,
 ) -> ApiResult<Json<Vec<ModelSummary>>> {
     let pair = query.pair.as_deref().map(str::parse::<Pair>).transpose()?;
-    let models = state.store.models(pair).await?;
+    let models = versions::models(&app, pair).await?;
     Ok(Json(models.iter().map(ModelSummary::from).collect()))
 }
 
@@ -124,13 +126,8 @@ async fn list_models(
     ),
     security((), ("bearer" = []))
 )]
-async fn get_model(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-) -> ApiResult<Json<ModelDetail>> {
-    let m = state
-        .store
-        .model(&id)
+async fn get_model(State(app): State<App>, Path(id): Path<String>) -> ApiResult<Json<ModelDetail>> {
+    let m = versions::model(&app, &id)
         .await?
         .ok_or_else(|| ApiError::not_found(format!("no model version {id:?}")))?;
     Ok(Json(ModelDetail {
@@ -192,11 +189,12 @@ impl From<&InstallationVersion> for InstallationSummary {
     ),
     security((), ("bearer" = []))
 )]
-async fn list_installations(
-    State(state): State<AppState>,
-) -> ApiResult<Json<Vec<InstallationSummary>>> {
-    let versions = state.store.installations().await?;
+async fn list_installations(State(app): State<App>) -> ApiResult<Json<Vec<InstallationSummary>>> {
+    let installations = versions::installations(&app).await?;
     Ok(Json(
-        versions.iter().map(InstallationSummary::from).collect(),
+        installations
+            .iter()
+            .map(InstallationSummary::from)
+            .collect(),
     ))
 }

@@ -11,8 +11,9 @@ use utoipa_axum::routes;
 
 use super::error::ErrorBody;
 use super::extract::ApiJson;
-use super::{ApiError, ApiResult, AppState};
-use crate::domain::frames;
+use super::{ApiError, ApiResult};
+use crate::app::App;
+use crate::service::telemetry::{self, IngestError, OrbitFrame};
 use crate::storage::IngestOutcome;
 use crate::wire::{
     OrbitBatchDto, SampleError, StarBatchDto, parse_orbit_samples, parse_star_samples,
@@ -36,20 +37,20 @@ pub struct IngestResponse {
 
 const MAX_BATCH_ID_LEN: usize = 200;
 
-pub fn router() -> OpenApiRouter<AppState> {
+pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new()
         .routes(routes!(ingest_star_sensors))
         .routes(routes!(ingest_orbit))
 }
 
-fn check_batch(state: &AppState, batch_id: &str, samples: usize) -> ApiResult<()> {
+fn check_batch(app: &App, batch_id: &str, samples: usize) -> ApiResult<()> {
     if batch_id.is_empty() || batch_id.len() > MAX_BATCH_ID_LEN {
         return Err(ApiError::unprocessable(
             "invalid_batch_id",
             format!("batch_id must be 1 to {MAX_BATCH_ID_LEN} characters"),
         ));
     }
-    let max = state.config.server.max_batch_samples;
+    let max = app.config().server.max_batch_samples;
     if samples > max {
         return Err(ApiError::too_large(format!(
             "a batch holds at most {max} samples, this one has {samples}; split it"
@@ -75,9 +76,7 @@ fn refused(errors: Vec<SampleError>) -> ApiError {
     .with_details(errors)
 }
 
-fn answer(batch_id: String, kind: &'static str, outcome: IngestOutcome) -> Json<IngestResponse> {
-    metrics::counter!("alfe_samples_ingested_total", "kind" => kind).increment(outcome.accepted);
-    metrics::counter!("alfe_samples_duplicate_total", "kind" => kind).increment(outcome.duplicates);
+fn answer(batch_id: String, outcome: IngestOutcome) -> Json<IngestResponse> {
     Json(IngestResponse {
         batch_id,
         accepted: outcome.accepted,
@@ -105,16 +104,13 @@ fn answer(batch_id: String, kind: &'static str, outcome: IngestOutcome) -> Json<
     security((), ("bearer" = []))
 )]
 async fn ingest_star_sensors(
-    State(state): State<AppState>,
+    State(app): State<App>,
     ApiJson(batch): ApiJson<StarBatchDto>,
 ) -> ApiResult<Json<IngestResponse>> {
-    check_batch(&state, &batch.batch_id, batch.samples.len())?;
+    check_batch(&app, &batch.batch_id, batch.samples.len())?;
     let samples = parse_star_samples(&batch.samples).map_err(refused)?;
-    let outcome = state
-        .store
-        .ingest_star_batch(&batch.batch_id, &samples)
-        .await?;
-    Ok(answer(batch.batch_id, "star", outcome))
+    let outcome = telemetry::ingest_star(&app, &batch.batch_id, &samples).await?;
+    Ok(answer(batch.batch_id, outcome))
 }
 
 /// Store a batch of orbit ephemeris samples (all or nothing; idempotent by `batch_id`).
@@ -145,13 +141,13 @@ async fn ingest_star_sensors(
     security((), ("bearer" = []))
 )]
 async fn ingest_orbit(
-    State(state): State<AppState>,
+    State(app): State<App>,
     ApiJson(batch): ApiJson<OrbitBatchDto>,
 ) -> ApiResult<Json<IngestResponse>> {
-    check_batch(&state, &batch.batch_id, batch.samples.len())?;
-    let wgs84 = match batch.frame.as_str() {
-        "J2000" => false,
-        "WGS84" => true,
+    check_batch(&app, &batch.batch_id, batch.samples.len())?;
+    let frame = match batch.frame.as_str() {
+        "J2000" => OrbitFrame::J2000,
+        "WGS84" => OrbitFrame::Wgs84,
         other => {
             return Err(ApiError::unprocessable(
                 "unknown_frame",
@@ -159,25 +155,17 @@ async fn ingest_orbit(
             ));
         }
     };
-    let mut samples = parse_orbit_samples(&batch.samples).map_err(refused)?;
-    let mut eop = None;
-    if wgs84 {
-        // Stored in J2000, like every orbit, with the Earth orientation known now.
-        let table = state.eop_table();
-        let (converted, applied) = tokio::task::spawn_blocking(move || {
-            frames::orbit_j2000_from_wgs84(&mut samples, table.as_deref()).map(|a| (samples, a))
-        })
+    let samples = parse_orbit_samples(&batch.samples).map_err(refused)?;
+    let ingested = telemetry::ingest_orbit(&app, &batch.batch_id, samples, frame)
         .await
-        .map_err(|e| ApiError::internal(format!("frame conversion task failed: {e}")))?
-        .map_err(|e| ApiError::unprocessable("invalid_samples", e.to_string()))?;
-        samples = converted;
-        eop = Some(if applied { "finals2000A" } else { "none" });
-    }
-    let outcome = state
-        .store
-        .ingest_orbit_batch(&batch.batch_id, &samples)
-        .await?;
-    let mut response = answer(batch.batch_id, "orbit", outcome);
-    response.0.eop = eop;
+        .map_err(|e| match e {
+            IngestError::Store(e) => e.into(),
+            IngestError::Frame(e) => ApiError::unprocessable("invalid_samples", e.to_string()),
+            IngestError::Task(message) => ApiError::internal(message),
+        })?;
+    let mut response = answer(batch.batch_id, ingested.outcome);
+    response.0.eop = ingested
+        .eop_applied
+        .map(|applied| if applied { "finals2000A" } else { "none" });
     Ok(response)
 }

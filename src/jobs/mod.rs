@@ -1,89 +1,29 @@
 //! Background work of the service: the recalibration worker, the catalog refresher
-//! and the optional daily scheduler. Each is a loop over the [`Store`]; the math
-//! runs on a blocking thread.
+//! and the optional daily scheduler. Each is a loop around the service layer
+//! (`service::calibration`), whose math runs on a blocking thread.
 
 use std::time::{Duration, Instant as WallInstant};
 
-use anyhow::Context as _;
 use tokio::sync::watch;
 
-use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
-use crate::domain::model::SpatialModel;
-use crate::domain::{Instant, Pair};
-use crate::http::AppState;
-use crate::report::params_from;
-use crate::storage::{
-    InstallationVersion, Job, JobRequest, JobStatus, ModelVersion, NewCalibration, now,
-};
-
-/// Samples of orbit loaded beyond a job's window, so u is defined at its edges.
-const ORBIT_MARGIN_S: f64 = 120.0;
-
-/// The calibration parameters for a job: the service's, with the request's K and J.
-pub fn job_params(state: &AppState, request: &JobRequest) -> CalibrationParams {
-    let mut params = params_from(&state.config);
-    params.fourier.segments = request.segments as usize;
-    params.fourier.harmonics = request.harmonics as usize;
-    params
-}
-
-/// What to store for a calibration.
-pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) -> NewCalibration {
-    let created_at = now();
-    let installation = InstallationVersion {
-        id: String::new(),
-        epoch: calibration.epoch,
-        window_start: calibration.window_start,
-        window_end: calibration.window_end,
-        q_body_from_sensor: calibration
-            .installation
-            .installations
-            .map(|_, r| nalgebra::UnitQuaternion::from_rotation_matrix(r)),
-        correction_arcsec: calibration.installation.correction_arcsec,
-        created_at,
-    };
-    let models = Pair::NON_REFERENCE
-        .into_iter()
-        .map(|pair| {
-            let m = calibration.models.get(pair).expect("non-reference pair");
-            ModelVersion {
-                id: String::new(),
-                pair,
-                epoch: calibration.epoch,
-                window_start: calibration.window_start,
-                window_end: calibration.window_end,
-                segments: params.fourier.segments as u32,
-                harmonics: params.fourier.harmonics as u32,
-                family: params.family,
-                model: m.chosen(params.family),
-                residual_arcsec: m.chosen_residuals(params.family),
-                fourier: SpatialModel::PiecewiseFourier(m.fourier.clone()),
-                fourier_residual_arcsec: m.fourier_residuals,
-                installation_id: String::new(),
-                created_at,
-            }
-        })
-        .collect();
-    NewCalibration {
-        installation,
-        models,
-    }
-}
+use crate::app::App;
+use crate::service::calibration::{calibrate_job, schedule_daily};
+use crate::storage::Job;
 
 /// Run one claimed job to its end: success stored with the job in one transaction,
 /// or failure recorded. A lost lease means another worker owns the job now.
-pub async fn run_job(state: &AppState, worker: &str, job: Job) {
+pub async fn run_job(app: &App, worker: &str, job: Job) {
     let started = WallInstant::now();
-    let lease_s = state.config.jobs.lease_s;
+    let lease_s = app.config().jobs.lease_s;
     let renew = {
-        let (state, worker, id) = (state.clone(), worker.to_owned(), job.id.clone());
+        let (app, worker, id) = (app.clone(), worker.to_owned(), job.id.clone());
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs_f64(lease_s / 3.0));
             tick.tick().await;
             loop {
                 tick.tick().await;
                 if !matches!(
-                    state.store.renew_lease(&id, &worker, lease_s).await,
+                    app.store().renew_lease(&id, &worker, lease_s).await,
                     Ok(true)
                 ) {
                     tracing::warn!(job = %id, "lost the lease");
@@ -92,17 +32,17 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
             }
         })
     };
-    let outcome = calibrate_job(state, &job).await;
+    let outcome = calibrate_job(app, &job).await;
     renew.abort();
     let label = match outcome {
-        Ok(calibration) => match state
-            .store
+        Ok(calibration) => match app
+            .store()
             .complete_job(&job.id, worker, &calibration)
             .await
         {
             Ok(Some(saved)) => {
                 tracing::info!(job = %job.id, installation = %saved.installation_id, models = ?saved.model_ids, "recalibration stored");
-                state.versions_changed.notify_waiters();
+                app.notify_versions_changed();
                 "succeeded"
             }
             Ok(None) => {
@@ -115,9 +55,9 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
             }
         },
         Err(e) => {
-            let message = format!("{e:#}");
+            let message = e.to_string();
             tracing::warn!(job = %job.id, error = %message, "recalibration failed");
-            let _ = state.store.fail_job(&job.id, worker, &message).await;
+            let _ = app.store().fail_job(&job.id, worker, &message).await;
             "failed"
         }
     };
@@ -126,65 +66,26 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
         .record(started.elapsed().as_secs_f64());
 }
 
-async fn calibrate_job(state: &AppState, job: &Job) -> anyhow::Result<NewCalibration> {
-    let request = job.request;
-    let loading = WallInstant::now();
-    let star = state
-        .store
-        .star_samples(request.start, request.end)
-        .await
-        .context("loading star-sensor samples")?;
-    let orbit = state
-        .store
-        .orbit_samples(
-            request.start.plus_seconds(-ORBIT_MARGIN_S),
-            request.end.plus_seconds(ORBIT_MARGIN_S),
-        )
-        .await
-        .context("loading orbit samples")?;
-    let load_s = loading.elapsed().as_secs_f64();
-    let ground = state.config.ground_installations()?;
-    let params = job_params(state, &request);
-    let job_id = job.id.clone();
-    tokio::task::spawn_blocking(move || {
-        let fitting = WallInstant::now();
-        let calibration = calibrate(&star, &orbit, &ground, &params)
-            .with_context(|| format!("calibrating {} to {}", request.start, request.end))?;
-        // Operators (and scripts/scale_run.py) read where a job's time goes from this line.
-        tracing::info!(
-            job = %job_id,
-            star_samples = star.len(),
-            orbit_samples = orbit.len(),
-            load_s,
-            fit_s = fitting.elapsed().as_secs_f64(),
-            "calibration computed"
-        );
-        Ok(new_calibration(&calibration, &params))
-    })
-    .await
-    .context("the calibration task panicked")?
-}
-
 /// Claim and run jobs until `shutdown` turns true.
-pub async fn worker(state: AppState, worker_id: String, mut shutdown: watch::Receiver<bool>) {
-    let poll = Duration::from_secs_f64(state.config.jobs.poll_interval_s);
-    let jobs = &state.config.jobs;
+pub async fn worker(app: App, worker_id: String, mut shutdown: watch::Receiver<bool>) {
+    let jobs = &app.config().jobs;
+    let poll = Duration::from_secs_f64(jobs.poll_interval_s);
     while !*shutdown.borrow() {
-        match state
-            .store
+        match app
+            .store()
             .claim_job(&worker_id, jobs.lease_s, jobs.max_attempts)
             .await
         {
             Ok(Some(job)) => {
                 tracing::info!(job = %job.id, attempt = job.attempts, "claimed recalibration");
-                run_job(&state, &worker_id, job).await;
+                run_job(&app, &worker_id, job).await;
                 continue;
             }
             Ok(None) => {}
             Err(e) => tracing::warn!(error = %e, "cannot claim jobs"),
         }
         tokio::select! {
-            _ = state.jobs_queued.notified() => {}
+            _ = app.job_queued() => {}
             _ = tokio::time::sleep(poll) => {}
             _ = shutdown.changed() => {}
         }
@@ -193,74 +94,24 @@ pub async fn worker(state: AppState, worker_id: String, mut shutdown: watch::Rec
 
 /// Keep the catalog in step with the database: at once when this process stores a
 /// calibration, and every `catalog_refresh_s` for versions other replicas stored.
-pub async fn catalog_refresher(state: AppState, mut shutdown: watch::Receiver<bool>) {
-    let period = Duration::from_secs_f64(state.config.compensation.catalog_refresh_s);
+pub async fn catalog_refresher(app: App, mut shutdown: watch::Receiver<bool>) {
+    let period = Duration::from_secs_f64(app.config().compensation.catalog_refresh_s);
     while !*shutdown.borrow() {
-        if let Err(e) = state.catalog.refresh(state.store.as_ref()).await {
+        if let Err(e) = app.catalog().refresh(app.store()).await {
             tracing::warn!(error = %e, "cannot refresh the model catalog");
         }
         tokio::select! {
-            _ = state.versions_changed.notified() => {}
+            _ = app.versions_changed() => {}
             _ = tokio::time::sleep(period) => {}
             _ = shutdown.changed() => {}
         }
     }
 }
 
-/// Queue a recalibration for every complete UTC day of telemetry that has no model
-/// version yet (and no failed job), looking back `lookback_days`.
-pub async fn schedule_daily(state: &AppState, lookback_days: i64) -> anyhow::Result<Vec<Job>> {
-    const DAY_NS: i64 = 86_400 * 1_000_000_000;
-    let today = utc_day_start(now());
-    let start = Instant::from_tai_nanos(today.tai_nanos() - lookback_days * DAY_NS);
-    let coverage = state.store.coverage(start, today).await?;
-    let models = state.store.models(None).await?;
-    let jobs = state.store.jobs(1000).await?;
-    let mut days: Vec<Instant> = coverage
-        .iter()
-        .filter(|c| c.valid > 0)
-        .map(|c| c.day)
-        .collect();
-    days.sort();
-    days.dedup();
-    let mut queued = Vec::new();
-    for day in days {
-        let next = utc_day_start(day.plus_seconds(86_400.0 + 1.0));
-        let end = next.plus_seconds(-1e-9);
-        let calibrated = models
-            .iter()
-            .any(|m| m.window_start >= day && m.window_start < next);
-        let given_up = jobs
-            .iter()
-            .any(|j| j.request.start == day && j.status == JobStatus::Failed);
-        if calibrated || given_up {
-            continue;
-        }
-        let request = JobRequest {
-            start: day,
-            end,
-            segments: state.config.calibration.segments as u32,
-            harmonics: state.config.calibration.harmonics as u32,
-        };
-        let (job, created) = state.store.enqueue_job(&request).await?;
-        if created {
-            state.jobs_queued.notify_one();
-            queued.push(job);
-        }
-    }
-    Ok(queued)
-}
-
-/// The start (00:00:00 UTC) of the UTC day holding `t`.
-pub fn utc_day_start(t: Instant) -> Instant {
-    let (y, mo, d, ..) = t.to_utc();
-    Instant::from_utc(y, mo, d, 0, 0, 0, 0).expect("a calendar day")
-}
-
 /// Run [`schedule_daily`] every `period` until shutdown.
-pub async fn scheduler(state: AppState, period: Duration, mut shutdown: watch::Receiver<bool>) {
+pub async fn scheduler(app: App, period: Duration, mut shutdown: watch::Receiver<bool>) {
     while !*shutdown.borrow() {
-        match schedule_daily(&state, 30).await {
+        match schedule_daily(&app, 30).await {
             Ok(jobs) if !jobs.is_empty() => {
                 tracing::info!(queued = jobs.len(), "scheduled daily recalibrations")
             }
@@ -275,15 +126,12 @@ pub async fn scheduler(state: AppState, period: Duration, mut shutdown: watch::R
 }
 
 /// Start the background loops a service process runs.
-pub fn spawn_all(
-    state: &AppState,
-    shutdown: &watch::Receiver<bool>,
-) -> Vec<tokio::task::JoinHandle<()>> {
+pub fn spawn_all(app: &App, shutdown: &watch::Receiver<bool>) -> Vec<tokio::task::JoinHandle<()>> {
     let mut tasks = vec![tokio::spawn(catalog_refresher(
-        state.clone(),
+        app.clone(),
         shutdown.clone(),
     ))];
-    if state.config.jobs.worker {
+    if app.config().jobs.worker {
         // Unique per process start, so a restarted process never mistakes a job its
         // predecessor held for its own.
         let started_ns = std::time::SystemTime::now()
@@ -292,14 +140,14 @@ pub fn spawn_all(
             .as_nanos();
         let worker_id = format!("{}-{}-{started_ns:x}", hostname(), std::process::id());
         tasks.push(tokio::spawn(worker(
-            state.clone(),
+            app.clone(),
             worker_id,
             shutdown.clone(),
         )));
     }
-    if state.config.jobs.schedule_daily {
+    if app.config().jobs.schedule_daily {
         tasks.push(tokio::spawn(scheduler(
-            state.clone(),
+            app.clone(),
             Duration::from_secs(300),
             shutdown.clone(),
         )));

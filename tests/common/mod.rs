@@ -9,9 +9,9 @@ use std::time::Duration;
 
 use sqlx::Connection;
 
+use alfe::app::App;
 use alfe::config::Config;
 use alfe::domain::Instant;
-use alfe::http::AppState;
 use alfe::serve::Background;
 use reqwest::StatusCode;
 use serde_json::{Value, json};
@@ -113,7 +113,7 @@ pub const ADMIN_TOKEN: &str = "admin-secret";
 pub struct TestApp {
     pub base: String,
     pub client: reqwest::Client,
-    pub state: AppState,
+    pub state: App,
     service: Background,
 }
 
@@ -133,7 +133,7 @@ impl TestApp {
         Self {
             base: service.base.clone(),
             client: reqwest::Client::new(),
-            state: service.state.clone(),
+            state: service.app.clone(),
             service,
         }
     }

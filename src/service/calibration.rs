@@ -1,0 +1,235 @@
+//! Recalibration: queueing a window, loading its telemetry, running the core
+//! (`domain::calibration::calibrate`, METHOD steps 1–5) and turning the result into the
+//! versions to store. The job worker (`crate::jobs`) and the dashboard both come here.
+
+use std::time::Instant as WallInstant;
+
+use crate::app::App;
+use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
+use crate::domain::model::SpatialModel;
+use crate::domain::{Instant, OrbitSample, Pair, StarSample};
+use crate::storage::{
+    InstallationVersion, Job, JobRequest, JobStatus, ModelVersion, NewCalibration, StoreError, now,
+};
+
+/// Orbit loaded beyond a calibration window, so u is defined at its edges.
+pub const ORBIT_MARGIN_S: f64 = 120.0;
+
+/// The longest window one recalibration may cover, days.
+pub const MAX_WINDOW_DAYS: f64 = 7.0;
+
+/// The stored telemetry of a calibration window.
+#[derive(Debug, Clone, Default)]
+pub struct Window {
+    /// Star samples with `start <= t <= end`.
+    pub star: Vec<StarSample>,
+    /// Orbit samples of the window and [`ORBIT_MARGIN_S`] around it.
+    pub orbit: Vec<OrbitSample>,
+}
+
+/// Load the telemetry of `[start, end]`.
+pub async fn load_window(app: &App, start: Instant, end: Instant) -> Result<Window, StoreError> {
+    let star = app.store().star_samples(start, end).await?;
+    let orbit = app
+        .store()
+        .orbit_samples(
+            start.plus_seconds(-ORBIT_MARGIN_S),
+            end.plus_seconds(ORBIT_MARGIN_S),
+        )
+        .await?;
+    Ok(Window { star, orbit })
+}
+
+/// Why a recalibration request cannot be queued.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RequestError {
+    #[error("end must be after start and at most {MAX_WINDOW_DAYS} days later")]
+    Window,
+    #[error("segments must be 1 to 360 and harmonics 0 to 64")]
+    Model,
+}
+
+/// A recalibration of `[start, end]`, with K and J defaulting to the configured ones.
+pub fn job_request(
+    app: &App,
+    start: Instant,
+    end: Instant,
+    segments: Option<u32>,
+    harmonics: Option<u32>,
+) -> Result<JobRequest, RequestError> {
+    let span_days = end.seconds_since(start) / 86_400.0;
+    if !(span_days > 0.0 && span_days <= MAX_WINDOW_DAYS) {
+        return Err(RequestError::Window);
+    }
+    let configured = &app.config().calibration;
+    let segments = segments.unwrap_or(configured.segments as u32);
+    let harmonics = harmonics.unwrap_or(configured.harmonics as u32);
+    if !(1..=360).contains(&segments) || harmonics > 64 {
+        return Err(RequestError::Model);
+    }
+    Ok(JobRequest {
+        start,
+        end,
+        segments,
+        harmonics,
+    })
+}
+
+/// Queue a recalibration and wake a worker. An identical request still pending returns
+/// its job and `false`.
+pub async fn enqueue(app: &App, request: &JobRequest) -> Result<(Job, bool), StoreError> {
+    let (job, created) = app.store().enqueue_job(request).await?;
+    if created {
+        app.notify_job_queued();
+    }
+    Ok((job, created))
+}
+
+/// The calibration parameters for a job: the service's, with the request's K and J.
+pub fn job_params(app: &App, request: &JobRequest) -> CalibrationParams {
+    let mut params = app.settings().calibration.clone();
+    params.fourier.segments = request.segments as usize;
+    params.fourier.harmonics = request.harmonics as usize;
+    params
+}
+
+/// Why a job's calibration failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("loading the window's telemetry: {0}")]
+    Store(#[from] StoreError),
+    #[error("calibrating {start} to {end}: {source}")]
+    Core {
+        start: Instant,
+        end: Instant,
+        source: crate::domain::Error,
+    },
+    #[error("the calibration task failed: {0}")]
+    Task(String),
+}
+
+/// Load a job's window and calibrate it on a blocking thread.
+pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, CalibrationError> {
+    let request = job.request;
+    let loading = WallInstant::now();
+    let Window { star, orbit } = load_window(app, request.start, request.end).await?;
+    let load_s = loading.elapsed().as_secs_f64();
+    let ground = app.settings().ground_installations;
+    let params = job_params(app, &request);
+    let job_id = job.id.clone();
+    tokio::task::spawn_blocking(move || {
+        let fitting = WallInstant::now();
+        let calibration = calibrate(&star, &orbit, &ground, &params).map_err(|source| {
+            CalibrationError::Core {
+                start: request.start,
+                end: request.end,
+                source,
+            }
+        })?;
+        // Operators (and scripts/scale_run.py) read where a job's time goes from this line.
+        tracing::info!(
+            job = %job_id,
+            star_samples = star.len(),
+            orbit_samples = orbit.len(),
+            load_s,
+            fit_s = fitting.elapsed().as_secs_f64(),
+            "calibration computed"
+        );
+        Ok(new_calibration(&calibration, &params))
+    })
+    .await
+    .map_err(|e| CalibrationError::Task(e.to_string()))?
+}
+
+/// What to store for a calibration.
+pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) -> NewCalibration {
+    let created_at = now();
+    let installation = InstallationVersion {
+        id: String::new(),
+        epoch: calibration.epoch,
+        window_start: calibration.window_start,
+        window_end: calibration.window_end,
+        q_body_from_sensor: calibration
+            .installation
+            .installations
+            .map(|_, r| nalgebra::UnitQuaternion::from_rotation_matrix(r)),
+        correction_arcsec: calibration.installation.correction_arcsec,
+        created_at,
+    };
+    let models = Pair::NON_REFERENCE
+        .into_iter()
+        .map(|pair| {
+            let m = calibration.models.get(pair).expect("non-reference pair");
+            ModelVersion {
+                id: String::new(),
+                pair,
+                epoch: calibration.epoch,
+                window_start: calibration.window_start,
+                window_end: calibration.window_end,
+                segments: params.fourier.segments as u32,
+                harmonics: params.fourier.harmonics as u32,
+                family: params.family,
+                model: m.chosen(params.family),
+                residual_arcsec: m.chosen_residuals(params.family),
+                fourier: SpatialModel::PiecewiseFourier(m.fourier.clone()),
+                fourier_residual_arcsec: m.fourier_residuals,
+                installation_id: String::new(),
+                created_at,
+            }
+        })
+        .collect();
+    NewCalibration {
+        installation,
+        models,
+    }
+}
+
+/// Queue a recalibration for every complete UTC day of telemetry that has no model
+/// version yet (and no failed job), looking back `lookback_days`.
+pub async fn schedule_daily(app: &App, lookback_days: i64) -> Result<Vec<Job>, StoreError> {
+    const DAY_NS: i64 = 86_400 * 1_000_000_000;
+    let store = app.store();
+    let today = utc_day_start(now());
+    let start = Instant::from_tai_nanos(today.tai_nanos() - lookback_days * DAY_NS);
+    let coverage = store.coverage(start, today).await?;
+    let models = store.models(None).await?;
+    let jobs = store.jobs(1000).await?;
+    let mut days: Vec<Instant> = coverage
+        .iter()
+        .filter(|c| c.valid > 0)
+        .map(|c| c.day)
+        .collect();
+    days.sort();
+    days.dedup();
+    let mut queued = Vec::new();
+    for day in days {
+        let next = utc_day_start(day.plus_seconds(86_400.0 + 1.0));
+        let end = next.plus_seconds(-1e-9);
+        let calibrated = models
+            .iter()
+            .any(|m| m.window_start >= day && m.window_start < next);
+        let given_up = jobs
+            .iter()
+            .any(|j| j.request.start == day && j.status == JobStatus::Failed);
+        if calibrated || given_up {
+            continue;
+        }
+        let request = JobRequest {
+            start: day,
+            end,
+            segments: app.config().calibration.segments as u32,
+            harmonics: app.config().calibration.harmonics as u32,
+        };
+        let (job, created) = enqueue(app, &request).await?;
+        if created {
+            queued.push(job);
+        }
+    }
+    Ok(queued)
+}
+
+/// The start (00:00:00 UTC) of the UTC day holding `t`.
+pub fn utc_day_start(t: Instant) -> Instant {
+    let (y, mo, d, ..) = t.to_utc();
+    Instant::from_utc(y, mo, d, 0, 0, 0, 0).expect("a calendar day")
+}

@@ -1,0 +1,365 @@
+//! Geolocation of detector pixels (eq 15) and its accuracy against check points
+//! (eq 16–17), on the compensated attitude (METHOD steps 7–8).
+//!
+//! A point's line geometry is found the way compensation finds an item's attitude: the
+//! stored star samples around `t`, smoothed over `attitude_smoothing_s`, compensated
+//! through the catalog ([`Prepared::resolve`]); the satellite's J2000 state comes from the
+//! stored orbit (Hermite). The Earth's orientation is `frames::r_wgs84_from_j2000` with the
+//! stored EOP when they cover the request's times; otherwise UT1 = UTC, no polar motion.
+//! Light is a physical signal ([`LightModel::default`]).
+
+use std::sync::Arc;
+
+use crate::app::{AccuracyRecord, App};
+use crate::domain::eop::EopTable;
+use crate::domain::frames::{self, EarthOrientation};
+use crate::domain::geolocation::{
+    AccuracyStats, Camera, Geodetic, LightModel, LineGeometry, accuracy_stats, geolocate,
+    point_error_px,
+};
+use crate::domain::smoothing::smoothed_at;
+use crate::domain::{Instant, Pair, Sensor};
+use crate::service::compensation::{Failures, Item, ItemFailure, Position, Prepared, Refusal};
+use crate::storage::StoreError;
+
+/// Requests at least this large are computed on a blocking thread: each point costs a
+/// frame rotation and an ellipsoid intersection, which would stall the async workers.
+const BLOCKING_THRESHOLD: usize = 256;
+
+/// One pixel of an image line, checked against the camera and the terrain range.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Target {
+    pub t: Instant,
+    pub sample: f64,
+    pub height_m: f64,
+}
+
+/// Why one point could not be geolocated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PointFailure {
+    /// Its time is outside the ingested orbit or star-sensor telemetry.
+    #[error("{0}")]
+    Time(String),
+    /// Its pixel's ray misses the Earth.
+    #[error("{0}")]
+    Sample(String),
+    /// The version chosen for it cannot serve it.
+    #[error("{0}")]
+    Version(String),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum GeolocationError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// No model or installation version yet.
+    #[error("{0}")]
+    NoModel(String),
+    /// Each failing point by its index in the request, in order.
+    #[error("{} points cannot be geolocated", .0.len())]
+    Points(Vec<(usize, PointFailure)>),
+    /// The computation's thread failed.
+    #[error("geolocation task failed: {0}")]
+    Task(String),
+}
+
+impl From<Refusal<PointFailure>> for GeolocationError {
+    fn from(refusal: Refusal<PointFailure>) -> Self {
+        match refusal {
+            Refusal::NoModel(message) => Self::NoModel(message),
+            Refusal::Items(points) => Self::Points(points),
+        }
+    }
+}
+
+/// The ground points of `targets`, one per target, and whether the stored EOP covered them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Geolocated {
+    pub points: Vec<Geodetic>,
+    pub eop_applied: bool,
+}
+
+/// Eq (16–17) over the check points, before and after compensation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Accuracy {
+    pub initial: AccuracyStats,
+    pub compensated: AccuracyStats,
+}
+
+/// Ground points of `targets` of `pair`, with the compensated attitude or the initial one.
+pub async fn geolocate_points(
+    app: &App,
+    pair: Pair,
+    targets: Vec<Target>,
+    compensated: bool,
+) -> Result<Geolocated, GeolocationError> {
+    let job = Job::load(app, pair, targets).await?;
+    let eop_applied = job.eop_covers_targets();
+    let points = job.run(move |job| job.geolocate(compensated)).await?;
+    metrics::counter!("alfe_geolocations_total").increment(points.len() as u64);
+    Ok(Geolocated {
+        points,
+        eop_applied,
+    })
+}
+
+/// The accuracy of `pair` at `targets` against their surveyed `references` (one each), in
+/// pixels of `gsd_m`; remembered for the dashboard.
+pub async fn accuracy(
+    app: &App,
+    pair: Pair,
+    targets: Vec<Target>,
+    references: Vec<Geodetic>,
+    gsd_m: f64,
+) -> Result<Accuracy, GeolocationError> {
+    let job = Job::load(app, pair, targets).await?;
+    let result = job.run(move |job| job.accuracy(&references, gsd_m)).await?;
+    app.record_accuracy(AccuracyRecord {
+        at: crate::storage::now(),
+        pair,
+        gsd_m,
+        initial: result.initial,
+        compensated: result.compensated,
+    });
+    Ok(result)
+}
+
+/// A line's geometry with the initial and the compensated attitude.
+#[derive(Debug, Clone, Copy)]
+struct Line {
+    initial: LineGeometry,
+    compensated: LineGeometry,
+}
+
+/// Finds the line geometry of a pair at any stored time, remembering the last one: the
+/// pixels of one image line share their time, and the frame rotation dominates the cost.
+struct Lines<'a> {
+    job: &'a Job,
+    last: Option<(Instant, Line)>,
+}
+
+impl Lines<'_> {
+    fn at(&mut self, t: Instant) -> Result<Line, Refused> {
+        if let Some((last_t, line)) = self.last
+            && last_t == t
+        {
+            return Ok(line);
+        }
+        let job = self.job;
+        let prepared = &job.prepared;
+        let track = prepared
+            .track()
+            .ok_or_else(|| PointFailure::Time(format!("no stored orbit around {t}")))?;
+        let (position, velocity) = track
+            .state_at(t)
+            .map_err(|e| PointFailure::Time(format!("outside the ingested orbit: {e}")))?;
+        let (a, b) = job.pair.sensors();
+        let max_gap_s = prepared.settings().max_telemetry_gap_s;
+        let smoothed = |s: Sensor| {
+            smoothed_at(
+                prepared.context().star.get(s),
+                t,
+                job.smoothing_s,
+                max_gap_s,
+            )
+            .map_err(|e| PointFailure::Time(format!("outside the ingested telemetry: {s}: {e}")))
+        };
+        let item = Item {
+            pair: job.pair,
+            t,
+            position: Position::FromOrbit,
+            quaternions: Some((smoothed(a)?, smoothed(b)?)),
+        };
+        let compensated = prepared
+            .resolve(&item)
+            .map_err(|failure| match failure {
+                ItemFailure::NoModel(message) => Refused::NoModel(message),
+                // Both the orbit and the star telemetry are looked up by the point's time:
+                // that is what the client can change.
+                ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
+                    PointFailure::Time(format!("outside the ingested telemetry: {reason}")).into()
+                }
+                ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
+            })?
+            .compensated;
+        let base = LineGeometry {
+            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
+                t,
+                job.eop
+                    .as_deref()
+                    .and_then(|table| table.interpolate(t))
+                    .as_ref(),
+            ),
+            r_j2000_from_body: compensated.r_j2000_from_body_initial,
+            position_j2000_m: position,
+            velocity_j2000_mps: velocity,
+        };
+        let line = Line {
+            initial: base,
+            compensated: LineGeometry {
+                r_j2000_from_body: compensated.r_j2000_from_body,
+                ..base
+            },
+        };
+        self.last = Some((t, line));
+        Ok(line)
+    }
+}
+
+/// A point's failure, or the request's when no model serves it.
+enum Refused {
+    NoModel(String),
+    Point(PointFailure),
+}
+
+impl From<PointFailure> for Refused {
+    fn from(failure: PointFailure) -> Self {
+        Self::Point(failure)
+    }
+}
+
+fn record(failures: &mut Failures<PointFailure>, index: usize, refused: Refused) {
+    match refused {
+        Refused::NoModel(message) => failures.record_no_model(message),
+        Refused::Point(failure) => failures.record(index, failure),
+    }
+}
+
+/// A geolocation failure after the boundary checks: the ray missed the Earth.
+fn missed(e: crate::domain::Error) -> Refused {
+    PointFailure::Sample(e.to_string()).into()
+}
+
+/// The shared inputs of a request's computation, owned so it can move to a blocking thread.
+struct Job {
+    pair: Pair,
+    eop: Option<Arc<EopTable>>,
+    targets: Vec<Target>,
+    prepared: Prepared,
+    smoothing_s: f64,
+    camera: Camera,
+}
+
+impl Job {
+    async fn load(app: &App, pair: Pair, targets: Vec<Target>) -> Result<Self, StoreError> {
+        let settings = app.settings();
+        let smoothing_s = settings.attitude_smoothing_s;
+        let items = targets
+            .iter()
+            .map(|target| Item::from_storage(pair, target.t))
+            .collect();
+        let margin = smoothing_s + settings.compensation.max_telemetry_gap_s;
+        Ok(Self {
+            pair,
+            eop: app.eop_table(),
+            prepared: Prepared::load_around(app, items, margin).await?,
+            smoothing_s,
+            targets,
+            camera: settings.camera,
+        })
+    }
+
+    /// Runs `f` here for small jobs, on a blocking thread for large ones.
+    async fn run<T: Send + 'static>(
+        self,
+        f: impl FnOnce(&Self) -> Result<T, GeolocationError> + Send + 'static,
+    ) -> Result<T, GeolocationError> {
+        if self.targets.len() >= BLOCKING_THRESHOLD {
+            tokio::task::spawn_blocking(move || f(&self))
+                .await
+                .map_err(|e| GeolocationError::Task(e.to_string()))?
+        } else {
+            f(&self)
+        }
+    }
+
+    fn lines(&self) -> Lines<'_> {
+        Lines {
+            job: self,
+            last: None,
+        }
+    }
+
+    /// Whether the stored EOP cover every point's time.
+    fn eop_covers_targets(&self) -> bool {
+        self.eop.as_ref().is_some_and(|table| {
+            self.targets
+                .iter()
+                .all(|t| table.interpolate(t.t).is_some())
+        })
+    }
+
+    fn geolocate(&self, compensated: bool) -> Result<Vec<Geodetic>, GeolocationError> {
+        let mut lines = self.lines();
+        let mut failures = Failures::default();
+        let mut points = Vec::with_capacity(self.targets.len());
+        for (index, target) in self.targets.iter().enumerate() {
+            let point = lines.at(target.t).and_then(|line| {
+                let geometry = if compensated {
+                    line.compensated
+                } else {
+                    line.initial
+                };
+                geolocate(
+                    &geometry,
+                    &self.camera,
+                    target.sample,
+                    target.height_m,
+                    LightModel::default(),
+                )
+                .map_err(missed)
+            });
+            match point {
+                Ok(p) => points.push(p),
+                Err(e) => record(&mut failures, index, e),
+            }
+        }
+        failures.into_result()?;
+        Ok(points)
+    }
+
+    /// Eq (16–17) over `references` (one per target), for both attitudes.
+    fn accuracy(&self, references: &[Geodetic], gsd_m: f64) -> Result<Accuracy, GeolocationError> {
+        let mut lines = self.lines();
+        let mut failures = Failures::default();
+        let (mut initial, mut compensated) = (Vec::new(), Vec::new());
+        for (index, (target, reference)) in self.targets.iter().zip(references).enumerate() {
+            let errors = lines.at(target.t).and_then(|line| {
+                // The ground-track direction: the satellite's Earth-fixed velocity.
+                let eop = self
+                    .eop
+                    .as_deref()
+                    .and_then(|table| table.interpolate(target.t));
+                let (_, track) = EarthOrientation::exact(target.t, eop.as_ref())
+                    .state_wgs84_from_j2000(
+                        &line.initial.position_j2000_m,
+                        &line.initial.velocity_j2000_mps,
+                    );
+                let error = |geometry: &LineGeometry| {
+                    geolocate(
+                        geometry,
+                        &self.camera,
+                        target.sample,
+                        target.height_m,
+                        LightModel::default(),
+                    )
+                    .map(|g| point_error_px(&g, reference, &track, gsd_m))
+                    .map_err(missed)
+                };
+                Ok((error(&line.initial)?, error(&line.compensated)?))
+            });
+            match errors {
+                Ok((i, c)) => {
+                    initial.push(i);
+                    compensated.push(c);
+                }
+                Err(e) => record(&mut failures, index, e),
+            }
+        }
+        failures.into_result()?;
+        Ok(Accuracy {
+            initial: accuracy_stats(&initial),
+            compensated: accuracy_stats(&compensated),
+        })
+    }
+}

@@ -1,0 +1,31 @@
+//! The stored model, installation and job versions, as the API lists them.
+
+use crate::app::App;
+use crate::domain::Pair;
+use crate::storage::{InstallationVersion, Job, ModelVersion, StoreError};
+
+/// Jobs the API lists.
+pub const JOBS_LISTED: u32 = 100;
+
+/// Model versions, newest epoch first, optionally of one pair.
+pub async fn models(app: &App, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError> {
+    app.store().models(pair).await
+}
+
+pub async fn model(app: &App, id: &str) -> Result<Option<ModelVersion>, StoreError> {
+    app.store().model(id).await
+}
+
+/// Installation versions, newest epoch first.
+pub async fn installations(app: &App) -> Result<Vec<InstallationVersion>, StoreError> {
+    app.store().installations().await
+}
+
+pub async fn job(app: &App, id: &str) -> Result<Option<Job>, StoreError> {
+    app.store().job(id).await
+}
+
+/// The most recent recalibration jobs, newest first.
+pub async fn recent_jobs(app: &App) -> Result<Vec<Job>, StoreError> {
+    app.store().jobs(JOBS_LISTED).await
+}
