@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Generate the frame fixtures that tests/frames_erfa.rs checks alfe against.
+"""Generate the frame fixtures that tests/it/frames_erfa.rs checks alfe against.
 
     pip install pyerfa astropy-iers-data    # both from PyPI
     python3 scripts/gen_frame_fixtures.py [--refresh-eop]

@@ -1,7 +1,7 @@
 //! Storage: one [`Store`] contract, two backends.
 //!
 //! [`SqliteStore`] (an embedded file, the zero-setup default) and [`PgStore`]
-//! (production) behave identically; `tests/storage_contract.rs` runs one suite
+//! (production) behave identically; `tests/it/storage_contract.rs` runs one suite
 //! against both. Times are stored as TAI nanoseconds (`Instant::tai_nanos`), so
 //! ordering and arithmetic are uniform across leap seconds.
 

@@ -39,11 +39,11 @@ struct FixtureEop {
 }
 
 fn fixture() -> Fixture {
-    serde_json::from_str(include_str!("fixtures/c2t06a.json")).expect("fixture parses")
+    serde_json::from_str(include_str!("../fixtures/c2t06a.json")).expect("fixture parses")
 }
 
 fn table() -> EopTable {
-    parse_finals2000a(include_str!("fixtures/finals2000A_2021_2023.txt")).expect("EOP parses")
+    parse_finals2000a(include_str!("../fixtures/finals2000A_2021_2023.txt")).expect("EOP parses")
 }
 
 fn rotation(m: &[[f64; 3]; 3]) -> Rotation3<f64> {

@@ -1,8 +1,6 @@
 //! The service end to end over real HTTP on loopback, on SQLite and on PostgreSQL:
 //! simulate → ingest → recalibrate → compensate, scored against the simulator's truth.
 
-mod common;
-
 use std::sync::OnceLock;
 use std::time::Duration;
 
@@ -10,6 +8,9 @@ use nalgebra::{Rotation3, UnitQuaternion};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
+use crate::common::{
+    ADMIN_TOKEN, Backend, Database, TestApp, get_json, post_body, post_json, recalibrate,
+};
 use alfe::config::Config;
 use alfe::domain::evaluation::attitude_errors;
 use alfe::domain::simulator::{SimulatedSpan, Simulator, SimulatorConfig};
@@ -17,9 +18,6 @@ use alfe::domain::{Instant, Pair};
 use alfe::files::BATCH_SIZE;
 use alfe::report::config_for;
 use alfe::wire::{OrbitBatchDto, OrbitSampleDto, StarBatchDto, StarSampleDto};
-use common::{
-    ADMIN_TOKEN, Backend, Database, TestApp, get_json, post_body, post_json, recalibrate,
-};
 
 const HOURS: f64 = 30.0;
 const CALIBRATION_HOURS: f64 = 24.0;

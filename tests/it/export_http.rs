@@ -1,19 +1,17 @@
 //! `GET /v1/attitude` (JSON, CSV, CCSDS AEM) and OEM ingest on `POST /v1/telemetry/orbit`,
 //! over real HTTP on SQLite, against a stored calibration and telemetry made up here.
 
-mod common;
-
 use nalgebra::{UnitQuaternion, Vector3};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
+use crate::common::{Backend, Database, TestApp, fourier_model, post_json};
 use alfe::ccsds::{Aem, Header, OEM_MEDIA_TYPE, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::calibration::ModelFamily;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor};
 use alfe::storage::{InstallationVersion, ModelVersion, NewCalibration};
 use alfe::wire::{StarBatchDto, StarSampleDto};
-use common::{Backend, Database, TestApp, fourier_model, post_json};
 
 /// The first telemetry epoch; star samples run for [`STAR_S`] seconds at 1 Hz.
 fn t0() -> Instant {

@@ -1,20 +1,18 @@
 //! The `alfe` binary as operators run it: `--help` everywhere, `alfe demo`, and
 //! `alfe ingest` / `alfe export` against a real service started here.
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant as Clock};
 
+use crate::common::{Backend, Database, TestApp, recalibrate, unique_name};
 use alfe::ccsds::{Aem, Header, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::simulator::{Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Sensor};
 use alfe::wire::OrbitBatchDto;
-use common::{Backend, Database, TestApp, recalibrate, unique_name};
 
 fn alfe(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_alfe"))

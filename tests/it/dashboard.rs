@@ -9,7 +9,7 @@
 //! resource error happened. Without Chromium the browser part is skipped loudly, or fails
 //! when `ALFE_REQUIRE_BROWSER=1`.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -18,13 +18,13 @@ use std::time::Duration;
 use reqwest::StatusCode;
 use serde_json::json;
 
+use crate::common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
 use alfe::checkpoints::{camera_of, true_line};
 use alfe::domain::geolocation::{LightModel, geolocate};
 use alfe::domain::simulator::{EpochTruth, Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Pair};
 use alfe::report::config_for;
 use alfe::storage::NewCalibration;
-use common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
 
 const HOURS: f64 = 26.0;
 const CALIBRATION_HOURS: f64 = 24.0;

@@ -2,19 +2,17 @@
 //! recalibrate the first day → geolocate hold-out check points whose ground truth comes
 //! from the simulator's true attitude and orbit.
 
-mod common;
-
 use std::time::Duration;
 
 use reqwest::StatusCode;
 use serde_json::json;
 
+use crate::common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
 use alfe::checkpoints::{camera_of, true_attitude, true_line, usable_epochs};
 use alfe::domain::geolocation::{Geodetic, LightModel, geolocate, project};
 use alfe::domain::simulator::{EpochTruth, Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Pair};
 use alfe::report::config_for;
-use common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
 
 /// A day to calibrate on and a few hours of hold-out.
 const HOURS: f64 = 27.0;

@@ -1,13 +1,11 @@
 //! The HTTP contract's edges over real HTTP: error shapes, all-or-nothing batches,
 //! replays, limits, auth, operations routes and the OpenAPI description.
 
-mod common;
-
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
+use crate::common::{ADMIN_TOKEN, Backend, Database, TestApp};
 use alfe::config::Config;
-use common::{ADMIN_TOKEN, Backend, Database, TestApp};
 
 fn sample(sensor: &str, k: usize) -> Value {
     json!({
@@ -442,7 +440,7 @@ async fn operations_routes_and_openapi_cover_every_route() {
 #[tokio::test]
 async fn eop_files_load_through_the_admin_route() {
     with_app(Backend::Sqlite, Config::shipped(), async |app| {
-        let finals = include_str!("fixtures/finals2000A_2021_2023.txt");
+        let finals = include_str!("../fixtures/finals2000A_2021_2023.txt");
         let post = |body: &'static str, token: Option<&'static str>| {
             let mut request = app
                 .client

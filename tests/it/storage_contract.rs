@@ -25,9 +25,9 @@ use alfe::storage::{
 // ---------------------------------------------------------------------------------------------
 // Backends
 
-mod common;
+use crate::common;
 
-use common::{Database, fourier_model, unique_name};
+use crate::common::{Database, fourier_model, unique_name};
 
 /// A store under test, and the fresh database it lives in.
 enum Backend {
