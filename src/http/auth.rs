@@ -10,14 +10,12 @@ use subtle::ConstantTimeEq;
 use super::ApiError;
 use crate::app::App;
 
+/// The token of an `Authorization: Bearer TOKEN` header; the scheme is case-insensitive
+/// (RFC 9110 §11.1).
 fn bearer(request: &Request) -> Option<&str> {
-    request
-        .headers()
-        .get(AUTHORIZATION)?
-        .to_str()
-        .ok()?
-        .strip_prefix("Bearer ")
-        .map(str::trim)
+    let value = request.headers().get(AUTHORIZATION)?.to_str().ok()?;
+    let (scheme, token) = value.split_once(' ')?;
+    scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
 }
 
 /// Whether `given` is `expected`, in time independent of where they differ.
@@ -76,5 +74,21 @@ mod tests {
         assert!(!token_matches("s3cre", "s3cret"));
         assert!(!token_matches("s3creT", "s3cret"));
         assert!(!token_matches("", ""));
+    }
+
+    #[test]
+    fn the_scheme_is_case_insensitive() {
+        let with = |value: &str| {
+            let request = Request::builder()
+                .header(AUTHORIZATION, value)
+                .body(axum::body::Body::empty())
+                .unwrap();
+            bearer(&request).map(str::to_owned)
+        };
+        for value in ["Bearer s3cret", "bearer s3cret", "BEARER  s3cret "] {
+            assert_eq!(with(value).as_deref(), Some("s3cret"), "{value:?}");
+        }
+        assert_eq!(with("Basic s3cret"), None);
+        assert_eq!(with("Bearers3cret"), None);
     }
 }

@@ -92,14 +92,19 @@ impl ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        if self.status.is_server_error() && self.status != StatusCode::SERVICE_UNAVAILABLE {
+        // A 500 is the service's fault: its detail (a database message, a task's panic) is
+        // for the log, never for the client.
+        let (message, details) = if self.status == StatusCode::INTERNAL_SERVER_ERROR {
             tracing::error!(code = self.code, message = %self.message, "request failed");
-        }
+            (INTERNAL_MESSAGE.to_owned(), Value::Null)
+        } else {
+            (self.message, self.details.unwrap_or(Value::Null))
+        };
         let body = ErrorBody {
             error: ErrorDetail {
                 code: self.code.to_owned(),
-                message: self.message,
-                details: self.details.unwrap_or(Value::Null),
+                message,
+                details,
             },
         };
         let mut response = (self.status, Json(body)).into_response();
@@ -112,10 +117,17 @@ impl IntoResponse for ApiError {
     }
 }
 
+/// What a 500 says: the detail is in the service's log.
+const INTERNAL_MESSAGE: &str = "internal error; the service log has the details";
+
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
-            StoreError::Unavailable(m) => Self::unavailable(format!("database unavailable: {m}")),
+            StoreError::Unavailable(m) => {
+                // Which connection failed and how is for the operator, not the client.
+                tracing::warn!(error = %m, "database unavailable");
+                Self::unavailable("database unavailable; retry later")
+            }
             StoreError::Conflict(m) => Self::new(StatusCode::CONFLICT, "conflict", m),
             StoreError::Corrupt(m) => Self::internal(format!("stored data is corrupt: {m}")),
             StoreError::Other(m) => Self::internal(format!("database error: {m}")),

@@ -50,6 +50,13 @@ fn check_batch(app: &App, batch_id: &str, samples: usize) -> ApiResult<()> {
             format!("batch_id must be 1 to {MAX_BATCH_ID_LEN} characters"),
         ));
     }
+    // PostgreSQL text cannot hold U+0000; refuse every control character on both backends.
+    if let Some(c) = batch_id.chars().find(|c| c.is_control()) {
+        return Err(ApiError::unprocessable(
+            "invalid_batch_id",
+            format!("batch_id must not contain control characters, found {c:?}"),
+        ));
+    }
     let max = app.config().server.max_batch_samples;
     if samples > max {
         return Err(ApiError::too_large(format!(

@@ -74,6 +74,11 @@ async fn invalid_batch_stores_nothing_and_replay_is_idempotent(backend: Backend)
             details,
             [(7, "q_j2000_from_sensor".into()), (9, "sensor".into()), (11, "t".into())]
         );
+        // Text a backend cannot store (PostgreSQL text holds no U+0000) is refused on both.
+        let nul = json!({"batch_id": "b-\u{0}1", "samples": (0..40).map(|k| sample("ss1", k)).collect::<Vec<_>>()});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&nul), None).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}");
+        assert_error_shape(&body, "invalid_batch_id");
 
         // Nothing was stored: the same id with good samples is new, every sample accepted.
         let good = json!({"batch_id": "b-1", "samples": (0..40).map(|k| sample("ss1", k)).collect::<Vec<_>>()});
@@ -331,6 +336,15 @@ async fn tokens_guard_admin_and_optionally_read_routes() {
             assert_eq!(status, StatusCode::OK);
             assert_eq!(body, json!([]));
         }
+        // The scheme is case-insensitive (RFC 9110 §11.1).
+        let lowercase = app
+            .client
+            .get(app.url("/v1/models"))
+            .header("authorization", "bearer reader")
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(lowercase.status(), StatusCode::OK);
         // Operations routes stay open.
         let (status, _) = send(app, reqwest::Method::GET, "/healthz", None, None).await;
         assert_eq!(status, StatusCode::OK);
