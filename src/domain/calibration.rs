@@ -23,6 +23,16 @@ pub enum ModelFamily {
     PeriodicSpline,
 }
 
+impl ModelFamily {
+    /// The serde name: `"piecewise_fourier"` or `"periodic_spline"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::PiecewiseFourier => "piecewise_fourier",
+            Self::PeriodicSpline => "periodic_spline",
+        }
+    }
+}
+
 /// Everything a calibration can be tuned by.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CalibrationParams {

@@ -73,7 +73,7 @@ pub struct RecalibrationRequestDto {
     pub harmonics: Option<u32>,
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct JobDto {
     pub job_id: String,
     #[schema(value_type = String, example = "queued")]

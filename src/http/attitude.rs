@@ -98,14 +98,15 @@ impl CompensationRequestDto {
     }
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct BlendPart<'a> {
     pub model_version: &'a str,
     pub weight: f64,
 }
 
-/// One compensated attitude (CONTRACT); the version ids borrow from the catalog snapshot.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+/// One compensated attitude (CONTRACT); the version ids borrow from the catalog snapshot,
+/// and when read back from the answer's bytes (ids are decimal digits, never escaped).
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CompensationResultDto<'a> {
     #[schema(value_type = String)]
     pub t: Instant,
@@ -117,11 +118,12 @@ pub struct CompensationResultDto<'a> {
     pub lfe_arcsec: YawRollPitch,
     pub arg_lat_deg: f64,
     /// The model version used; null for the reference pair ss23.
+    #[serde(borrow)]
     pub model_version: Option<&'a str>,
     /// The installation version that produced that model (or, for ss23, the nearest one).
     pub installation_version: &'a str,
     /// With `version_policy = "interpolate"`: the two versions blended and their weights.
-    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(borrow, skip_serializing_if = "Option::is_none")]
     pub blend: Option<[BlendPart<'a>; 2]>,
 }
 
@@ -147,8 +149,9 @@ impl<'a> CompensationResultDto<'a> {
 }
 
 /// `{"results": [..]}`, for the schema: the handler writes it in chunks.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct CompensationBatchDto<'a> {
+    #[serde(borrow)]
     pub results: Vec<CompensationResultDto<'a>>,
 }
 

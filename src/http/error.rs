@@ -11,18 +11,19 @@ use crate::domain;
 use crate::storage::StoreError;
 
 /// The JSON body of every error response.
-#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+#[derive(Debug, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct ErrorBody {
     pub error: ErrorDetail,
 }
 
-#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+#[derive(Debug, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct ErrorDetail {
     /// A stable machine-readable code, e.g. `invalid_samples`, `unauthorized`.
     pub code: String,
     pub message: String,
     /// For a refused batch: `[{"index", "field", "reason"}]`; otherwise null, an array of
     /// names (e.g. missing query parameters) or an object.
+    #[serde(default)]
     pub details: Value,
 }
 

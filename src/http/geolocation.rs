@@ -122,7 +122,7 @@ pub struct AccuracyRequestDto {
 
 /// Eq (16–17) in pixels: means `d_*` and RMS `m_*`, x across track (positive to the right
 /// of the ground track), y along track (positive in the direction of flight).
-#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AccuracyStatsDto {
     pub d_x: f64,
     pub d_y: f64,
@@ -147,7 +147,7 @@ impl From<AccuracyStats> for AccuracyStatsDto {
     }
 }
 
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct AccuracyResponseDto {
     /// With the attitude the pair's sensors give before compensation.
     pub initial: AccuracyStatsDto,

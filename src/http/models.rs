@@ -22,7 +22,7 @@ pub fn router() -> OpenApiRouter<AppState> {
 }
 
 /// A model version as listed (CONTRACT), without coefficients.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelSummary {
     pub id: String,
     #[schema(value_type = String, example = "ss12")]
@@ -49,7 +49,7 @@ pub struct ModelSummary {
 }
 
 /// One model version with its coefficients.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelDetail {
     #[serde(flatten)]
     pub summary: ModelSummary,
@@ -141,7 +141,7 @@ async fn get_model(
     }))
 }
 
-#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SensorInstallation {
     pub q_body_from_sensor: QuaternionDto,
     /// Rotation from the ground-calibrated installation, arcsec.
@@ -149,7 +149,7 @@ pub struct SensorInstallation {
 }
 
 /// An on-orbit installation version (CONTRACT).
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct InstallationSummary {
     pub id: String,
     #[schema(value_type = String)]

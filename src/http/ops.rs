@@ -1,12 +1,13 @@
 //! Operations: `/healthz`, `/readyz`, `/metrics`.
 
+use std::borrow::Cow;
 use std::sync::OnceLock;
 
 use axum::extract::State;
 use axum::http::header::CONTENT_TYPE;
 use axum::response::IntoResponse;
 use metrics_exporter_prometheus::{PrometheusBuilder, PrometheusHandle};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -43,15 +44,18 @@ pub fn router() -> OpenApiRouter<AppState> {
         .routes(routes!(metrics_text))
 }
 
-#[derive(Debug, Serialize, utoipa::ToSchema)]
+/// `Cow` rather than `&'static str` so that a client can read it back.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Health {
-    pub status: &'static str,
+    pub status: Cow<'static, str>,
 }
 
 /// The process is up.
 #[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, body = Health)))]
 async fn healthz() -> ApiJson<Health> {
-    ApiJson(Health { status: "ok" })
+    ApiJson(Health {
+        status: "ok".into(),
+    })
 }
 
 /// Ready: the database answers.
@@ -72,7 +76,9 @@ async fn readyz(State(state): State<AppState>) -> ApiResult<ApiJson<Health>> {
                 READY_TIMEOUT.as_secs()
             ))
         })??;
-    Ok(ApiJson(Health { status: "ready" }))
+    Ok(ApiJson(Health {
+        status: "ready".into(),
+    }))
 }
 
 const READY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);

@@ -3,6 +3,8 @@
 //! Every sample is validated first; any bad one refuses the whole batch (422 with
 //! each bad sample's index and reason), so a batch is stored entirely or not at all.
 
+use std::borrow::Cow;
+
 use axum::Json;
 use axum::extract::State;
 use serde::{Deserialize, Serialize};
@@ -30,8 +32,9 @@ pub struct IngestResponse {
     pub replayed: bool,
     /// For a WGS84 orbit batch, the Earth orientation its J2000 conversion used:
     /// `finals2000A` (stored EOP covering the batch) or `none` (UT1 = UTC, no polar motion).
+    /// `Cow` rather than `&'static str` so that a client can read it back.
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub eop: Option<&'static str>,
+    pub eop: Option<Cow<'static, str>>,
 }
 
 const MAX_BATCH_ID_LEN: usize = 200;
@@ -178,6 +181,6 @@ async fn ingest_orbit(
         .ingest_orbit_batch(&batch.batch_id, &samples)
         .await?;
     let mut response = answer(batch.batch_id, "orbit", outcome);
-    response.0.eop = eop;
+    response.0.eop = eop.map(Cow::Borrowed);
     Ok(response)
 }
