@@ -3,14 +3,19 @@
 //! Transient failures (connection refused or reset, timeouts, 502/503/504, 429) are
 //! retried with exponential backoff, honouring `Retry-After`; any other 4xx/5xx is an
 //! error carrying CONTRACT's `{"error": {"code", "message", "details"}}`.
+//!
+//! Answers are read into the types the service writes them from (`crate::http::*`), so
+//! the two cannot drift apart unnoticed.
 
 use std::time::Duration;
 
 use reqwest::header::{ACCEPT, CONTENT_TYPE, HeaderMap, RETRY_AFTER};
 use reqwest::{Method, StatusCode};
-use serde::Serialize;
 use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
+
+use crate::http::error::{ErrorBody, ErrorDetail};
 
 /// How often and how patiently transient failures are retried.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -46,12 +51,10 @@ impl RetryPolicy {
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
     /// The service answered an error (CONTRACT's shape when it could be read).
-    #[error("{status} {code}: {message}{}", details_suffix(.details))]
+    #[error("{status} {}: {}{}", .error.code, .error.message, details_suffix(&.error.details))]
     Refused {
         status: StatusCode,
-        code: String,
-        message: String,
-        details: Value,
+        error: ErrorDetail,
     },
     /// Still failing after every retry (connection errors, 503s, …).
     #[error("gave up after {attempts} tries: {last}")]
@@ -75,6 +78,7 @@ fn causes(e: &dyn std::error::Error) -> String {
     text
 }
 
+/// The details are only printed, so they stay the JSON the service sent.
 fn details_suffix(details: &Value) -> String {
     match details {
         Value::Null => String::new(),
@@ -108,7 +112,8 @@ pub struct Answer {
 }
 
 impl Answer {
-    pub fn json<T: DeserializeOwned>(&self) -> Result<T, ClientError> {
+    /// The body as `T`, which may borrow from it (e.g. `CompensationBatchDto`'s ids).
+    pub fn json<'a, T: Deserialize<'a>>(&'a self) -> Result<T, ClientError> {
         serde_json::from_slice(&self.body).map_err(|e| {
             ClientError::Other(format!(
                 "the service's answer is not the expected JSON: {e}"
@@ -149,22 +154,15 @@ fn retry_after(headers: &HeaderMap) -> Option<Duration> {
 
 /// CONTRACT's error body, or the raw text when it is something else.
 fn refused(status: StatusCode, body: &[u8]) -> ClientError {
-    let value: Value = serde_json::from_slice(body).unwrap_or(Value::Null);
-    let error = &value["error"];
-    match (error["code"].as_str(), error["message"].as_str()) {
-        (Some(code), Some(message)) => ClientError::Refused {
-            status,
-            code: code.to_owned(),
-            message: message.to_owned(),
-            details: error["details"].clone(),
-        },
-        _ => ClientError::Refused {
-            status,
+    let error = match serde_json::from_slice::<ErrorBody>(body) {
+        Ok(body) => body.error,
+        Err(_) => ErrorDetail {
             code: "http_error".into(),
             message: String::from_utf8_lossy(&body[..body.len().min(500)]).into_owned(),
             details: Value::Null,
         },
-    }
+    };
+    ClientError::Refused { status, error }
 }
 
 impl Client {
@@ -277,6 +275,11 @@ impl Client {
         path: &str,
         body: &impl Serialize,
     ) -> Result<T, ClientError> {
+        self.post(path, body).await?.json()
+    }
+
+    /// POST `body` as JSON; the answer, for a body read as a borrowing type.
+    pub async fn post(&self, path: &str, body: &impl Serialize) -> Result<Answer, ClientError> {
         let body = serde_json::to_vec(body)
             .map_err(|e| ClientError::Other(format!("encoding the request: {e}")))?;
         self.send(
@@ -287,8 +290,7 @@ impl Client {
             None,
             Some(body.into()),
         )
-        .await?
-        .json()
+        .await
     }
 }
 
@@ -330,5 +332,27 @@ mod tests {
         assert!(text.contains("\"index\":3"), "{text}");
         let e = refused(StatusCode::NOT_FOUND, b"plain");
         assert!(e.to_string().contains("plain"));
+    }
+
+    /// The service's error body, read back as `refused` reads it, writes out the same.
+    #[test]
+    fn error_bodies_round_trip() {
+        for details in [Value::Null, serde_json::json!([{"index": 3, "field": "t"}])] {
+            let sent = ErrorBody {
+                error: ErrorDetail {
+                    code: "invalid_samples".into(),
+                    message: "1 invalid sample".into(),
+                    details,
+                },
+            };
+            let body = serde_json::to_vec(&sent).unwrap();
+            let ClientError::Refused { error, .. } =
+                refused(StatusCode::UNPROCESSABLE_ENTITY, &body)
+            else {
+                panic!("not a refusal");
+            };
+            let read = serde_json::to_vec(&ErrorBody { error }).unwrap();
+            assert_eq!(String::from_utf8(read), String::from_utf8(body));
+        }
     }
 }

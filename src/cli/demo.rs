@@ -19,8 +19,7 @@ use std::time::{Duration, Instant as Clock};
 use anyhow::{Context, bail};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use nalgebra::{Quaternion, Rotation3, UnitQuaternion};
-use serde::Deserialize;
-use serde_json::{Value, json};
+use serde_json::json;
 
 use super::client::Client;
 use super::ingest::{IngestOptions, IngestSummary, discover, ingest};
@@ -28,14 +27,18 @@ use crate::checkpoints::{check_points, usable_epochs};
 use crate::config::Config;
 use crate::domain::calibration::mode_difference_rms;
 use crate::domain::geolocation::AccuracyStats;
-use crate::domain::model::SpatialModel;
 use crate::domain::orbit::OrbitTrack;
 use crate::domain::rotation::YawRollPitch;
 use crate::domain::simulator::{Simulator, SimulatorConfig};
 use crate::domain::telemetry::AlignedTelemetry;
-use crate::domain::{Pair, PerModelPair, PerSensor, StarSample};
+use crate::domain::{Pair, PerModelPair, StarSample};
+use crate::http::admin::JobDto;
+use crate::http::attitude::CompensationBatchDto;
+use crate::http::geolocation::{AccuracyResponseDto, AccuracyStatsDto};
+use crate::http::models::{InstallationSummary, ModelDetail, ModelSummary};
 use crate::report::{SimulationManifest, config_for, params_from};
 use crate::serve::Background;
+use crate::storage::JobStatus;
 use crate::wire::QuaternionDto;
 
 /// Ground sample distance of the check-point errors, m (705 km · 2e-5 / 0.7).
@@ -152,32 +155,16 @@ impl Steps {
     }
 }
 
-#[derive(Debug, Deserialize)]
-struct InstallationDto {
-    id: String,
-    sensors: PerSensor<SensorDto>,
-}
-
-#[derive(Debug, Deserialize)]
-struct SensorDto {
-    q_body_from_sensor: QuaternionDto,
-}
-
-#[derive(Debug, Deserialize)]
-struct ModelListItem {
-    id: String,
-}
-
-#[derive(Debug, Deserialize)]
-struct ModelDetailDto {
-    model: SpatialModel,
-    family: String,
-}
-
-#[derive(Debug, Deserialize)]
-struct AccuracyDto {
-    initial: AccuracyStats,
-    compensated: AccuracyStats,
+fn stats(dto: AccuracyStatsDto) -> AccuracyStats {
+    AccuracyStats {
+        d_x: dto.d_x,
+        d_y: dto.d_y,
+        d_xy: dto.d_xy,
+        m_x: dto.m_x,
+        m_y: dto.m_y,
+        m_xy: dto.m_xy,
+        n: dto.n,
+    }
 }
 
 fn rotation(q: QuaternionDto) -> Rotation3<f64> {
@@ -189,28 +176,30 @@ async fn recalibrate(
     client: &Client,
     start: crate::domain::Instant,
     end: crate::domain::Instant,
-) -> anyhow::Result<Value> {
-    let job: Value = client
+) -> anyhow::Result<JobDto> {
+    let job: JobDto = client
         .post_json(
             "/v1/admin/recalibrations",
             &json!({"start": start.to_string(), "end": end.to_string()}),
         )
         .await
         .context("queueing the recalibration")?;
-    let id = job["job_id"]
-        .as_str()
-        .context("the recalibration answer has no job_id")?
-        .to_owned();
+    let id = job.job_id;
     let deadline = Clock::now() + Duration::from_secs(1800);
     loop {
-        let job: Value = client
+        let job: JobDto = client
             .get_json(&format!("/v1/admin/recalibrations/{id}"), &[])
             .await
             .with_context(|| format!("following recalibration job {id}"))?;
-        match job["status"].as_str() {
-            Some("succeeded") => return Ok(job),
-            Some("failed") => bail!("recalibration job {id} failed: {}", job["error"]),
-            _ if Clock::now() > deadline => bail!("recalibration job {id} is still {job}"),
+        match job.status {
+            JobStatus::Succeeded => return Ok(job),
+            JobStatus::Failed => bail!(
+                "recalibration job {id} failed: {}",
+                job.error.as_deref().unwrap_or("(no reason given)")
+            ),
+            status if Clock::now() > deadline => {
+                bail!("recalibration job {id} is still {}", status.as_str())
+            }
             _ => tokio::time::sleep(Duration::from_millis(200)).await,
         }
     }
@@ -396,14 +385,14 @@ async fn chain(
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    let installations: Vec<InstallationDto> = client.get_json("/v1/installations", &[]).await?;
+    let installations: Vec<InstallationSummary> = client.get_json("/v1/installations", &[]).await?;
     let installation = installations.first().context("no installation version")?;
     let installed = installation
         .sensors
         .map(|_, s| rotation(s.q_body_from_sensor));
     let mut models = Vec::new();
     for pair in Pair::NON_REFERENCE {
-        let list: Vec<ModelListItem> = client
+        let list: Vec<ModelSummary> = client
             .get_json("/v1/models", &[("pair", pair.as_str().to_owned())])
             .await?;
         let id = list
@@ -411,13 +400,13 @@ async fn chain(
             .with_context(|| format!("no {pair} model"))?
             .id
             .clone();
-        let detail: ModelDetailDto = client.get_json(&format!("/v1/models/{id}"), &[]).await?;
+        let detail: ModelDetail = client.get_json(&format!("/v1/models/{id}"), &[]).await?;
         models.push((id, detail));
     }
-    let [(id12, m12), (id13, m13)]: [(String, ModelDetailDto); 2] = models
+    let [(id12, m12), (id13, m13)]: [(String, ModelDetail); 2] = models
         .try_into()
         .map_err(|_| anyhow::anyhow!("two model pairs"))?;
-    let family = m12.family.clone();
+    let family = m12.summary.family.as_str().to_owned();
     let spatial = PerModelPair {
         ss12: m12.model,
         ss13: m13.model,
@@ -427,7 +416,7 @@ async fn chain(
         started,
         format!(
             "recalibration job {} succeeded: installation version {}, models {id12} (ss12) and {id13} (ss13), {family}",
-            job["job_id"].as_str().unwrap_or("?"),
+            job.job_id,
             installation.id
         ),
     );
@@ -474,15 +463,14 @@ async fn chain(
             .take(5000)
             .map(|e| json!({"pair": pair.as_str(), "t": e.t.to_string()}))
             .collect();
-        let answer: Value = client
-            .post_json("/v1/attitude/compensate", &json!({"items": epochs}))
+        let answer = client
+            .post("/v1/attitude/compensate", &json!({"items": epochs}))
             .await
             .with_context(|| format!("compensating {pair} hold-out epochs"))?;
-        let results = answer["results"].as_array().context("no results")?;
+        let CompensationBatchDto { results } = answer.json()?;
         let mut sums = [0.0f64; 3];
-        for r in results {
-            for (s, k) in sums.iter_mut().zip(["yaw", "roll", "pitch"]) {
-                let v = r["lfe_arcsec"][k].as_f64().unwrap_or(f64::NAN);
+        for r in &results {
+            for (s, v) in sums.iter_mut().zip(r.lfe_arcsec.to_array()) {
                 *s += v * v;
             }
         }
@@ -512,7 +500,7 @@ async fn chain(
             steps.total
         ));
         let points = check_points(simulator, &usable, pair, options.check_points)?;
-        let answer: AccuracyDto = client
+        let answer: AccuracyResponseDto = client
             .post_json(
                 "/v1/accuracy",
                 &json!({"pair": pair.as_str(), "gsd_m": GSD_M, "check_points": points}),
@@ -521,8 +509,8 @@ async fn chain(
             .with_context(|| format!("POST /v1/accuracy for {pair}"))?;
         accuracy.push(AccuracyRow {
             pair,
-            initial: answer.initial,
-            compensated: answer.compensated,
+            initial: stats(answer.initial),
+            compensated: stats(answer.compensated),
         });
     }
     steps.end(bar, started, format!("{what} through POST /v1/accuracy"));

@@ -100,6 +100,14 @@ async fn fetch(
     Ok(answer.body)
 }
 
+/// `{"results": [..]}`, the envelope of `CompensationBatchDto`. Its items are passed
+/// through, never read, so they stay the JSON the service wrote rather than being parsed
+/// into `CompensationResultDto`s and written again.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct JsonExport {
+    results: Vec<serde_json::Value>,
+}
+
 /// Join the pieces of one export into one document of the format.
 fn join(format: ExportFormat, parts: Vec<bytes::Bytes>) -> anyhow::Result<Vec<u8>> {
     match format {
@@ -123,16 +131,11 @@ fn join(format: ExportFormat, parts: Vec<bytes::Bytes>) -> anyhow::Result<Vec<u8
         ExportFormat::Json => {
             let mut results = Vec::new();
             for part in &parts {
-                let mut value: serde_json::Value =
+                let page: JsonExport =
                     serde_json::from_slice(part).context("the service's JSON export")?;
-                match value.get_mut("results").map(serde_json::Value::take) {
-                    Some(serde_json::Value::Array(items)) => results.extend(items),
-                    _ => anyhow::bail!("the service's JSON export has no results array"),
-                }
+                results.extend(page.results);
             }
-            Ok(serde_json::to_vec(
-                &serde_json::json!({ "results": results }),
-            )?)
+            Ok(serde_json::to_vec(&JsonExport { results })?)
         }
         ExportFormat::Aem => {
             let mut joined: Option<Aem> = None;

@@ -20,6 +20,7 @@ use serde::de::IgnoredAny;
 use super::client::Client;
 use crate::ccsds::{OEM_MEDIA_TYPE, Oem};
 use crate::files::{ORBIT_PREFIX, STAR_PREFIX};
+use crate::http::telemetry::IngestResponse;
 
 /// What a file holds, hence where it goes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,14 +157,6 @@ impl fmt::Display for IngestSummary {
     }
 }
 
-/// The service's answer to an ingest (CONTRACT).
-#[derive(Debug, Deserialize)]
-struct Ingested {
-    accepted: u64,
-    duplicates: u64,
-    replayed: bool,
-}
-
 /// Enough of a JSON batch to route it and count its samples.
 #[derive(Debug, Deserialize)]
 struct Probe {
@@ -196,7 +189,7 @@ fn load(file: &BatchFile) -> anyhow::Result<(BatchKind, u64, bytes::Bytes)> {
 /// The outcome of one file.
 struct Sent {
     samples: u64,
-    answer: Ingested,
+    answer: IngestResponse,
 }
 
 async fn send_one(client: &Client, file: &BatchFile) -> anyhow::Result<Sent> {
@@ -214,7 +207,7 @@ async fn send_one(client: &Client, file: &BatchFile) -> anyhow::Result<Sent> {
             Some(body),
         )
         .await?
-        .json::<Ingested>()?;
+        .json::<IngestResponse>()?;
     Ok(Sent { samples, answer })
 }
 
