@@ -5,6 +5,8 @@ pub mod client;
 pub mod demo;
 pub mod export;
 pub mod ingest;
+#[cfg(test)]
+mod round_trip;
 
 use std::io::IsTerminal as _;
 use std::path::{Path, PathBuf};
@@ -313,7 +315,7 @@ pub async fn healthcheck(url: &str, timeout_s: f64) -> anyhow::Result<()> {
     });
     tokio::time::timeout(
         timeout,
-        client.get_json::<serde_json::Value>("/healthz", &[]),
+        client.get_json::<crate::http::ops::Health>("/healthz", &[]),
     )
     .await
     .with_context(|| format!("{url}/healthz did not answer in {timeout_s} s"))?
