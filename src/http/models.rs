@@ -24,7 +24,7 @@ pub fn router() -> OpenApiRouter<App> {
 }
 
 /// A model version as listed (CONTRACT), without coefficients.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelSummary {
     pub id: String,
     #[schema(value_type = String, example = "ss12")]
@@ -51,7 +51,7 @@ pub struct ModelSummary {
 }
 
 /// One model version with its coefficients.
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelDetail {
     #[serde(flatten)]
     pub summary: ModelSummary,
@@ -138,7 +138,7 @@ async fn get_model(State(app): State<App>, Path(id): Path<String>) -> ApiResult<
     }))
 }
 
-#[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct SensorInstallation {
     pub q_body_from_sensor: QuaternionDto,
     /// Rotation from the ground-calibrated installation, arcsec.
@@ -146,7 +146,7 @@ pub struct SensorInstallation {
 }
 
 /// An on-orbit installation version (CONTRACT).
-#[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct InstallationSummary {
     pub id: String,
     #[schema(value_type = String)]

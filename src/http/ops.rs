@@ -1,9 +1,11 @@
 //! Operations: `/healthz`, `/readyz`, `/metrics`.
 
+use std::borrow::Cow;
+
 use axum::extract::State;
 use axum::http::header::CONTENT_TYPE;
 use axum::response::IntoResponse;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
@@ -19,15 +21,18 @@ pub fn router() -> OpenApiRouter<App> {
         .routes(routes!(metrics_text))
 }
 
-#[derive(Debug, Serialize, utoipa::ToSchema)]
+/// `Cow` rather than `&'static str` so that a client can read it back.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct Health {
-    pub status: &'static str,
+    pub status: Cow<'static, str>,
 }
 
 /// The process is up.
 #[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, body = Health)))]
 async fn healthz() -> ApiJson<Health> {
-    ApiJson(Health { status: "ok" })
+    ApiJson(Health {
+        status: "ok".into(),
+    })
 }
 
 /// Ready: the database answers.
@@ -48,7 +53,9 @@ async fn readyz(State(app): State<App>) -> ApiResult<ApiJson<Health>> {
                 READY_TIMEOUT.as_secs()
             ))
         })??;
-    Ok(ApiJson(Health { status: "ready" }))
+    Ok(ApiJson(Health {
+        status: "ready".into(),
+    }))
 }
 
 const READY_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
