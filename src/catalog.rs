@@ -14,7 +14,9 @@ use crate::domain::compensation::{PairAttitude, compensate};
 use crate::domain::rotation::YawRollPitch;
 use crate::domain::versions::{VersionChoice, VersionPolicy, choose_version};
 use crate::domain::{Error, Instant, Pair, PerModelPair};
-use crate::storage::{InstallationVersion, ModelVersion, Store, StoreError};
+use crate::storage::{
+    InstallationId, InstallationVersion, ModelId, ModelVersion, Store, StoreError,
+};
 
 /// An installation version with its pair geometries precomputed.
 #[derive(Debug)]
@@ -32,23 +34,23 @@ pub struct CatalogSnapshot {
     /// Ascending by epoch.
     installations: Vec<Arc<InstallationEntry>>,
     installation_epochs: Vec<Instant>,
-    installations_by_id: HashMap<String, Arc<InstallationEntry>>,
+    installations_by_id: HashMap<InstallationId, Arc<InstallationEntry>>,
     pub model_count: usize,
 }
 
 /// What compensation produced for one item.
 ///
-/// The version ids borrow from the snapshot: a 100 000-item batch clones no strings.
+/// The version ids borrow from the snapshot, as the answers that serialise them do.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Compensated<'s> {
     pub r_j2000_from_body: Rotation3<f64>,
     pub r_j2000_from_body_initial: Rotation3<f64>,
     pub lfe_arcsec: YawRollPitch,
     /// The model version used (the nearer one when two are blended); `None` for ss23.
-    pub model_version: Option<&'s str>,
-    pub installation_version: &'s str,
+    pub model_version: Option<&'s ModelId>,
+    pub installation_version: &'s InstallationId,
     /// When two versions were blended: each one's id and weight.
-    pub blend: Option<[(&'s str, f64); 2]>,
+    pub blend: Option<[(&'s ModelId, f64); 2]>,
 }
 
 /// Why an item could not be compensated.
@@ -59,7 +61,10 @@ pub enum CompensationError {
     #[error("no installation version yet: run a recalibration")]
     NoInstallation,
     #[error("model version {model} names installation {installation}, which is not stored")]
-    MissingInstallation { model: String, installation: String },
+    MissingInstallation {
+        model: ModelId,
+        installation: InstallationId,
+    },
     #[error(transparent)]
     Domain(#[from] Error),
 }
@@ -83,7 +88,7 @@ impl CatalogSnapshot {
         snapshot.installation_epochs = entries.iter().map(|e| e.version.epoch).collect();
         snapshot.installations_by_id = entries
             .iter()
-            .map(|e| (e.version.id.clone(), Arc::clone(e)))
+            .map(|e| (e.version.id, Arc::clone(e)))
             .collect();
         snapshot.installations = entries;
         let mut models = models;
@@ -107,9 +112,9 @@ impl CatalogSnapshot {
         self.installations_by_id
             .get(&model.installation_id)
             .map(Arc::as_ref)
-            .ok_or_else(|| CompensationError::MissingInstallation {
-                model: model.id.clone(),
-                installation: model.installation_id.clone(),
+            .ok_or(CompensationError::MissingInstallation {
+                model: model.id,
+                installation: model.installation_id,
             })
     }
 
@@ -270,10 +275,21 @@ mod tests {
         SpatialModel::PiecewiseFourier(PiecewiseFourier::fit(&u, &values, &config).unwrap())
     }
 
+    // Model versions m1, m2 and installation versions i1, i2 (ids of different kinds).
+    const M1: &str = "11";
+    const M2: &str = "12";
+    const I1: &str = "21";
+    const I2: &str = "22";
+
+    /// A version id as a client reads it.
+    fn text(id: Option<&impl std::fmt::Display>) -> Option<String> {
+        id.map(ToString::to_string)
+    }
+
     fn snapshot() -> (CatalogSnapshot, UnitQuaternion<f64>, UnitQuaternion<f64>) {
         let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
         let installation = |id: &str, epoch| InstallationVersion {
-            id: id.into(),
+            id: id.parse().unwrap(),
             epoch,
             window_start: epoch,
             window_end: epoch,
@@ -284,7 +300,7 @@ mod tests {
         let model = |id: &str, pair, epoch, yaw, installation_id: &str| {
             let m = constant_model(yaw);
             ModelVersion {
-                id: id.into(),
+                id: id.parse().unwrap(),
                 pair,
                 epoch,
                 window_start: epoch,
@@ -296,16 +312,16 @@ mod tests {
                 fourier_residual_arcsec: *m.fit_residuals(),
                 fourier: m.clone(),
                 model: m,
-                installation_id: installation_id.into(),
+                installation_id: installation_id.parse().unwrap(),
                 created_at: epoch,
             }
         };
         let snapshot = CatalogSnapshot::build(
             vec![
-                model("m2", Pair::Ss12, day(2), 20.0, "i2"),
-                model("m1", Pair::Ss12, day(1), 10.0, "i1"),
+                model(M2, Pair::Ss12, day(2), 20.0, I2),
+                model(M1, Pair::Ss12, day(1), 10.0, I1),
             ],
-            vec![installation("i1", day(1)), installation("i2", day(2))],
+            vec![installation(I1, day(1)), installation(I2, day(2))],
             PairSolver::Symmetric,
         )
         .unwrap();
@@ -322,8 +338,8 @@ mod tests {
         let c = s
             .compensate(Pair::Ss12, t, &q1, &q2, 45.0, VersionPolicy::Nearest)
             .unwrap();
-        assert_eq!(c.model_version, Some("m1"));
-        assert_eq!(c.installation_version, "i1");
+        assert_eq!(text(c.model_version).as_deref(), Some(M1));
+        assert_eq!(c.installation_version.to_string(), I1);
         assert!((c.lfe_arcsec.yaw - 10.0).abs() < 1e-6);
         // Eq (14): compensated = initial · R_LFE.
         let expected = c.r_j2000_from_body_initial * c.lfe_arcsec.to_rotation();
@@ -339,9 +355,12 @@ mod tests {
             .unwrap();
         assert!((c.lfe_arcsec.yaw - 12.5).abs() < 1e-6, "{:?}", c.lfe_arcsec);
         let blend = c.blend.unwrap();
-        assert_eq!((blend[0].0, blend[1].0), ("m1", "m2"));
+        assert_eq!(
+            (blend[0].0.to_string(), blend[1].0.to_string()),
+            (M1.to_owned(), M2.to_owned())
+        );
         assert!((blend[1].1 - 0.25).abs() < 1e-12);
-        assert_eq!(c.model_version, Some("m1"));
+        assert_eq!(text(c.model_version).as_deref(), Some(M1));
     }
 
     #[test]
@@ -351,7 +370,10 @@ mod tests {
             .compensate(Pair::Ss23, day(2), &q1, &q2, 10.0, VersionPolicy::Nearest)
             .unwrap();
         assert_eq!(c.r_j2000_from_body, c.r_j2000_from_body_initial);
-        assert_eq!((c.model_version, c.installation_version), (None, "i2"));
+        assert_eq!(
+            (text(c.model_version), c.installation_version.to_string()),
+            (None, I2.to_owned())
+        );
         assert_eq!(
             s.compensate(Pair::Ss13, day(2), &q1, &q2, 10.0, VersionPolicy::Nearest),
             Err(CompensationError::NoModel(Pair::Ss13))

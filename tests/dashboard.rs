@@ -301,11 +301,17 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
     }
 
     // A version whose window's telemetry is gone draws only the model.
-    let stored = app.state.store.model(&model_ids[0]).await.unwrap().unwrap();
+    let stored = app
+        .state
+        .store
+        .model(model_ids[0].parse().unwrap())
+        .await
+        .unwrap()
+        .unwrap();
     let installation = app
         .state
         .store
-        .installation(&stored.installation_id)
+        .installation(stored.installation_id)
         .await
         .unwrap()
         .unwrap();
@@ -318,15 +324,14 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
     old_model.epoch = shift(stored.epoch);
     old_model.window_start = shift(stored.window_start);
     old_model.window_end = shift(stored.window_end);
-    let saved = app
-        .state
-        .store
-        .save_calibration(&NewCalibration {
-            installation: old_installation,
-            models: vec![old_model],
-        })
-        .await
-        .unwrap();
+    let saved = common::save_calibration(
+        &database,
+        &NewCalibration {
+            installation: old_installation.into(),
+            models: vec![old_model.into()],
+        },
+    )
+    .await;
     let old_id = &saved.model_ids[0];
     let page = html_ok(&app, &format!("/models/{old_id}"), None).await;
     assert!(page.contains("id=\"lfe-missing\""), "{page}");

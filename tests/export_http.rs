@@ -11,7 +11,7 @@ use alfe::ccsds::{Aem, Header, OEM_MEDIA_TYPE, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::calibration::ModelFamily;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor};
-use alfe::storage::{InstallationVersion, ModelVersion, NewCalibration};
+use alfe::storage::{NewCalibration, NewInstallation, NewModel};
 use alfe::wire::{StarBatchDto, StarSampleDto};
 use common::{Backend, Database, TestApp, fourier_model, post_json};
 
@@ -91,8 +91,7 @@ fn calibration() -> NewCalibration {
     let epoch = t0().plus_seconds(-86_400.0);
     let (window_start, window_end) = (epoch.plus_seconds(-43_200.0), epoch.plus_seconds(43_200.0));
     NewCalibration {
-        installation: InstallationVersion {
-            id: String::new(),
+        installation: NewInstallation {
             epoch,
             window_start,
             window_end,
@@ -106,15 +105,13 @@ fn calibration() -> NewCalibration {
                 ss2: 0.0,
                 ss3: 0.0,
             },
-            created_at: epoch,
         },
         models: Pair::NON_REFERENCE
             .into_iter()
             .enumerate()
             .map(|(i, pair)| {
                 let model = fourier_model(3.0 + i as f64);
-                ModelVersion {
-                    id: String::new(),
+                NewModel {
                     pair,
                     epoch,
                     window_start,
@@ -126,8 +123,6 @@ fn calibration() -> NewCalibration {
                     fourier_residual_arcsec: *model.fit_residuals(),
                     fourier: model.clone(),
                     model,
-                    installation_id: String::new(),
-                    created_at: epoch,
                 }
             })
             .collect(),
@@ -138,11 +133,7 @@ fn calibration() -> NewCalibration {
 async fn with_data(check: impl AsyncFnOnce(&TestApp)) {
     let database = Database::fresh(Backend::Sqlite).await;
     let app = TestApp::spawn(Config::shipped(), &database).await;
-    app.state
-        .store
-        .save_calibration(&calibration())
-        .await
-        .unwrap();
+    common::save_calibration(&database, &calibration()).await;
     // The catalog's own refresh loop may be mid-way through a load begun before the save
     // and overwrite a fresher snapshot with it (until its next tick): let it settle.
     tokio::time::sleep(std::time::Duration::from_millis(700)).await;

@@ -391,7 +391,7 @@ async fn full_chain(backend: Backend) {
         .await
         .unwrap();
     assert!(again.is_empty(), "{again:?}");
-    let id = queued[0].id.clone();
+    let id = queued[0].id;
     for _ in 0..600 {
         let (_, job) = get_json(
             &app,

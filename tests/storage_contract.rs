@@ -1,6 +1,7 @@
 //! The storage contract (`alfe::storage::Store`), written once and run against both backends.
 //!
-//! Each `check_*` function takes a `&dyn Store` and states one part of the contract; the
+//! Each `check_*` function takes a `&dyn Store` (and, for what only tests call, the backend's
+//! [`Direct`] methods) and states one part of the contract; the
 //! `contract!` macro instantiates every check for SQLite (a fresh temporary file) and for
 //! PostgreSQL (a fresh schema in the database `ALFE_TEST_POSTGRES_URL` names, default
 //! `postgres://postgres@127.0.0.1:5432/test`). The PostgreSQL half never skips: an unreachable
@@ -17,9 +18,10 @@ use sqlx::Connection;
 
 use alfe::domain::calibration::ModelFamily;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
+use alfe::storage::prelude::*;
 use alfe::storage::{
-    CachedStore, InstallationVersion, JobRequest, JobStatus, ModelVersion, NewCalibration, PgStore,
-    SqliteStore, Store, StoreError,
+    CachedStore, InstallationId, JobId, JobRequest, JobStatus, ModelId, ModelVersion,
+    NewCalibration, NewInstallation, NewModel, PgStore, SavedCalibration, SqliteStore, StoreError,
 };
 
 // ---------------------------------------------------------------------------------------------
@@ -91,13 +93,70 @@ impl Backend {
     }
 }
 
+/// What only tests call: inherent methods of the backends, outside the `Store` traits. The
+/// cache reaches them on the SQLite store it wraps (it always passed them through).
+#[async_trait::async_trait]
+trait Direct: Send + Sync {
+    async fn save_calibration(&self, calibration: &NewCalibration) -> SavedCalibration;
+    async fn star_samples_around(
+        &self,
+        sensor: Sensor,
+        t: Instant,
+        max_gap_s: f64,
+    ) -> (Option<StarSample>, Option<StarSample>);
+    async fn orbit_samples_around(&self, t: Instant, n: u32, max_gap_s: f64) -> Vec<OrbitSample>;
+}
+
+macro_rules! direct {
+    ($store:ty) => {
+        #[async_trait::async_trait]
+        impl Direct for $store {
+            async fn save_calibration(&self, calibration: &NewCalibration) -> SavedCalibration {
+                <$store>::save_calibration(self, calibration).await.unwrap()
+            }
+            async fn star_samples_around(
+                &self,
+                sensor: Sensor,
+                t: Instant,
+                max_gap_s: f64,
+            ) -> (Option<StarSample>, Option<StarSample>) {
+                <$store>::star_samples_around(self, sensor, t, max_gap_s)
+                    .await
+                    .unwrap()
+            }
+            async fn orbit_samples_around(
+                &self,
+                t: Instant,
+                n: u32,
+                max_gap_s: f64,
+            ) -> Vec<OrbitSample> {
+                <$store>::orbit_samples_around(self, t, n, max_gap_s)
+                    .await
+                    .unwrap()
+            }
+        }
+    };
+}
+
+direct!(SqliteStore);
+direct!(PgStore);
+
+impl Backend {
+    fn direct(&self) -> Arc<dyn Direct> {
+        match self {
+            Backend::Sqlite(store, _) | Backend::CachedSqlite(store, _, _) => store.clone(),
+            Backend::Postgres(store, _) => store.clone(),
+        }
+    }
+}
+
 /// Run one check on a fresh store, clean up even when it panics, then report the panic.
 async fn run<F, Fut>(backend: Backend, check: F)
 where
-    F: FnOnce(Arc<dyn Store>) -> Fut,
+    F: FnOnce(Arc<dyn Store>, Arc<dyn Direct>) -> Fut,
     Fut: std::future::Future<Output = ()> + Send + 'static,
 {
-    let outcome = tokio::spawn(check(backend.store())).await;
+    let outcome = tokio::spawn(check(backend.store(), backend.direct())).await;
     backend.cleanup().await;
     if let Err(error) = outcome {
         std::panic::resume_unwind(error.into_panic());
@@ -105,14 +164,24 @@ where
 }
 
 macro_rules! suite {
-    ($backend:ident: $($check:ident),* $(,)?) => {
+    ($backend:ident: $($check:ident),*; direct: $($direct_check:ident),*) => {
         mod $backend {
             $(
                 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
                 async fn $check() {
                     let backend = super::Backend::$backend().await;
-                    super::run(backend, |store| async move { super::$check(&*store).await })
+                    super::run(backend, |store, _| async move { super::$check(&*store).await })
                         .await;
+                }
+            )*
+            $(
+                #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+                async fn $direct_check() {
+                    let backend = super::Backend::$backend().await;
+                    super::run(backend, |store, direct| async move {
+                        super::$direct_check(&*store, &*direct).await
+                    })
+                    .await;
                 }
             )*
         }
@@ -120,10 +189,10 @@ macro_rules! suite {
 }
 
 macro_rules! contract {
-    ($($check:ident),* $(,)?) => {
-        suite!(sqlite: $($check),*);
-        suite!(postgres: $($check),*);
-        suite!(cached_sqlite: $($check),*);
+    ($($check:ident),* $(,)?; direct: $($direct_check:ident),* $(,)?) => {
+        suite!(sqlite: $($check),*; direct: $($direct_check),*);
+        suite!(postgres: $($check),*; direct: $($direct_check),*);
+        suite!(cached_sqlite: $($check),*; direct: $($direct_check),*);
     };
 }
 
@@ -137,11 +206,7 @@ contract!(
     check_concurrent_same_batch_id,
     check_concurrent_overlapping_batches,
     check_sparse_batch_over_stored_range,
-    check_star_samples_around,
-    check_orbit_samples_around,
     check_coverage_per_day,
-    check_models_and_installations,
-    check_versions_stamp_changes_with_each_calibration,
     check_telemetry_stamp_changes_with_each_batch,
     check_reads_see_every_committed_batch,
     check_eop_rows_are_replaced_by_mjd,
@@ -152,7 +217,12 @@ contract!(
     check_max_attempts_fails_job,
     check_lost_lease_completes_nothing,
     check_fail_job,
-    check_jobs_listing,
+    check_jobs_listing;
+    direct:
+    check_star_samples_around,
+    check_orbit_samples_around,
+    check_models_and_installations,
+    check_versions_stamp_changes_with_each_calibration,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -225,8 +295,7 @@ fn sorted_star(mut samples: Vec<StarSample>) -> Vec<StarSample> {
 fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
     let window_start = epoch.plus_seconds(-43_200.0);
     let window_end = epoch.plus_seconds(43_200.0);
-    let installation = InstallationVersion {
-        id: String::new(),
+    let installation = NewInstallation {
         epoch,
         window_start,
         window_end,
@@ -240,7 +309,6 @@ fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
             ss2: 3.25,
             ss3: 0.125,
         },
-        created_at: epoch,
     };
     let models = Pair::NON_REFERENCE
         .into_iter()
@@ -248,8 +316,7 @@ fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
         .map(|(i, pair)| {
             let model = fourier_model(scale * (1.0 + i as f64));
             let fourier = fourier_model(scale * (1.0 + i as f64) + 0.5);
-            ModelVersion {
-                id: String::new(),
+            NewModel {
                 pair,
                 epoch,
                 window_start,
@@ -261,8 +328,6 @@ fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
                 fourier_residual_arcsec: *fourier.fit_residuals(),
                 model,
                 fourier,
-                installation_id: String::new(),
-                created_at: epoch,
             }
         })
         .collect();
@@ -604,7 +669,7 @@ async fn check_sparse_batch_over_stored_range(store: &dyn Store) {
     assert_eq!((coverage[0].samples, coverage[0].valid), (502, 501));
 }
 
-async fn check_star_samples_around(store: &dyn Store) {
+async fn check_star_samples_around(store: &dyn Store, direct: &dyn Direct) {
     let t0 = utc("2022-04-01T12:00:00Z");
     let at = |s: f64| t0.plus_seconds(s);
     let mut samples: Vec<StarSample> = (0..=10)
@@ -616,54 +681,35 @@ async fn check_star_samples_around(store: &dyn Store) {
     store.ingest_star_batch("around", &samples).await.unwrap();
 
     // The sample at 5 s is invalid: the neighbours are 4 s and 6 s.
-    let (before, after) = store
-        .star_samples_around(Sensor::Ss1, at(5.0), 2.0)
-        .await
-        .unwrap();
+    let (before, after) = direct.star_samples_around(Sensor::Ss1, at(5.0), 2.0).await;
     assert_eq!(before, Some(samples[4]));
     assert_eq!(after, Some(samples[6]));
 
     // Beyond the maximum gap there is nothing.
-    let (before, after) = store
-        .star_samples_around(Sensor::Ss1, at(5.0), 0.5)
-        .await
-        .unwrap();
+    let (before, after) = direct.star_samples_around(Sensor::Ss1, at(5.0), 0.5).await;
     assert_eq!((before, after), (None, None));
-    let (before, after) = store
-        .star_samples_around(Sensor::Ss1, at(5.0), 1.0)
-        .await
-        .unwrap();
+    let (before, after) = direct.star_samples_around(Sensor::Ss1, at(5.0), 1.0).await;
     assert_eq!((before, after), (Some(samples[4]), Some(samples[6])));
 
     // A sample exactly at t is both "at or before" and "at or after".
-    let (before, after) = store
-        .star_samples_around(Sensor::Ss1, at(3.0), 0.1)
-        .await
-        .unwrap();
+    let (before, after) = direct.star_samples_around(Sensor::Ss1, at(3.0), 0.1).await;
     assert_eq!((before, after), (Some(samples[3]), Some(samples[3])));
 
     // Past the end only the side with data answers.
-    let (before, after) = store
-        .star_samples_around(Sensor::Ss1, at(10.5), 5.0)
-        .await
-        .unwrap();
+    let (before, after) = direct.star_samples_around(Sensor::Ss1, at(10.5), 5.0).await;
     assert_eq!((before, after), (Some(samples[10]), None));
-    let (before, after) = store
-        .star_samples_around(Sensor::Ss2, at(5.0), 1.0)
-        .await
-        .unwrap();
+    let (before, after) = direct.star_samples_around(Sensor::Ss2, at(5.0), 1.0).await;
     assert_eq!((before, after), (None, Some(samples[11])));
 }
 
-async fn check_orbit_samples_around(store: &dyn Store) {
+async fn check_orbit_samples_around(store: &dyn Store, direct: &dyn Direct) {
     let t0 = utc("2022-04-02T00:00:00Z");
     let orbit = orbit_samples(t0, 10, 10.0); // 0, 10, … 90 s
     store.ingest_orbit_batch("oa", &orbit).await.unwrap();
 
-    let got = store
+    let got = direct
         .orbit_samples_around(t0.plus_seconds(45.0), 2, 100.0)
-        .await
-        .unwrap();
+        .await;
     assert_eq!(
         got,
         orbit[3..7].to_vec(),
@@ -671,30 +717,26 @@ async fn check_orbit_samples_around(store: &dyn Store) {
     );
 
     // At a sample: it counts as "at or before".
-    let got = store
+    let got = direct
         .orbit_samples_around(t0.plus_seconds(40.0), 2, 100.0)
-        .await
-        .unwrap();
+        .await;
     assert_eq!(got, orbit[3..7].to_vec());
 
     // The gap limits each side.
-    let got = store
+    let got = direct
         .orbit_samples_around(t0.plus_seconds(45.0), 4, 12.0)
-        .await
-        .unwrap();
+        .await;
     assert_eq!(got, orbit[4..6].to_vec());
 
     // At the edge, fewer than n.
-    let got = store
+    let got = direct
         .orbit_samples_around(t0.plus_seconds(5.0), 3, 1_000.0)
-        .await
-        .unwrap();
+        .await;
     assert_eq!(got, orbit[0..4].to_vec());
     assert!(
-        store
+        direct
             .orbit_samples_around(t0.plus_seconds(500.0), 3, 10.0)
             .await
-            .unwrap()
             .is_empty()
     );
 }
@@ -794,12 +836,23 @@ async fn check_coverage_per_day(store: &dyn Store) {
 // Versions
 
 /// What the store returns for a saved part: the input with the assigned fields filled in.
-fn expected_model(input: &ModelVersion, stored: &ModelVersion) -> ModelVersion {
+fn expected_model(input: &NewModel, stored: &ModelVersion) -> ModelVersion {
+    let input = input.clone();
     ModelVersion {
-        id: stored.id.clone(),
-        installation_id: stored.installation_id.clone(),
+        id: stored.id,
+        installation_id: stored.installation_id,
         created_at: stored.created_at,
-        ..input.clone()
+        pair: input.pair,
+        epoch: input.epoch,
+        window_start: input.window_start,
+        window_end: input.window_end,
+        segments: input.segments,
+        harmonics: input.harmonics,
+        family: input.family,
+        model: input.model,
+        residual_arcsec: input.residual_arcsec,
+        fourier: input.fourier,
+        fourier_residual_arcsec: input.fourier_residual_arcsec,
     }
 }
 
@@ -828,23 +881,24 @@ async fn check_eop_rows_are_replaced_by_mjd(store: &dyn Store) {
     );
 }
 
-async fn check_versions_stamp_changes_with_each_calibration(store: &dyn Store) {
+async fn check_versions_stamp_changes_with_each_calibration(
+    store: &dyn Store,
+    direct: &dyn Direct,
+) {
     let empty = store.versions_stamp().await.unwrap();
     assert_eq!(
         store.versions_stamp().await.unwrap(),
         empty,
         "stable while nothing changes"
     );
-    store
+    direct
         .save_calibration(&calibration(utc("2022-06-01T12:00:00Z"), 1.0))
-        .await
-        .unwrap();
+        .await;
     let one = store.versions_stamp().await.unwrap();
     assert_ne!(one, empty);
-    store
+    direct
         .save_calibration(&calibration(utc("2022-05-01T12:00:00Z"), 1.0))
-        .await
-        .unwrap();
+        .await;
     assert_ne!(store.versions_stamp().await.unwrap(), one);
 }
 
@@ -905,25 +959,25 @@ async fn check_reads_see_every_committed_batch(store: &dyn Store) {
     assert_eq!(store.orbit_samples(start, end).await.unwrap(), orbit);
 }
 
-async fn check_models_and_installations(store: &dyn Store) {
+async fn check_models_and_installations(store: &dyn Store, direct: &dyn Direct) {
     assert!(store.models(None).await.unwrap().is_empty());
     assert!(store.installations().await.unwrap().is_empty());
 
     let old = calibration(utc("2022-06-01T12:00:00Z"), 1.0);
     let new = calibration(utc("2022-06-02T12:00:00Z"), 2.0);
-    let saved_new = store.save_calibration(&new).await.unwrap();
-    let saved_old = store.save_calibration(&old).await.unwrap();
+    let saved_new = direct.save_calibration(&new).await;
+    let saved_old = direct.save_calibration(&old).await;
     assert_eq!(saved_new.model_ids.len(), 2);
     assert_ne!(saved_new.installation_id, saved_old.installation_id);
 
     // Newest epoch first, whatever the order of saving.
     let all = store.models(None).await.unwrap();
-    let ids: Vec<&str> = all.iter().map(|m| m.id.as_str()).collect();
+    let ids: Vec<ModelId> = all.iter().map(|m| m.id).collect();
     assert_eq!(all.len(), 4);
     assert!(all[..2].iter().all(|m| m.epoch == new.installation.epoch));
     assert!(all[2..].iter().all(|m| m.epoch == old.installation.epoch));
     for id in saved_new.model_ids.iter().chain(&saved_old.model_ids) {
-        assert!(ids.contains(&id.as_str()));
+        assert!(ids.contains(id));
     }
 
     // The pair filter, and an exact JSON round trip of the models.
@@ -936,7 +990,7 @@ async fn check_models_and_installations(store: &dyn Store) {
     assert!(store.models(Some(Pair::Ss23)).await.unwrap().is_empty());
 
     let one = store
-        .model(&saved_old.model_ids[0])
+        .model(saved_old.model_ids[0])
         .await
         .unwrap()
         .expect("saved model");
@@ -949,21 +1003,17 @@ async fn check_models_and_installations(store: &dyn Store) {
     assert_eq!(installations[0].id, saved_new.installation_id);
     assert_eq!(installations[1].id, saved_old.installation_id);
     let got = store
-        .installation(&saved_old.installation_id)
+        .installation(saved_old.installation_id)
         .await
         .unwrap()
         .expect("saved installation");
     assert_eq!(
-        got,
-        InstallationVersion {
-            id: got.id.clone(),
-            created_at: got.created_at,
-            ..old.installation.clone()
-        }
+        (got.id, NewInstallation::from(got.clone())),
+        (saved_old.installation_id, old.installation.clone())
     );
 
     // Ties on epoch: the newest created first.
-    let again = store.save_calibration(&old).await.unwrap();
+    let again = direct.save_calibration(&old).await;
     let ss12 = store.models(Some(Pair::Ss12)).await.unwrap();
     assert_eq!(ss12[1].id, again.model_ids[0]);
     assert_eq!(ss12[2].id, saved_old.model_ids[0]);
@@ -978,11 +1028,18 @@ async fn check_unknown_ids(store: &dyn Store) {
         "1 OR 1=1",
         "99999999999999999999999",
     ] {
-        assert!(store.model(id).await.unwrap().is_none(), "model {id:?}");
-        assert!(store.installation(id).await.unwrap().is_none());
-        assert!(store.job(id).await.unwrap().is_none());
-        assert!(!store.renew_lease(id, "w", 10.0).await.unwrap());
-        assert!(!store.fail_job(id, "w", "x").await.unwrap());
+        // A string that is no id is turned away where it is parsed, naming nothing.
+        if let Ok(id) = id.parse::<ModelId>() {
+            assert!(store.model(id).await.unwrap().is_none(), "model {id:?}");
+        }
+        if let Ok(id) = id.parse::<InstallationId>() {
+            assert!(store.installation(id).await.unwrap().is_none());
+        }
+        if let Ok(id) = id.parse::<JobId>() {
+            assert!(store.job(id).await.unwrap().is_none());
+            assert!(!store.renew_lease(id, "w", 10.0).await.unwrap());
+            assert!(!store.fail_job(id, "w", "x").await.unwrap());
+        }
     }
 }
 
@@ -1023,12 +1080,9 @@ async fn check_enqueue_idempotent_while_pending(store: &dyn Store) {
     assert_eq!(claimed.id, job.id, "the oldest job first");
     let (running, created) = store.enqueue_job(&r).await.unwrap();
     assert!(!created);
-    assert_eq!(
-        (running.id.as_str(), running.status),
-        (job.id.as_str(), JobStatus::Running)
-    );
+    assert_eq!((running.id, running.status), (job.id, JobStatus::Running));
     let saved = store
-        .complete_job(&job.id, "w1", &calibration(r.start, 1.0))
+        .complete_job(job.id, "w1", &calibration(r.start, 1.0))
         .await
         .unwrap();
     assert!(saved.is_some());
@@ -1051,8 +1105,8 @@ async fn check_claim_exclusive(store: &dyn Store) {
     );
     let claimed = a.or(b).expect("claimed");
     assert_eq!(
-        (claimed.id.as_str(), claimed.status, claimed.attempts),
-        (job.id.as_str(), JobStatus::Running, 1)
+        (claimed.id, claimed.status, claimed.attempts),
+        (job.id, JobStatus::Running, 1)
     );
     assert!(claimed.lease_until.is_some());
 
@@ -1067,9 +1121,9 @@ async fn check_claim_exclusive(store: &dyn Store) {
     let (c, d) = tokio::join!(store.claim_job("c", 60.0, 3), store.claim_job("d", 60.0, 3));
     let (c, d) = (c.unwrap().expect("c"), d.unwrap().expect("d"));
     assert_ne!(c.id, d.id);
-    let mut ids = [c.id.clone(), d.id.clone()];
+    let mut ids = [c.id.to_string(), d.id.to_string()];
     ids.sort();
-    let mut expected = [x.id, y.id];
+    let mut expected = [x.id.to_string(), y.id.to_string()];
     expected.sort();
     assert_eq!(ids, expected);
     assert!(
@@ -1098,11 +1152,11 @@ async fn check_lease_expiry_reclaims(store: &dyn Store) {
     assert!(second.lease_until > first.lease_until);
 
     assert!(
-        !store.renew_lease(&job.id, "a", 60.0).await.unwrap(),
+        !store.renew_lease(job.id, "a", 60.0).await.unwrap(),
         "a lost the job"
     );
-    assert!(store.renew_lease(&job.id, "b", 120.0).await.unwrap());
-    let renewed = store.job(&job.id).await.unwrap().expect("job");
+    assert!(store.renew_lease(job.id, "b", 120.0).await.unwrap());
+    let renewed = store.job(job.id).await.unwrap().expect("job");
     assert!(renewed.lease_until > second.lease_until);
 }
 
@@ -1135,7 +1189,7 @@ async fn check_max_attempts_fails_job(store: &dyn Store) {
         store.claim_job("c", 0.05, 2).await.unwrap().is_none(),
         "given up"
     );
-    let failed = store.job(&job.id).await.unwrap().expect("job");
+    let failed = store.job(job.id).await.unwrap().expect("job");
     assert_eq!((failed.status, failed.attempts), (JobStatus::Failed, 2));
     assert!(
         failed
@@ -1165,7 +1219,7 @@ async fn check_max_attempts_fails_job(store: &dyn Store) {
     let got = store.claim_job("b", 60.0, 1).await.unwrap().expect("next");
     assert_eq!(got.id, next.id);
     assert_eq!(
-        store.job(&stale.id).await.unwrap().expect("stale").status,
+        store.job(stale.id).await.unwrap().expect("stale").status,
         JobStatus::Failed
     );
 }
@@ -1188,7 +1242,7 @@ async fn check_lost_lease_completes_nothing(store: &dyn Store) {
     let result = calibration(r.start, 1.0);
     assert!(
         store
-            .complete_job(&job.id, "a", &result)
+            .complete_job(job.id, "a", &result)
             .await
             .unwrap()
             .is_none()
@@ -1198,20 +1252,20 @@ async fn check_lost_lease_completes_nothing(store: &dyn Store) {
         "nothing written"
     );
     assert!(store.models(None).await.unwrap().is_empty());
-    let still = store.job(&job.id).await.unwrap().expect("job");
+    let still = store.job(job.id).await.unwrap().expect("job");
     assert_eq!(
         (still.status, still.worker.as_deref()),
         (JobStatus::Running, Some("b"))
     );
 
     let saved = store
-        .complete_job(&job.id, "b", &result)
+        .complete_job(job.id, "b", &result)
         .await
         .unwrap()
         .expect("b completes");
-    let done = store.job(&job.id).await.unwrap().expect("job");
+    let done = store.job(job.id).await.unwrap().expect("job");
     assert_eq!(done.status, JobStatus::Succeeded);
-    assert_eq!(done.installation_id.as_ref(), Some(&saved.installation_id));
+    assert_eq!(done.installation_id, Some(saved.installation_id));
     assert_eq!(done.model_ids, saved.model_ids);
     assert!(done.lease_until.is_none() && done.error.is_none());
     let models = store.models(None).await.unwrap();
@@ -1226,7 +1280,7 @@ async fn check_lost_lease_completes_nothing(store: &dyn Store) {
     // Completing twice writes nothing more.
     assert!(
         store
-            .complete_job(&job.id, "b", &result)
+            .complete_job(job.id, "b", &result)
             .await
             .unwrap()
             .is_none()
@@ -1239,25 +1293,25 @@ async fn check_fail_job(store: &dyn Store) {
     let (job, _) = store.enqueue_job(&r).await.unwrap();
     assert!(
         !store
-            .fail_job(&job.id, "a", "not claimed yet")
+            .fail_job(job.id, "a", "not claimed yet")
             .await
             .unwrap()
     );
     store.claim_job("a", 60.0, 3).await.unwrap().expect("claim");
-    assert!(!store.fail_job(&job.id, "intruder", "no").await.unwrap());
+    assert!(!store.fail_job(job.id, "intruder", "no").await.unwrap());
     assert!(
         store
-            .fail_job(&job.id, "a", "not enough data: 3 epochs")
+            .fail_job(job.id, "a", "not enough data: 3 epochs")
             .await
             .unwrap()
     );
-    let failed = store.job(&job.id).await.unwrap().expect("job");
+    let failed = store.job(job.id).await.unwrap().expect("job");
     assert_eq!(failed.status, JobStatus::Failed);
     assert_eq!(failed.error.as_deref(), Some("not enough data: 3 epochs"));
-    assert!(!store.fail_job(&job.id, "a", "again").await.unwrap());
+    assert!(!store.fail_job(job.id, "a", "again").await.unwrap());
     assert!(
         store
-            .complete_job(&job.id, "a", &calibration(r.start, 1.0))
+            .complete_job(job.id, "a", &calibration(r.start, 1.0))
             .await
             .unwrap()
             .is_none()
@@ -1280,14 +1334,14 @@ async fn check_jobs_listing(store: &dyn Store) {
             .unwrap();
         ids.push(job.id);
     }
-    let listed: Vec<String> = store
+    let listed: Vec<JobId> = store
         .jobs(3)
         .await
         .unwrap()
         .into_iter()
         .map(|j| j.id)
         .collect();
-    assert_eq!(listed, vec![ids[3].clone(), ids[2].clone(), ids[1].clone()]);
+    assert_eq!(listed, vec![ids[3], ids[2], ids[1]]);
     assert_eq!(store.jobs(100).await.unwrap().len(), 4);
 }
 
@@ -1469,7 +1523,7 @@ async fn measure_ingest(name: &str, store: &dyn Store) {
 #[ignore = "a measurement, not a test"]
 async fn throughput_sqlite() {
     let backend = Backend::sqlite().await;
-    run(backend, |store| async move {
+    run(backend, |store, _| async move {
         measure_ingest("sqlite", &*store).await
     })
     .await;
@@ -1479,7 +1533,7 @@ async fn throughput_sqlite() {
 #[ignore = "a measurement, not a test"]
 async fn throughput_postgres() {
     let backend = Backend::postgres().await;
-    run(backend, |store| async move {
+    run(backend, |store, _| async move {
         measure_ingest("postgres", &*store).await
     })
     .await;

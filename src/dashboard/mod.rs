@@ -35,7 +35,7 @@ use crate::domain::{Instant, Pair, Sensor, YawRollPitch};
 use crate::http::geolocation::{AccuracyResponseDto, AccuracyStatsDto};
 use crate::http::{AppState, auth};
 use crate::jobs::utc_day_start;
-use crate::storage::{DailyCoverage, JobStatus, ModelVersion, StoreError};
+use crate::storage::{DailyCoverage, JobStatus, ModelId, ModelVersion, StoreError};
 use html::{date, escape, num, page, short_time, table, url_encode};
 use svg::{BandChart, BandRow, BarChart, HeatMap, LineChart, PALETTE, Series, SeriesStyle};
 
@@ -56,7 +56,7 @@ const EVOLUTION_COLUMNS: usize = 120;
 #[derive(Debug, Default)]
 pub struct DashboardState {
     accuracy: Mutex<VecDeque<AccuracyRecord>>,
-    lfe: Mutex<HashMap<String, Arc<LfePlot>>>,
+    lfe: Mutex<HashMap<ModelId, Arc<LfePlot>>>,
     /// The last timeline computed: its day, the telemetry stamp it saw, the result.
     timeline: Mutex<Option<(Instant, String, Arc<Timeline>)>>,
 }
@@ -144,7 +144,8 @@ fn status_cell(status: JobStatus) -> String {
     )
 }
 
-fn model_link(id: &str) -> String {
+fn model_link(id: &ModelId) -> String {
+    let id = &id.to_string();
     format!("<a href=\"/models/{}\">{}</a>", url_encode(id), escape(id))
 }
 
@@ -208,7 +209,7 @@ async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) 
                     window_cell(m.window_start, m.window_end),
                     escape(m.model.kind()),
                     rms_cell(&m.residual_arcsec),
-                    escape(&m.installation_id),
+                    escape(&m.installation_id.to_string()),
                 ]
             })
             .collect();
@@ -248,7 +249,7 @@ async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) 
                 ],
                 &[false, false, false, true],
                 &[vec![
-                    escape(&i.id),
+                    escape(&i.id.to_string()),
                     escape(&short_time(i.epoch)),
                     window_cell(i.window_start, i.window_end),
                     format!("{} / {} / {}", num(c.ss1, 2), num(c.ss2, 2), num(c.ss3, 2)),
@@ -265,13 +266,13 @@ async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) 
             .iter()
             .map(|j| {
                 vec![
-                    escape(&j.id),
+                    escape(&j.id.to_string()),
                     status_cell(j.status),
                     window_cell(j.request.start, j.request.end),
                     j.attempts.to_string(),
                     j.model_ids
                         .iter()
-                        .map(|id| model_link(id))
+                        .map(model_link)
                         .collect::<Vec<_>>()
                         .join(", "),
                     escape(j.error.as_deref().unwrap_or("")),
@@ -667,7 +668,7 @@ async fn lfe_of(
     if let Some(hit) = lock(&state.dashboard.lfe).get(&model.id) {
         return Ok(Ok(Arc::clone(hit)));
     }
-    let Some(installation) = state.store.installation(&model.installation_id).await? else {
+    let Some(installation) = state.store.installation(model.installation_id).await? else {
         return Ok(Err(format!(
             "installation version {} is not stored",
             model.installation_id
@@ -727,7 +728,7 @@ async fn lfe_of(
             {
                 cache.remove(&evict);
             }
-            cache.insert(model.id.clone(), Arc::clone(&plot));
+            cache.insert(model.id, Arc::clone(&plot));
             Ok(plot)
         }
         Err(reason) => Err(format!("the LFE could not be recomputed: {reason}")),
@@ -748,7 +749,12 @@ fn u_ticks() -> Vec<(f64, String)> {
 }
 
 async fn model_page(State(state): State<AppState>, Path(id): Path<String>) -> PageResult {
-    let Some(model) = state.store.model(&id).await? else {
+    let found = match id.parse() {
+        Ok(model) => state.store.model(model).await?,
+        // Not an id: it names no version.
+        Err(_) => None,
+    };
+    let Some(model) = found else {
         return Err(PageError(
             StatusCode::NOT_FOUND,
             format!("no model version {id:?}"),
@@ -770,13 +776,13 @@ async fn model_page(State(state): State<AppState>, Path(id): Path<String>) -> Pa
         ],
         &[false; 8],
         &[vec![
-            escape(&model.id),
+            escape(&model.id.to_string()),
             escape(model.pair.as_str()),
             escape(&short_time(model.epoch)),
             window_cell(model.window_start, model.window_end),
             escape(model.model.kind()),
             format!("{} × {}", model.segments, model.harmonics),
-            escape(&model.installation_id),
+            escape(&model.installation_id.to_string()),
             escape(&short_time(model.created_at)),
         ]],
     ));

@@ -11,7 +11,7 @@ use super::error::ErrorBody;
 use super::extract::ApiJson;
 use super::{ApiError, ApiResult, AppState};
 use crate::domain::Instant;
-use crate::storage::{Job, JobRequest, JobStatus};
+use crate::storage::{InstallationId, Job, JobId, JobRequest, JobStatus, ModelId};
 
 /// The longest window one recalibration may cover.
 const MAX_WINDOW_DAYS: f64 = 7.0;
@@ -75,11 +75,14 @@ pub struct RecalibrationRequestDto {
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct JobDto {
-    pub job_id: String,
+    #[schema(value_type = String)]
+    pub job_id: JobId,
     #[schema(value_type = String, example = "queued")]
     pub status: JobStatus,
-    pub installation_version: Option<String>,
-    pub model_versions: Vec<String>,
+    #[schema(value_type = Option<String>)]
+    pub installation_version: Option<InstallationId>,
+    #[schema(value_type = Vec<String>)]
+    pub model_versions: Vec<ModelId>,
     pub error: Option<String>,
     #[schema(value_type = String)]
     pub start: Instant,
@@ -209,10 +212,11 @@ async fn get_recalibration(
     State(state): State<AppState>,
     Path(job_id): Path<String>,
 ) -> ApiResult<Json<JobDto>> {
-    let job = state
-        .store
-        .job(&job_id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no recalibration job {job_id:?}")))?;
+    let job = match job_id.parse() {
+        Ok(id) => state.store.job(id).await?,
+        // Not an id: it names no job.
+        Err(_) => None,
+    }
+    .ok_or_else(|| ApiError::not_found(format!("no recalibration job {job_id:?}")))?;
     Ok(Json(job.into()))
 }

@@ -27,6 +27,7 @@ use crate::domain::rotation::YawRollPitch;
 use crate::domain::smoothing::interpolated_at;
 use crate::domain::versions::VersionPolicy;
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
+use crate::storage::{InstallationId, ModelId};
 use crate::wire::{Parsed, QuaternionDto, SampleError};
 
 pub fn router() -> OpenApiRouter<AppState> {
@@ -100,7 +101,8 @@ impl CompensationRequestDto {
 
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct BlendPart<'a> {
-    pub model_version: &'a str,
+    #[schema(value_type = String)]
+    pub model_version: &'a ModelId,
     pub weight: f64,
 }
 
@@ -117,9 +119,11 @@ pub struct CompensationResultDto<'a> {
     pub lfe_arcsec: YawRollPitch,
     pub arg_lat_deg: f64,
     /// The model version used; null for the reference pair ss23.
-    pub model_version: Option<&'a str>,
+    #[schema(value_type = Option<String>)]
+    pub model_version: Option<&'a ModelId>,
     /// The installation version that produced that model (or, for ss23, the nearest one).
-    pub installation_version: &'a str,
+    #[schema(value_type = String)]
+    pub installation_version: &'a InstallationId,
     /// With `version_policy = "interpolate"`: the two versions blended and their weights.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub blend: Option<[BlendPart<'a>; 2]>,

@@ -227,6 +227,10 @@ fn csv(results: &[CompensationResultDto<'_>]) -> String {
             r.q_j2000_from_body_initial,
             r.lfe_arcsec,
         );
+        let model_version: &dyn std::fmt::Display = match r.model_version {
+            Some(id) => id,
+            None => &"",
+        };
         // `{}` of an f64 is its shortest exact decimal: the CSV reads back bit for bit.
         writeln!(
             out,
@@ -245,7 +249,7 @@ fn csv(results: &[CompensationResultDto<'_>]) -> String {
             lfe.roll,
             lfe.pitch,
             r.arg_lat_deg,
-            r.model_version.unwrap_or("")
+            model_version
         )
         .expect("writing to a String");
     }
@@ -257,9 +261,11 @@ fn unit(q: QuaternionDto) -> UnitQuaternion<f64> {
 }
 
 fn aem(satellite: &str, results: &[CompensationResultDto<'_>]) -> Aem {
-    let mut versions: Vec<&str> = results.iter().filter_map(|r| r.model_version).collect();
+    let distinct: std::collections::HashSet<_> =
+        results.iter().filter_map(|r| r.model_version).collect();
+    // Listed in the order of their text, as they always were.
+    let mut versions: Vec<String> = distinct.into_iter().map(ToString::to_string).collect();
     versions.sort_unstable();
-    versions.dedup();
     let pair = results.first().map_or("", |r| r.pair.as_str());
     Aem {
         header: Header {

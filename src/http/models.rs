@@ -11,7 +11,7 @@ use super::{ApiError, ApiResult, AppState};
 use crate::domain::calibration::ModelFamily;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, Pair, PerSensor};
-use crate::storage::{InstallationVersion, ModelVersion};
+use crate::storage::{InstallationId, InstallationVersion, ModelId, ModelVersion};
 use crate::wire::QuaternionDto;
 
 pub fn router() -> OpenApiRouter<AppState> {
@@ -24,7 +24,8 @@ pub fn router() -> OpenApiRouter<AppState> {
 /// A model version as listed (CONTRACT), without coefficients.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct ModelSummary {
-    pub id: String,
+    #[schema(value_type = String)]
+    pub id: ModelId,
     #[schema(value_type = String, example = "ss12")]
     pub pair: Pair,
     #[schema(value_type = String)]
@@ -43,7 +44,8 @@ pub struct ModelSummary {
     #[schema(value_type = String)]
     pub family: ModelFamily,
     /// The installation version the LFE was extracted with.
-    pub installation_version: String,
+    #[schema(value_type = String)]
+    pub installation_version: InstallationId,
     #[schema(value_type = String)]
     pub created_at: Instant,
 }
@@ -66,7 +68,7 @@ pub struct ModelDetail {
 impl From<&ModelVersion> for ModelSummary {
     fn from(m: &ModelVersion) -> Self {
         Self {
-            id: m.id.clone(),
+            id: m.id,
             pair: m.pair,
             epoch: m.epoch,
             window_start: m.window_start,
@@ -75,7 +77,7 @@ impl From<&ModelVersion> for ModelSummary {
             harmonics: m.harmonics,
             residual_arcsec: m.residual_arcsec,
             family: m.family,
-            installation_version: m.installation_id.clone(),
+            installation_version: m.installation_id,
             created_at: m.created_at,
         }
     }
@@ -128,11 +130,12 @@ async fn get_model(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> ApiResult<Json<ModelDetail>> {
-    let m = state
-        .store
-        .model(&id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no model version {id:?}")))?;
+    let m = match id.parse() {
+        Ok(model) => state.store.model(model).await?,
+        // Not an id: it names no version.
+        Err(_) => None,
+    }
+    .ok_or_else(|| ApiError::not_found(format!("no model version {id:?}")))?;
     Ok(Json(ModelDetail {
         summary: ModelSummary::from(&m),
         model: m.model,
@@ -151,7 +154,8 @@ pub struct SensorInstallation {
 /// An on-orbit installation version (CONTRACT).
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 pub struct InstallationSummary {
-    pub id: String,
+    #[schema(value_type = String)]
+    pub id: InstallationId,
     #[schema(value_type = String)]
     pub epoch: Instant,
     #[schema(value_type = String)]
@@ -167,7 +171,7 @@ pub struct InstallationSummary {
 impl From<&InstallationVersion> for InstallationSummary {
     fn from(v: &InstallationVersion) -> Self {
         Self {
-            id: v.id.clone(),
+            id: v.id,
             epoch: v.epoch,
             window_start: v.window_start,
             window_end: v.window_end,

@@ -12,9 +12,7 @@ use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, Pair};
 use crate::http::AppState;
 use crate::report::params_from;
-use crate::storage::{
-    InstallationVersion, Job, JobRequest, JobStatus, ModelVersion, NewCalibration, now,
-};
+use crate::storage::{Job, JobRequest, JobStatus, NewCalibration, NewInstallation, NewModel, now};
 
 /// Samples of orbit loaded beyond a job's window, so u is defined at its edges.
 const ORBIT_MARGIN_S: f64 = 120.0;
@@ -29,9 +27,7 @@ pub fn job_params(state: &AppState, request: &JobRequest) -> CalibrationParams {
 
 /// What to store for a calibration.
 pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) -> NewCalibration {
-    let created_at = now();
-    let installation = InstallationVersion {
-        id: String::new(),
+    let installation = NewInstallation {
         epoch: calibration.epoch,
         window_start: calibration.window_start,
         window_end: calibration.window_end,
@@ -40,14 +36,12 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
             .installations
             .map(|_, r| nalgebra::UnitQuaternion::from_rotation_matrix(r)),
         correction_arcsec: calibration.installation.correction_arcsec,
-        created_at,
     };
     let models = Pair::NON_REFERENCE
         .into_iter()
         .map(|pair| {
             let m = calibration.models.get(pair).expect("non-reference pair");
-            ModelVersion {
-                id: String::new(),
+            NewModel {
                 pair,
                 epoch: calibration.epoch,
                 window_start: calibration.window_start,
@@ -59,8 +53,6 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
                 residual_arcsec: m.chosen_residuals(params.family),
                 fourier: SpatialModel::PiecewiseFourier(m.fourier.clone()),
                 fourier_residual_arcsec: m.fourier_residuals,
-                installation_id: String::new(),
-                created_at,
             }
         })
         .collect();
@@ -76,14 +68,14 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
     let started = WallInstant::now();
     let lease_s = state.config.jobs.lease_s;
     let renew = {
-        let (state, worker, id) = (state.clone(), worker.to_owned(), job.id.clone());
+        let (state, worker, id) = (state.clone(), worker.to_owned(), job.id);
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs_f64(lease_s / 3.0));
             tick.tick().await;
             loop {
                 tick.tick().await;
                 if !matches!(
-                    state.store.renew_lease(&id, &worker, lease_s).await,
+                    state.store.renew_lease(id, &worker, lease_s).await,
                     Ok(true)
                 ) {
                     tracing::warn!(job = %id, "lost the lease");
@@ -95,11 +87,7 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
     let outcome = calibrate_job(state, &job).await;
     renew.abort();
     let label = match outcome {
-        Ok(calibration) => match state
-            .store
-            .complete_job(&job.id, worker, &calibration)
-            .await
-        {
+        Ok(calibration) => match state.store.complete_job(job.id, worker, &calibration).await {
             Ok(Some(saved)) => {
                 tracing::info!(job = %job.id, installation = %saved.installation_id, models = ?saved.model_ids, "recalibration stored");
                 state.versions_changed.notify_waiters();
@@ -117,7 +105,7 @@ pub async fn run_job(state: &AppState, worker: &str, job: Job) {
         Err(e) => {
             let message = format!("{e:#}");
             tracing::warn!(job = %job.id, error = %message, "recalibration failed");
-            let _ = state.store.fail_job(&job.id, worker, &message).await;
+            let _ = state.store.fail_job(job.id, worker, &message).await;
             "failed"
         }
     };
@@ -145,7 +133,7 @@ async fn calibrate_job(state: &AppState, job: &Job) -> anyhow::Result<NewCalibra
     let load_s = loading.elapsed().as_secs_f64();
     let ground = state.config.ground_installations()?;
     let params = job_params(state, &request);
-    let job_id = job.id.clone();
+    let job_id = job.id;
     tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
         let calibration = calibrate(&star, &orbit, &ground, &params)

@@ -29,11 +29,12 @@ use async_trait::async_trait;
 use tokio::sync::OnceCell;
 
 use super::{
-    DailyCoverage, IngestOutcome, InstallationVersion, Job, JobRequest, ModelVersion,
-    NewCalibration, SavedCalibration, Store, StoreError,
+    DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
+    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration, Store,
+    StoreError, TelemetryStore, VersionStore,
 };
 use crate::domain::eop::EopSample;
-use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
+use crate::domain::{Instant, OrbitSample, Pair, StarSample};
 
 /// Seconds of telemetry per block: ~7 200 star-sensor and 600 orbit samples at 4 Hz / 1 Hz.
 pub const BLOCK_S: i64 = 600;
@@ -295,11 +296,14 @@ fn gather<T: Clone>(
 }
 
 #[async_trait]
-impl Store for CachedStore {
+impl Ping for CachedStore {
     async fn ping(&self) -> Result<(), StoreError> {
         self.inner.ping().await
     }
+}
 
+#[async_trait]
+impl TelemetryStore for CachedStore {
     async fn ingest_star_batch(
         &self,
         batch_id: &str,
@@ -352,24 +356,6 @@ impl Store for CachedStore {
         }
     }
 
-    async fn star_samples_around(
-        &self,
-        sensor: Sensor,
-        t: Instant,
-        max_gap_s: f64,
-    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError> {
-        self.inner.star_samples_around(sensor, t, max_gap_s).await
-    }
-
-    async fn orbit_samples_around(
-        &self,
-        t: Instant,
-        n: u32,
-        max_gap_s: f64,
-    ) -> Result<Vec<OrbitSample>, StoreError> {
-        self.inner.orbit_samples_around(t, n, max_gap_s).await
-    }
-
     async fn coverage(
         &self,
         start: Instant,
@@ -381,7 +367,12 @@ impl Store for CachedStore {
     async fn telemetry_stamp(&self) -> Result<String, StoreError> {
         self.inner.telemetry_stamp().await
     }
+}
 
+// Everything but telemetry passes straight through.
+
+#[async_trait]
+impl VersionStore for CachedStore {
     async fn versions_stamp(&self) -> Result<String, StoreError> {
         self.inner.versions_stamp().await
     }
@@ -390,7 +381,7 @@ impl Store for CachedStore {
         self.inner.models(pair).await
     }
 
-    async fn model(&self, id: &str) -> Result<Option<ModelVersion>, StoreError> {
+    async fn model(&self, id: ModelId) -> Result<Option<ModelVersion>, StoreError> {
         self.inner.model(id).await
     }
 
@@ -398,10 +389,16 @@ impl Store for CachedStore {
         self.inner.installations().await
     }
 
-    async fn installation(&self, id: &str) -> Result<Option<InstallationVersion>, StoreError> {
+    async fn installation(
+        &self,
+        id: InstallationId,
+    ) -> Result<Option<InstallationVersion>, StoreError> {
         self.inner.installation(id).await
     }
+}
 
+#[async_trait]
+impl JobStore for CachedStore {
     async fn enqueue_job(&self, request: &JobRequest) -> Result<(Job, bool), StoreError> {
         self.inner.enqueue_job(request).await
     }
@@ -417,46 +414,42 @@ impl Store for CachedStore {
 
     async fn renew_lease(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         lease_s: f64,
     ) -> Result<bool, StoreError> {
-        self.inner.renew_lease(job_id, worker, lease_s).await
+        self.inner.renew_lease(job, worker, lease_s).await
     }
 
     async fn complete_job(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         calibration: &NewCalibration,
     ) -> Result<Option<SavedCalibration>, StoreError> {
-        self.inner.complete_job(job_id, worker, calibration).await
+        self.inner.complete_job(job, worker, calibration).await
     }
 
-    async fn fail_job(&self, job_id: &str, worker: &str, error: &str) -> Result<bool, StoreError> {
-        self.inner.fail_job(job_id, worker, error).await
+    async fn fail_job(&self, job: JobId, worker: &str, error: &str) -> Result<bool, StoreError> {
+        self.inner.fail_job(job, worker, error).await
     }
 
-    async fn job(&self, id: &str) -> Result<Option<Job>, StoreError> {
+    async fn job(&self, id: JobId) -> Result<Option<Job>, StoreError> {
         self.inner.job(id).await
     }
 
     async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError> {
         self.inner.jobs(limit).await
     }
+}
 
+#[async_trait]
+impl EopStore for CachedStore {
     async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError> {
         self.inner.store_eop(samples).await
     }
 
     async fn eop(&self) -> Result<Vec<EopSample>, StoreError> {
         self.inner.eop().await
-    }
-
-    async fn save_calibration(
-        &self,
-        calibration: &NewCalibration,
-    ) -> Result<SavedCalibration, StoreError> {
-        self.inner.save_calibration(calibration).await
     }
 }

@@ -1,4 +1,4 @@
-//! Storage: one [`Store`] contract, two backends.
+//! Storage: one [`Store`] contract in focused parts, two backends.
 //!
 //! [`SqliteStore`] (an embedded file, the zero-setup default) and [`PgStore`]
 //! (production) behave identically; `tests/storage_contract.rs` runs one suite
@@ -17,11 +17,14 @@ use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
 mod cached;
+mod ids;
 mod postgres;
 mod shared;
+mod sql;
 mod sqlite;
 
 pub use cached::CachedStore;
+pub use ids::{InstallationId, InvalidId, JobId, ModelId};
 pub use postgres::PgStore;
 pub use sqlite::SqliteStore;
 
@@ -50,10 +53,10 @@ pub struct IngestOutcome {
     pub replayed: bool,
 }
 
-/// One on-orbit installation version.
+/// One on-orbit installation version, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct InstallationVersion {
-    pub id: String,
+    pub id: InstallationId,
     pub epoch: Instant,
     pub window_start: Instant,
     pub window_end: Instant,
@@ -70,10 +73,33 @@ impl InstallationVersion {
     }
 }
 
-/// One model version of one non-reference pair.
+/// An installation version to store: what the store assigns (id, creation time) is absent.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewInstallation {
+    pub epoch: Instant,
+    pub window_start: Instant,
+    pub window_end: Instant,
+    pub q_body_from_sensor: PerSensor<nalgebra::UnitQuaternion<f64>>,
+    pub correction_arcsec: PerSensor<f64>,
+}
+
+/// A stored version's content, to store again as a new version.
+impl From<InstallationVersion> for NewInstallation {
+    fn from(stored: InstallationVersion) -> Self {
+        Self {
+            epoch: stored.epoch,
+            window_start: stored.window_start,
+            window_end: stored.window_end,
+            q_body_from_sensor: stored.q_body_from_sensor,
+            correction_arcsec: stored.correction_arcsec,
+        }
+    }
+}
+
+/// One model version of one non-reference pair, as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelVersion {
-    pub id: String,
+    pub id: ModelId,
     pub pair: Pair,
     pub epoch: Instant,
     pub window_start: Instant,
@@ -90,23 +116,58 @@ pub struct ModelVersion {
     pub fourier: SpatialModel,
     pub fourier_residual_arcsec: PerAngle<ResidualStats>,
     /// The installation version the model was extracted with.
-    pub installation_id: String,
+    pub installation_id: InstallationId,
     pub created_at: Instant,
 }
 
-/// A calibration to store: one installation version and both pairs' models.
-/// `id`, `installation_id` and `created_at` of the parts are assigned by the store.
+/// A model version to store; its id, installation and creation time are assigned by the
+/// store (the installation is the one stored with it in the same [`NewCalibration`]).
 #[derive(Debug, Clone, PartialEq)]
-pub struct NewCalibration {
-    pub installation: InstallationVersion,
-    pub models: Vec<ModelVersion>,
+pub struct NewModel {
+    pub pair: Pair,
+    pub epoch: Instant,
+    pub window_start: Instant,
+    pub window_end: Instant,
+    pub segments: u32,
+    pub harmonics: u32,
+    pub family: ModelFamily,
+    pub model: SpatialModel,
+    pub residual_arcsec: PerAngle<ResidualStats>,
+    pub fourier: SpatialModel,
+    pub fourier_residual_arcsec: PerAngle<ResidualStats>,
 }
 
-/// Ids the store assigned to a saved calibration.
+/// A stored version's content, to store again as a new version.
+impl From<ModelVersion> for NewModel {
+    fn from(stored: ModelVersion) -> Self {
+        Self {
+            pair: stored.pair,
+            epoch: stored.epoch,
+            window_start: stored.window_start,
+            window_end: stored.window_end,
+            segments: stored.segments,
+            harmonics: stored.harmonics,
+            family: stored.family,
+            model: stored.model,
+            residual_arcsec: stored.residual_arcsec,
+            fourier: stored.fourier,
+            fourier_residual_arcsec: stored.fourier_residual_arcsec,
+        }
+    }
+}
+
+/// A calibration to store: one installation version and both pairs' models.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NewCalibration {
+    pub installation: NewInstallation,
+    pub models: Vec<NewModel>,
+}
+
+/// Ids the store assigned to a saved calibration (`model_ids` in the order of `models`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SavedCalibration {
-    pub installation_id: String,
-    pub model_ids: Vec<String>,
+    pub installation_id: InstallationId,
+    pub model_ids: Vec<ModelId>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -141,15 +202,15 @@ pub struct JobRequest {
 /// A recalibration job as stored.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Job {
-    pub id: String,
+    pub id: JobId,
     pub request: JobRequest,
     pub status: JobStatus,
     /// Claims so far (a crashed worker's job is claimed again after its lease).
     pub attempts: u32,
     pub worker: Option<String>,
     pub lease_until: Option<Instant>,
-    pub installation_id: Option<String>,
-    pub model_ids: Vec<String>,
+    pub installation_id: Option<InstallationId>,
+    pub model_ids: Vec<ModelId>,
     pub error: Option<String>,
     pub created_at: Instant,
     pub updated_at: Instant,
@@ -165,12 +226,18 @@ pub struct DailyCoverage {
     pub valid: u64,
 }
 
-/// The storage contract. Every method is atomic: a failure leaves nothing half-written.
-#[async_trait]
-pub trait Store: Send + Sync + std::fmt::Debug + 'static {
-    /// Whether the database answers (for `/readyz`).
-    async fn ping(&self) -> Result<(), StoreError>;
+// The storage contract, in focused parts. Every method is atomic: a failure leaves nothing
+// half-written. `tests/storage_contract.rs` states it once for every backend.
 
+/// Whether the database answers (for `/readyz`).
+#[async_trait]
+pub trait Ping: Send + Sync + std::fmt::Debug + 'static {
+    async fn ping(&self) -> Result<(), StoreError>;
+}
+
+/// Star-sensor and orbit telemetry: ingest and reads.
+#[async_trait]
+pub trait TelemetryStore: Send + Sync + std::fmt::Debug + 'static {
     /// Store a star-sensor batch all-or-nothing. A `batch_id` already stored writes
     /// nothing and answers `replayed: true, accepted: 0`; a sample whose
     /// `(sensor, t)` is stored (or repeated in the batch) counts as a duplicate.
@@ -201,24 +268,6 @@ pub trait Store: Send + Sync + std::fmt::Debug + 'static {
         end: Instant,
     ) -> Result<Vec<OrbitSample>, StoreError>;
 
-    /// The last *valid* sample of `sensor` at or before `t` and the first valid one
-    /// at or after it, each only if within `max_gap_s` of `t`.
-    async fn star_samples_around(
-        &self,
-        sensor: Sensor,
-        t: Instant,
-        max_gap_s: f64,
-    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError>;
-
-    /// Up to `n` orbit samples at or before `t` and up to `n` after it, ordered by `t`,
-    /// each within `max_gap_s` of `t`.
-    async fn orbit_samples_around(
-        &self,
-        t: Instant,
-        n: u32,
-        max_gap_s: f64,
-    ) -> Result<Vec<OrbitSample>, StoreError>;
-
     /// Samples per sensor and UTC day with `start <= t < end`.
     async fn coverage(
         &self,
@@ -229,18 +278,30 @@ pub trait Store: Send + Sync + std::fmt::Debug + 'static {
     /// A value that changes whenever a telemetry batch is stored: cheap enough to poll,
     /// so a replica's telemetry cache notices another's batches.
     async fn telemetry_stamp(&self) -> Result<String, StoreError>;
+}
 
+/// Model and installation versions. They are written only with a job
+/// ([`JobStore::complete_job`]).
+#[async_trait]
+pub trait VersionStore: Send + Sync + std::fmt::Debug + 'static {
     /// A value that changes whenever a model or installation version is stored:
     /// cheap enough to poll, so replicas notice each other's calibrations.
     async fn versions_stamp(&self) -> Result<String, StoreError>;
 
     /// Model versions, newest epoch first (ties: newest created first), optionally of one pair.
     async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError>;
-    async fn model(&self, id: &str) -> Result<Option<ModelVersion>, StoreError>;
+    async fn model(&self, id: ModelId) -> Result<Option<ModelVersion>, StoreError>;
     /// Installation versions, newest epoch first.
     async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError>;
-    async fn installation(&self, id: &str) -> Result<Option<InstallationVersion>, StoreError>;
+    async fn installation(
+        &self,
+        id: InstallationId,
+    ) -> Result<Option<InstallationVersion>, StoreError>;
+}
 
+/// The recalibration queue.
+#[async_trait]
+pub trait JobStore: Send + Sync + std::fmt::Debug + 'static {
     /// Queue a recalibration. An identical request that is still queued or running
     /// returns that job and `false`; otherwise a new job and `true`.
     async fn enqueue_job(&self, request: &JobRequest) -> Result<(Job, bool), StoreError>;
@@ -257,41 +318,45 @@ pub trait Store: Send + Sync + std::fmt::Debug + 'static {
     ) -> Result<Option<Job>, StoreError>;
 
     /// Extend a lease; `false` if the job is no longer this worker's.
-    async fn renew_lease(
-        &self,
-        job_id: &str,
-        worker: &str,
-        lease_s: f64,
-    ) -> Result<bool, StoreError>;
+    async fn renew_lease(&self, job: JobId, worker: &str, lease_s: f64)
+    -> Result<bool, StoreError>;
 
     /// In one transaction: store the calibration and mark the job succeeded, only if
     /// `worker` still holds it (else `Ok(None)` and nothing is written).
     async fn complete_job(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         calibration: &NewCalibration,
     ) -> Result<Option<SavedCalibration>, StoreError>;
 
     /// Mark a job failed with a reason, if `worker` still holds it.
-    async fn fail_job(&self, job_id: &str, worker: &str, error: &str) -> Result<bool, StoreError>;
+    async fn fail_job(&self, job: JobId, worker: &str, error: &str) -> Result<bool, StoreError>;
 
-    async fn job(&self, id: &str) -> Result<Option<Job>, StoreError>;
+    async fn job(&self, id: JobId) -> Result<Option<Job>, StoreError>;
     /// Most recent jobs first.
     async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError>;
+}
 
+/// Earth orientation parameters.
+#[async_trait]
+pub trait EopStore: Send + Sync + std::fmt::Debug + 'static {
     /// Store Earth orientation rows, replacing any stored row of the same MJD (a newer
     /// bulletin revises older predictions). Returns the rows written.
     async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError>;
 
     /// Every stored Earth orientation row, by MJD.
     async fn eop(&self) -> Result<Vec<EopSample>, StoreError>;
+}
 
-    /// Store a calibration outside any job (offline tools, tests).
-    async fn save_calibration(
-        &self,
-        calibration: &NewCalibration,
-    ) -> Result<SavedCalibration, StoreError>;
+/// The whole storage contract: what the service holds as `Arc<dyn Store>`.
+pub trait Store: Ping + TelemetryStore + VersionStore + JobStore + EopStore {}
+
+impl<T: Ping + TelemetryStore + VersionStore + JobStore + EopStore + ?Sized> Store for T {}
+
+/// One `use crate::storage::prelude::*;` brings every storage trait's methods into scope.
+pub mod prelude {
+    pub use super::{EopStore, JobStore, Ping, Store, TelemetryStore, VersionStore};
 }
 
 /// The wall clock as an [`Instant`].

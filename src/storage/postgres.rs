@@ -22,17 +22,18 @@ use std::time::Duration;
 use async_trait::async_trait;
 
 use crate::domain::eop::EopSample;
-use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgQueryResult};
 use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
 use super::shared::{
-    self, CoverageDelta, INSTALLATION_COLUMNS, InstallationRow, JobRow, ModelJson, ModelRow,
-    StarPlan, gap_nanos, installation_numbers, nanos_after, parse_id, plan_coverage,
-    plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
+    self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_coverage, plan_orbit_batch,
+    plan_star_batch, sensor_code, star_sample,
 };
+use super::sql::{self, Dialect};
 use super::{
-    DailyCoverage, IngestOutcome, InstallationVersion, Job, JobRequest, ModelVersion,
-    NewCalibration, SavedCalibration, Store, StoreError, now,
+    DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
+    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
+    StoreError, TelemetryStore, VersionStore, now,
 };
 use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
 
@@ -40,15 +41,6 @@ static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/postgres
 
 /// Serialises partition creation across replicas (`pg_advisory_xact_lock`).
 const PARTITION_LOCK: i64 = 0x616c_6665_7061_7274; // "alfepart"
-
-const MODEL_COLUMNS: &str = "id, pair, epoch, window_start, window_end, segments, harmonics, \
-    family, model::text AS model, residual_arcsec::text AS residual_arcsec, \
-    fourier::text AS fourier, fourier_residual_arcsec::text AS fourier_residual_arcsec, \
-    installation_id, created_at";
-
-const JOB_COLUMNS: &str = "id, window_start, window_end, segments, harmonics, status, attempts, \
-    worker, lease_until, installation_id, model_ids::text AS model_ids, error, created_at, \
-    updated_at";
 
 /// The PostgreSQL backend.
 #[derive(Debug)]
@@ -229,67 +221,84 @@ impl PgStore {
         tx.commit().await?;
         Ok(outcome)
     }
+}
 
-    async fn insert_calibration(
-        tx: &mut Transaction<'static, Postgres>,
-        calibration: &NewCalibration,
-    ) -> Result<(i64, SavedCalibration), StoreError> {
-        let created_at = now().tai_nanos();
-        let installation = &calibration.installation;
-        let mut query = sqlx::query_scalar(
-            "INSERT INTO installation_versions (epoch, window_start, window_end, \
-             ss1_qw, ss1_qx, ss1_qy, ss1_qz, ss2_qw, ss2_qx, ss2_qy, ss2_qz, \
-             ss3_qw, ss3_qx, ss3_qy, ss3_qz, \
-             ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
-             $18, $19) RETURNING id",
+/// Queries no part of the service runs (the storage contract suite does): kept out of the
+/// [`Store`](super::Store) traits so that no other store has to provide them.
+impl PgStore {
+    /// The last *valid* sample of `sensor` at or before `t` and the first valid one at or
+    /// after it, each only if within `max_gap_s` of `t`.
+    pub async fn star_samples_around(
+        &self,
+        sensor: Sensor,
+        t: Instant,
+        max_gap_s: f64,
+    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError> {
+        let gap = gap_nanos(max_gap_s);
+        let t = t.tai_nanos();
+        let rows: Vec<AroundColumns> = sqlx::query_as(
+            "(SELECT 0, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+               WHERE sensor = $1 AND t <= $2 AND t >= $3 AND valid ORDER BY t DESC LIMIT 1) \
+             UNION ALL \
+             (SELECT 1, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+               WHERE sensor = $1 AND t >= $2 AND t <= $4 AND valid ORDER BY t LIMIT 1)",
         )
-        .bind(installation.epoch.tai_nanos())
-        .bind(installation.window_start.tai_nanos())
-        .bind(installation.window_end.tai_nanos());
-        for number in installation_numbers(installation) {
-            query = query.bind(number);
+        .bind(sensor_code(sensor))
+        .bind(t)
+        .bind(t.saturating_sub(gap))
+        .bind(t.saturating_add(gap))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        let (mut before, mut after) = (None, None);
+        for (side, sensor, t, w, x, y, z, valid) in rows {
+            let sample = Some(star_from_columns((sensor, t, w, x, y, z, valid))?);
+            if side == 0 {
+                before = sample;
+            } else {
+                after = sample;
+            }
         }
-        let installation_id: i64 = query
-            .bind(created_at)
-            .fetch_one(&mut **tx)
-            .await
-            .map_err(map_err)?;
-        let mut model_ids = Vec::with_capacity(calibration.models.len());
-        for model in &calibration.models {
-            let json = ModelJson::of(model)?;
-            let id: i64 = sqlx::query_scalar(
-                "INSERT INTO model_versions (pair, epoch, window_start, window_end, segments, \
-                 harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
-                 installation_id, created_at) \
-                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8::json, $9::json, $10::json, $11::json, \
-                 $12, $13) RETURNING id",
-            )
-            .bind(model.pair.as_str())
-            .bind(model.epoch.tai_nanos())
-            .bind(model.window_start.tai_nanos())
-            .bind(model.window_end.tai_nanos())
-            .bind(i64::from(model.segments))
-            .bind(i64::from(model.harmonics))
-            .bind(json.family)
-            .bind(json.model)
-            .bind(json.residual_arcsec)
-            .bind(json.fourier)
-            .bind(json.fourier_residual_arcsec)
-            .bind(installation_id)
-            .bind(created_at)
-            .fetch_one(&mut **tx)
-            .await
-            .map_err(map_err)?;
-            model_ids.push(id.to_string());
-        }
-        Ok((
-            installation_id,
-            SavedCalibration {
-                installation_id: installation_id.to_string(),
-                model_ids,
-            },
-        ))
+        Ok((before, after))
+    }
+
+    /// Up to `n` orbit samples at or before `t` and up to `n` after it, ordered by `t`,
+    /// each within `max_gap_s` of `t`.
+    pub async fn orbit_samples_around(
+        &self,
+        t: Instant,
+        n: u32,
+        max_gap_s: f64,
+    ) -> Result<Vec<OrbitSample>, StoreError> {
+        let gap = gap_nanos(max_gap_s);
+        let t = t.tai_nanos();
+        let rows: Vec<OrbitColumns> = sqlx::query_as(
+            "(SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
+               WHERE t <= $1 AND t >= $2 ORDER BY t DESC LIMIT $4) \
+             UNION ALL \
+             (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
+               WHERE t > $1 AND t <= $3 ORDER BY t LIMIT $4) \
+             ORDER BY t",
+        )
+        .bind(t)
+        .bind(t.saturating_sub(gap))
+        .bind(t.saturating_add(gap))
+        .bind(i64::from(n))
+        .fetch_all(&self.pool)
+        .await
+        .map_err(map_err)?;
+        Ok(rows.into_iter().map(shared::orbit_sample).collect())
+    }
+
+    /// Store a calibration outside any job.
+    pub async fn save_calibration(
+        &self,
+        calibration: &NewCalibration,
+    ) -> Result<SavedCalibration, StoreError> {
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        let saved = sql::insert_calibration::<Postgres>(&mut tx, calibration).await?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(saved)
     }
 }
 
@@ -688,6 +697,8 @@ fn map_migrate_err(error: sqlx::migrate::MigrateError) -> StoreError {
 }
 
 type StarColumns = (i16, i64, f64, f64, f64, f64, bool);
+/// The side of `t` (0 before, 1 after), then the star columns.
+type AroundColumns = (i32, i16, i64, f64, f64, f64, f64, bool);
 type OrbitColumns = (i64, f64, f64, f64, f64, f64, f64);
 
 fn star_from_columns(
@@ -696,16 +707,38 @@ fn star_from_columns(
     star_sample(i64::from(sensor), t, (w, x, y, z), valid)
 }
 
-#[async_trait]
-impl Store for PgStore {
-    async fn ping(&self) -> Result<(), StoreError> {
-        sqlx::query("SELECT 1")
-            .execute(&self.pool)
-            .await
-            .map_err(map_err)?;
-        Ok(())
+impl Dialect for Postgres {
+    const MODEL_COLUMNS: &'static str = "id, pair, epoch, window_start, window_end, segments, \
+        harmonics, family, model::text AS model, residual_arcsec::text AS residual_arcsec, \
+        fourier::text AS fourier, fourier_residual_arcsec::text AS fourier_residual_arcsec, \
+        installation_id, created_at";
+    const JOB_COLUMNS: &'static str = "id, window_start, window_end, segments, harmonics, \
+        status, attempts, worker, lease_until, installation_id, model_ids::text AS model_ids, \
+        error, created_at, updated_at";
+    const AS_JSON: &'static str = "::json";
+    const LOCK_ROW: &'static str = " FOR UPDATE";
+    // A job another replica is claiming right now is passed over, not waited for; the row is
+    // re-checked against the WHERE clause once locked.
+    const LOCK_UNLOCKED_ROW: &'static str = " FOR UPDATE SKIP LOCKED";
+
+    fn map_err(error: sqlx::Error) -> StoreError {
+        map_err(error)
     }
 
+    fn rows_affected(result: &PgQueryResult) -> u64 {
+        result.rows_affected()
+    }
+}
+
+#[async_trait]
+impl Ping for PgStore {
+    async fn ping(&self) -> Result<(), StoreError> {
+        sql::ping(&self.pool).await
+    }
+}
+
+#[async_trait]
+impl TelemetryStore for PgStore {
     async fn ingest_star_batch(
         &self,
         batch_id: &str,
@@ -790,75 +823,7 @@ impl Store for PgStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<OrbitSample>, StoreError> {
-        let rows: Vec<OrbitColumns> = sqlx::query_as(
-            "SELECT t, x, y, z, vx, vy, vz FROM orbit_samples WHERE t >= $1 AND t <= $2 ORDER BY t",
-        )
-        .bind(start.tai_nanos())
-        .bind(end.tai_nanos())
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        Ok(rows.into_iter().map(shared::orbit_sample).collect())
-    }
-
-    async fn star_samples_around(
-        &self,
-        sensor: Sensor,
-        t: Instant,
-        max_gap_s: f64,
-    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError> {
-        let gap = gap_nanos(max_gap_s);
-        let t = t.tai_nanos();
-        let rows: Vec<(i32, i16, i64, f64, f64, f64, f64, bool)> = sqlx::query_as(
-            "(SELECT 0, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-               WHERE sensor = $1 AND t <= $2 AND t >= $3 AND valid ORDER BY t DESC LIMIT 1) \
-             UNION ALL \
-             (SELECT 1, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-               WHERE sensor = $1 AND t >= $2 AND t <= $4 AND valid ORDER BY t LIMIT 1)",
-        )
-        .bind(sensor_code(sensor))
-        .bind(t)
-        .bind(t.saturating_sub(gap))
-        .bind(t.saturating_add(gap))
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        let (mut before, mut after) = (None, None);
-        for (side, sensor, t, w, x, y, z, valid) in rows {
-            let sample = Some(star_from_columns((sensor, t, w, x, y, z, valid))?);
-            if side == 0 {
-                before = sample;
-            } else {
-                after = sample;
-            }
-        }
-        Ok((before, after))
-    }
-
-    async fn orbit_samples_around(
-        &self,
-        t: Instant,
-        n: u32,
-        max_gap_s: f64,
-    ) -> Result<Vec<OrbitSample>, StoreError> {
-        let gap = gap_nanos(max_gap_s);
-        let t = t.tai_nanos();
-        let rows: Vec<OrbitColumns> = sqlx::query_as(
-            "(SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
-               WHERE t <= $1 AND t >= $2 ORDER BY t DESC LIMIT $4) \
-             UNION ALL \
-             (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
-               WHERE t > $1 AND t <= $3 ORDER BY t LIMIT $4) \
-             ORDER BY t",
-        )
-        .bind(t)
-        .bind(t.saturating_sub(gap))
-        .bind(t.saturating_add(gap))
-        .bind(i64::from(n))
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        Ok(rows.into_iter().map(shared::orbit_sample).collect())
+        sql::orbit_samples(&self.pool, start, end).await
     }
 
     async fn coverage(
@@ -910,32 +875,6 @@ impl Store for PgStore {
         shared::coverage_rows(rows)
     }
 
-    async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError> {
-        let rows: Vec<ModelRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {MODEL_COLUMNS} FROM model_versions WHERE $1::text IS NULL OR pair = $1 \
-             ORDER BY epoch DESC, created_at DESC, id DESC"
-        )))
-        .bind(pair.map(Pair::as_str))
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        rows.into_iter().map(ModelRow::into_version).collect()
-    }
-
-    async fn model(&self, id: &str) -> Result<Option<ModelVersion>, StoreError> {
-        let Some(id) = parse_id(id) else {
-            return Ok(None);
-        };
-        let row: Option<ModelRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {MODEL_COLUMNS} FROM model_versions WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await
-        .map_err(map_err)?;
-        row.map(ModelRow::into_version).transpose()
-    }
-
     async fn telemetry_stamp(&self) -> Result<String, StoreError> {
         // The count moves with every committed batch, even one whose `seq` is below the
         // maximum (sequences are handed out before commit, in any order).
@@ -947,7 +886,10 @@ impl Store for PgStore {
         .map_err(map_err)?;
         Ok(stamp)
     }
+}
 
+#[async_trait]
+impl VersionStore for PgStore {
     async fn versions_stamp(&self) -> Result<String, StoreError> {
         let (stamp,): (String,) = sqlx::query_as(
             "SELECT (SELECT COUNT(*) FROM model_versions)::text || ':' || \
@@ -960,72 +902,44 @@ impl Store for PgStore {
         Ok(stamp)
     }
 
-    async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
-        let rows: Vec<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {INSTALLATION_COLUMNS} FROM installation_versions \
-             ORDER BY epoch DESC, created_at DESC, id DESC"
+    async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError> {
+        let rows: Vec<ModelRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+            "SELECT {} FROM model_versions WHERE $1::text IS NULL OR pair = $1 \
+             ORDER BY epoch DESC, created_at DESC, id DESC",
+            Postgres::MODEL_COLUMNS
         )))
+        .bind(pair.map(Pair::as_str))
         .fetch_all(&self.pool)
         .await
         .map_err(map_err)?;
-        Ok(rows
-            .into_iter()
-            .map(InstallationRow::into_version)
-            .collect())
+        rows.into_iter().map(ModelRow::into_version).collect()
     }
 
-    async fn installation(&self, id: &str) -> Result<Option<InstallationVersion>, StoreError> {
-        let Some(id) = parse_id(id) else {
-            return Ok(None);
-        };
-        let row: Option<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {INSTALLATION_COLUMNS} FROM installation_versions WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await
-        .map_err(map_err)?;
-        Ok(row.map(InstallationRow::into_version))
+    async fn model(&self, id: ModelId) -> Result<Option<ModelVersion>, StoreError> {
+        sql::model(&self.pool, id).await
     }
 
+    async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
+        sql::installations(&self.pool).await
+    }
+
+    async fn installation(
+        &self,
+        id: InstallationId,
+    ) -> Result<Option<InstallationVersion>, StoreError> {
+        sql::installation(&self.pool, id).await
+    }
+}
+
+#[async_trait]
+impl JobStore for PgStore {
     async fn enqueue_job(&self, request: &JobRequest) -> Result<(Job, bool), StoreError> {
-        // Race-safe without a transaction: a concurrent identical insert makes ours wait on
-        // the partial unique index and then do nothing; the read that follows (a fresh
-        // snapshot under READ COMMITTED) sees the winner. Only if that job finished in
-        // between is there nothing to read, and the loop inserts again.
+        // Race-safe without a transaction (see `sql::enqueue_job`). Only if the pending job
+        // finished between the two statements is there nothing to read: insert again.
+        let mut conn = self.pool.acquire().await.map_err(map_err)?;
         for _ in 0..8 {
-            let at = now().tai_nanos();
-            let inserted: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-                "INSERT INTO recalibration_jobs (window_start, window_end, segments, harmonics, \
-                 status, created_at, updated_at) VALUES ($1, $2, $3, $4, 'queued', $5, $5) \
-                 ON CONFLICT (window_start, window_end, segments, harmonics) \
-                 WHERE status IN ('queued', 'running') DO NOTHING RETURNING {JOB_COLUMNS}"
-            )))
-            .bind(request.start.tai_nanos())
-            .bind(request.end.tai_nanos())
-            .bind(i64::from(request.segments))
-            .bind(i64::from(request.harmonics))
-            .bind(at)
-            .fetch_optional(&self.pool)
-            .await
-            .map_err(map_err)?;
-            if let Some(row) = inserted {
-                return Ok((row.into_job()?, true));
-            }
-            let pending: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-                "SELECT {JOB_COLUMNS} FROM recalibration_jobs WHERE window_start = $1 \
-                 AND window_end = $2 AND segments = $3 AND harmonics = $4 \
-                 AND status IN ('queued', 'running')"
-            )))
-            .bind(request.start.tai_nanos())
-            .bind(request.end.tai_nanos())
-            .bind(i64::from(request.segments))
-            .bind(i64::from(request.harmonics))
-            .fetch_optional(&self.pool)
-            .await
-            .map_err(map_err)?;
-            if let Some(row) = pending {
-                return Ok((row.into_job()?, false));
+            if let Some(enqueued) = sql::enqueue_job::<Postgres>(&mut conn, request).await? {
+                return Ok(enqueued);
             }
         }
         Err(StoreError::Unavailable(
@@ -1039,212 +953,60 @@ impl Store for PgStore {
         lease_s: f64,
         max_attempts: u32,
     ) -> Result<Option<Job>, StoreError> {
-        let at = now();
         let mut tx = self.pool.begin().await.map_err(map_err)?;
-        loop {
-            // SKIP LOCKED: a job another replica is claiming right now is passed over, not
-            // waited for; the row is re-checked against the WHERE clause once locked.
-            let candidate: Option<(i64, i64)> = sqlx::query_as(
-                "SELECT id, attempts FROM recalibration_jobs \
-                 WHERE status = 'queued' OR (status = 'running' AND lease_until < $1) \
-                 ORDER BY id LIMIT 1 FOR UPDATE SKIP LOCKED",
-            )
-            .bind(at.tai_nanos())
-            .fetch_optional(&mut *tx)
-            .await
-            .map_err(map_err)?;
-            let Some((id, attempts)) = candidate else {
-                tx.commit().await.map_err(map_err)?;
-                return Ok(None);
-            };
-            if attempts >= i64::from(max_attempts) {
-                sqlx::query(
-                    "UPDATE recalibration_jobs SET status = 'failed', error = $1, \
-                     lease_until = NULL, updated_at = $2 WHERE id = $3",
-                )
-                .bind(shared::exhausted_message(attempts))
-                .bind(at.tai_nanos())
-                .bind(id)
-                .execute(&mut *tx)
-                .await
-                .map_err(map_err)?;
-                continue;
-            }
-            let row: JobRow = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-                "UPDATE recalibration_jobs SET status = 'running', attempts = attempts + 1, \
-                 worker = $1, lease_until = $2, updated_at = $3 WHERE id = $4 \
-                 RETURNING {JOB_COLUMNS}"
-            )))
-            .bind(worker)
-            .bind(nanos_after(at, lease_s))
-            .bind(at.tai_nanos())
-            .bind(id)
-            .fetch_one(&mut *tx)
-            .await
-            .map_err(map_err)?;
-            tx.commit().await.map_err(map_err)?;
-            return row.into_job().map(Some);
-        }
+        let job = sql::claim_job::<Postgres>(&mut tx, worker, lease_s, max_attempts).await?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(job)
     }
 
     async fn renew_lease(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         lease_s: f64,
     ) -> Result<bool, StoreError> {
-        let Some(id) = parse_id(job_id) else {
-            return Ok(false);
-        };
-        let at = now();
-        let renewed = sqlx::query(
-            "UPDATE recalibration_jobs SET lease_until = $1, updated_at = $2 \
-             WHERE id = $3 AND worker = $4 AND status = 'running'",
-        )
-        .bind(nanos_after(at, lease_s))
-        .bind(at.tai_nanos())
-        .bind(id)
-        .bind(worker)
-        .execute(&self.pool)
-        .await
-        .map_err(map_err)?
-        .rows_affected();
-        Ok(renewed == 1)
+        sql::renew_lease(&self.pool, job, worker, lease_s).await
     }
 
     async fn complete_job(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         calibration: &NewCalibration,
     ) -> Result<Option<SavedCalibration>, StoreError> {
-        let Some(id) = parse_id(job_id) else {
-            return Ok(None);
-        };
         let mut tx = self.pool.begin().await.map_err(map_err)?;
-        // The row lock orders this against a concurrent reclaim: whichever comes second sees
-        // the other's outcome (job taken by another worker, or already succeeded).
-        let held: Option<i64> = sqlx::query_scalar(
-            "SELECT id FROM recalibration_jobs \
-             WHERE id = $1 AND worker = $2 AND status = 'running' FOR UPDATE",
-        )
-        .bind(id)
-        .bind(worker)
-        .fetch_optional(&mut *tx)
-        .await
-        .map_err(map_err)?;
-        if held.is_none() {
+        let saved = sql::complete_job::<Postgres>(&mut tx, job, worker, calibration).await?;
+        if saved.is_some() {
+            tx.commit().await.map_err(map_err)?;
+        } else {
             tx.rollback().await.map_err(map_err)?;
-            return Ok(None);
         }
-        let (installation_id, saved) = Self::insert_calibration(&mut tx, calibration).await?;
-        sqlx::query(
-            "UPDATE recalibration_jobs SET status = 'succeeded', installation_id = $1, \
-             model_ids = $2::json, lease_until = NULL, error = NULL, updated_at = $3 \
-             WHERE id = $4",
-        )
-        .bind(installation_id)
-        .bind(shared::to_json(&saved.model_ids, "model ids")?)
-        .bind(now().tai_nanos())
-        .bind(id)
-        .execute(&mut *tx)
-        .await
-        .map_err(map_err)?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Some(saved))
+        Ok(saved)
     }
 
-    async fn fail_job(&self, job_id: &str, worker: &str, error: &str) -> Result<bool, StoreError> {
-        let Some(id) = parse_id(job_id) else {
-            return Ok(false);
-        };
-        let failed = sqlx::query(
-            "UPDATE recalibration_jobs SET status = 'failed', error = $1, lease_until = NULL, \
-             updated_at = $2 WHERE id = $3 AND worker = $4 AND status = 'running'",
-        )
-        .bind(error)
-        .bind(now().tai_nanos())
-        .bind(id)
-        .bind(worker)
-        .execute(&self.pool)
-        .await
-        .map_err(map_err)?
-        .rows_affected();
-        Ok(failed == 1)
+    async fn fail_job(&self, job: JobId, worker: &str, error: &str) -> Result<bool, StoreError> {
+        sql::fail_job(&self.pool, job, worker, error).await
     }
 
-    async fn job(&self, id: &str) -> Result<Option<Job>, StoreError> {
-        let Some(id) = parse_id(id) else {
-            return Ok(None);
-        };
-        let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {JOB_COLUMNS} FROM recalibration_jobs WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.pool)
-        .await
-        .map_err(map_err)?;
-        row.map(JobRow::into_job).transpose()
+    async fn job(&self, id: JobId) -> Result<Option<Job>, StoreError> {
+        sql::job(&self.pool, id).await
     }
 
     async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError> {
-        let rows: Vec<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {JOB_COLUMNS} FROM recalibration_jobs ORDER BY id DESC LIMIT $1"
-        )))
-        .bind(i64::from(limit))
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        rows.into_iter().map(JobRow::into_job).collect()
+        sql::jobs(&self.pool, limit).await
     }
+}
 
+#[async_trait]
+impl EopStore for PgStore {
     async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError> {
-        let loaded_at = super::now().tai_nanos();
         let mut tx = self.pool.begin().await.map_err(map_err)?;
-        for s in samples {
-            sqlx::query("INSERT INTO eop (mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms, loaded_at) VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (mjd) DO UPDATE SET x_arcsec = EXCLUDED.x_arcsec, y_arcsec = EXCLUDED.y_arcsec, ut1_minus_utc_s = EXCLUDED.ut1_minus_utc_s, lod_ms = EXCLUDED.lod_ms, loaded_at = EXCLUDED.loaded_at")
-                .bind(s.mjd)
-                .bind(s.x_arcsec)
-                .bind(s.y_arcsec)
-                .bind(s.ut1_minus_utc_s)
-                .bind(s.lod_ms)
-                .bind(loaded_at)
-                .execute(&mut *tx)
-                .await
-                .map_err(map_err)?;
-        }
+        let stored = sql::store_eop::<Postgres>(&mut tx, samples).await?;
         tx.commit().await.map_err(map_err)?;
-        Ok(samples.len() as u64)
+        Ok(stored)
     }
 
     async fn eop(&self) -> Result<Vec<EopSample>, StoreError> {
-        let rows: Vec<(f64, f64, f64, f64, Option<f64>)> = sqlx::query_as(
-            "SELECT mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms FROM eop ORDER BY mjd",
-        )
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        Ok(rows
-            .into_iter()
-            .map(
-                |(mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms)| EopSample {
-                    mjd,
-                    x_arcsec,
-                    y_arcsec,
-                    ut1_minus_utc_s,
-                    lod_ms,
-                },
-            )
-            .collect())
-    }
-
-    async fn save_calibration(
-        &self,
-        calibration: &NewCalibration,
-    ) -> Result<SavedCalibration, StoreError> {
-        let mut tx = self.pool.begin().await.map_err(map_err)?;
-        let (_, saved) = Self::insert_calibration(&mut tx, calibration).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(saved)
+        sql::eop(&self.pool).await
     }
 }

@@ -10,7 +10,8 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::{
-    DailyCoverage, InstallationVersion, Job, JobRequest, JobStatus, ModelVersion, StoreError,
+    DailyCoverage, InstallationId, InstallationVersion, Job, JobId, JobRequest, JobStatus, ModelId,
+    ModelVersion, NewInstallation, NewModel, StoreError,
 };
 use crate::domain::calibration::ModelFamily;
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
@@ -27,15 +28,6 @@ pub(super) fn sensor_from_code(code: i64) -> Result<Sensor, StoreError> {
         3 => Ok(Sensor::Ss3),
         other => Err(StoreError::Corrupt(format!("unknown sensor code {other}"))),
     }
-}
-
-/// An id as the database keys it. Ids are opaque decimal strings to clients, so anything
-/// else simply names no row (`None`), never an error.
-pub(super) fn parse_id(id: &str) -> Option<i64> {
-    if id.is_empty() || id.len() > 19 || !id.bytes().all(|b| b.is_ascii_digit()) {
-        return None;
-    }
-    id.parse().ok()
 }
 
 /// A maximum gap in seconds as nanoseconds; negative or NaN allows no gap at all.
@@ -320,7 +312,7 @@ fn unsigned(value: i64, what: &str) -> Result<u32, StoreError> {
 /// The stored row of an installation version (same columns in both backends).
 #[derive(Debug, sqlx::FromRow)]
 pub(super) struct InstallationRow {
-    id: i64,
+    id: InstallationId,
     epoch: i64,
     window_start: i64,
     window_end: i64,
@@ -342,15 +334,10 @@ pub(super) struct InstallationRow {
     created_at: i64,
 }
 
-pub(super) const INSTALLATION_COLUMNS: &str = "id, epoch, window_start, window_end, \
-    ss1_qw, ss1_qx, ss1_qy, ss1_qz, ss2_qw, ss2_qx, ss2_qy, ss2_qz, \
-    ss3_qw, ss3_qx, ss3_qy, ss3_qz, \
-    ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at";
-
 impl InstallationRow {
     pub fn into_version(self) -> InstallationVersion {
         InstallationVersion {
-            id: self.id.to_string(),
+            id: self.id,
             epoch: Instant::from_tai_nanos(self.epoch),
             window_start: Instant::from_tai_nanos(self.window_start),
             window_end: Instant::from_tai_nanos(self.window_end),
@@ -370,7 +357,7 @@ impl InstallationRow {
 }
 
 /// The 15 numbers of an installation version in column order (`ss1_qw` … `ss3_correction`).
-pub(super) fn installation_numbers(installation: &InstallationVersion) -> [f64; 15] {
+pub(super) fn installation_numbers(installation: &NewInstallation) -> [f64; 15] {
     let q = &installation.q_body_from_sensor;
     let c = &installation.correction_arcsec;
     let [a, b, d] = [
@@ -387,7 +374,7 @@ pub(super) fn installation_numbers(installation: &InstallationVersion) -> [f64; 
 /// them with `::text`).
 #[derive(Debug, sqlx::FromRow)]
 pub(super) struct ModelRow {
-    id: i64,
+    id: ModelId,
     pair: String,
     epoch: i64,
     window_start: i64,
@@ -399,14 +386,14 @@ pub(super) struct ModelRow {
     residual_arcsec: String,
     fourier: String,
     fourier_residual_arcsec: String,
-    installation_id: i64,
+    installation_id: InstallationId,
     created_at: i64,
 }
 
 impl ModelRow {
     pub fn into_version(self) -> Result<ModelVersion, StoreError> {
         Ok(ModelVersion {
-            id: self.id.to_string(),
+            id: self.id,
             pair: self
                 .pair
                 .parse::<Pair>()
@@ -424,7 +411,7 @@ impl ModelRow {
                 &self.fourier_residual_arcsec,
                 "Fourier model residuals",
             )?,
-            installation_id: self.installation_id.to_string(),
+            installation_id: self.installation_id,
             created_at: Instant::from_tai_nanos(self.created_at),
         })
     }
@@ -441,7 +428,7 @@ pub(super) struct ModelJson {
 }
 
 impl ModelJson {
-    pub fn of(model: &ModelVersion) -> Result<Self, StoreError> {
+    pub fn of(model: &NewModel) -> Result<Self, StoreError> {
         Ok(Self {
             family: family_name(model.family)?,
             model: to_json(&model.model, "model")?,
@@ -458,7 +445,7 @@ impl ModelJson {
 /// The stored row of a recalibration job (`model_ids` as JSON text).
 #[derive(Debug, sqlx::FromRow)]
 pub(super) struct JobRow {
-    id: i64,
+    id: JobId,
     window_start: i64,
     window_end: i64,
     segments: i64,
@@ -467,7 +454,7 @@ pub(super) struct JobRow {
     attempts: i64,
     worker: Option<String>,
     lease_until: Option<i64>,
-    installation_id: Option<i64>,
+    installation_id: Option<InstallationId>,
     model_ids: String,
     error: Option<String>,
     created_at: i64,
@@ -489,7 +476,7 @@ impl JobRow {
             }
         };
         Ok(Job {
-            id: self.id.to_string(),
+            id: self.id,
             request: JobRequest {
                 start: Instant::from_tai_nanos(self.window_start),
                 end: Instant::from_tai_nanos(self.window_end),
@@ -500,7 +487,7 @@ impl JobRow {
             attempts: unsigned(self.attempts, "attempts")?,
             worker: self.worker,
             lease_until: self.lease_until.map(Instant::from_tai_nanos),
-            installation_id: self.installation_id.map(|id| id.to_string()),
+            installation_id: self.installation_id,
             model_ids: from_json(&self.model_ids, "job model ids")?,
             error: self.error,
             created_at: Instant::from_tai_nanos(self.created_at),
@@ -600,14 +587,5 @@ mod tests {
             assert_eq!(sizes.iter().sum::<usize>(), n);
             assert!(sizes.iter().all(|s| s.is_power_of_two() && *s <= 256));
         }
-    }
-
-    #[test]
-    fn ids_are_decimal_or_nothing() {
-        assert_eq!(parse_id("42"), Some(42));
-        assert_eq!(parse_id("-1"), None);
-        assert_eq!(parse_id("4x"), None);
-        assert_eq!(parse_id(""), None);
-        assert_eq!(parse_id("99999999999999999999"), None);
     }
 }

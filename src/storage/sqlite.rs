@@ -21,17 +21,21 @@ use std::time::Duration;
 use async_trait::async_trait;
 
 use crate::domain::eop::EopSample;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteQueryResult,
+    SqliteSynchronous,
+};
 use sqlx::{Sqlite, SqlitePool, Transaction};
 
 use super::shared::{
-    self, CoverageDelta, INSTALLATION_COLUMNS, InstallationRow, JobRow, ModelJson, ModelRow,
-    chunk_sizes, gap_nanos, installation_numbers, nanos_after, parse_id, plan_coverage,
-    plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
+    self, CoverageDelta, ModelRow, chunk_sizes, gap_nanos, plan_coverage, plan_orbit_batch,
+    plan_star_batch, sensor_code, star_sample,
 };
+use super::sql::{self, Dialect};
 use super::{
-    DailyCoverage, IngestOutcome, InstallationVersion, Job, JobRequest, ModelVersion,
-    NewCalibration, SavedCalibration, Store, StoreError, now,
+    DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
+    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
+    StoreError, TelemetryStore, VersionStore, now,
 };
 use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
 
@@ -73,12 +77,6 @@ fn power_of_two_shapes(head: &str, row: &str) -> Vec<String> {
 fn shape(shapes: &'static [String], rows: usize) -> &'static str {
     shapes[rows.trailing_zeros() as usize].as_str()
 }
-
-const MODEL_COLUMNS: &str = "id, pair, epoch, window_start, window_end, segments, harmonics, \
-    family, model, residual_arcsec, fourier, fourier_residual_arcsec, installation_id, created_at";
-
-const JOB_COLUMNS: &str = "id, window_start, window_end, segments, harmonics, status, attempts, \
-    worker, lease_until, installation_id, model_ids, error, created_at, updated_at";
 
 /// The SQLite backend. See the module documentation for its concurrency and durability.
 #[derive(Debug, Clone)]
@@ -215,80 +213,85 @@ impl SqliteStore {
         }
         Ok(inserted)
     }
+}
 
-    async fn insert_calibration(
-        tx: &mut Transaction<'static, Sqlite>,
-        calibration: &NewCalibration,
-    ) -> Result<(i64, SavedCalibration), StoreError> {
-        let created_at = now().tai_nanos();
-        let installation = &calibration.installation;
-        let mut query = sqlx::query_scalar(
-            "INSERT INTO installation_versions (epoch, window_start, window_end, \
-             ss1_qw, ss1_qx, ss1_qy, ss1_qz, ss2_qw, ss2_qx, ss2_qy, ss2_qz, \
-             ss3_qw, ss3_qx, ss3_qy, ss3_qz, \
-             ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at) \
-             VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
-             $18, $19) RETURNING id",
+/// Queries no part of the service runs (the storage contract suite does): kept out of the
+/// [`Store`](super::Store) traits so that no other store has to provide them.
+impl SqliteStore {
+    /// The last *valid* sample of `sensor` at or before `t` and the first valid one at or
+    /// after it, each only if within `max_gap_s` of `t`.
+    pub async fn star_samples_around(
+        &self,
+        sensor: Sensor,
+        t: Instant,
+        max_gap_s: f64,
+    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError> {
+        let gap = gap_nanos(max_gap_s);
+        let t = t.tai_nanos();
+        let rows: Vec<AroundColumns> = sqlx::query_as(
+            "SELECT * FROM (SELECT 0, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+               WHERE sensor = $1 AND t <= $2 AND t >= $3 AND valid ORDER BY t DESC LIMIT 1) \
+             UNION ALL \
+             SELECT * FROM (SELECT 1, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
+               WHERE sensor = $1 AND t >= $2 AND t <= $4 AND valid ORDER BY t LIMIT 1)",
         )
-        .bind(installation.epoch.tai_nanos())
-        .bind(installation.window_start.tai_nanos())
-        .bind(installation.window_end.tai_nanos());
-        for number in installation_numbers(installation) {
-            query = query.bind(number);
-        }
-        let installation_id: i64 = query
-            .bind(created_at)
-            .fetch_one(&mut **tx)
-            .await
-            .map_err(map_err)?;
-        let mut model_ids = Vec::with_capacity(calibration.models.len());
-        for model in &calibration.models {
-            let json = ModelJson::of(model)?;
-            let id: i64 = sqlx::query_scalar(
-                "INSERT INTO model_versions (pair, epoch, window_start, window_end, segments, \
-                 harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
-                 installation_id, created_at) \
-                 VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13) RETURNING id",
-            )
-            .bind(model.pair.as_str())
-            .bind(model.epoch.tai_nanos())
-            .bind(model.window_start.tai_nanos())
-            .bind(model.window_end.tai_nanos())
-            .bind(i64::from(model.segments))
-            .bind(i64::from(model.harmonics))
-            .bind(json.family)
-            .bind(json.model)
-            .bind(json.residual_arcsec)
-            .bind(json.fourier)
-            .bind(json.fourier_residual_arcsec)
-            .bind(installation_id)
-            .bind(created_at)
-            .fetch_one(&mut **tx)
-            .await
-            .map_err(map_err)?;
-            model_ids.push(id.to_string());
-        }
-        Ok((
-            installation_id,
-            SavedCalibration {
-                installation_id: installation_id.to_string(),
-                model_ids,
-            },
-        ))
-    }
-
-    async fn job_in(
-        tx: &mut Transaction<'static, Sqlite>,
-        id: i64,
-    ) -> Result<Option<Job>, StoreError> {
-        let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {JOB_COLUMNS} FROM recalibration_jobs WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&mut **tx)
+        .bind(sensor_code(sensor))
+        .bind(t)
+        .bind(t.saturating_sub(gap))
+        .bind(t.saturating_add(gap))
+        .fetch_all(&self.reader)
         .await
         .map_err(map_err)?;
-        row.map(JobRow::into_job).transpose()
+        let (mut before, mut after) = (None, None);
+        for (side, sensor, t, w, x, y, z, valid) in rows {
+            let sample = Some(star_from_columns((sensor, t, w, x, y, z, valid))?);
+            if side == 0 {
+                before = sample;
+            } else {
+                after = sample;
+            }
+        }
+        Ok((before, after))
+    }
+
+    /// Up to `n` orbit samples at or before `t` and up to `n` after it, ordered by `t`,
+    /// each within `max_gap_s` of `t`.
+    pub async fn orbit_samples_around(
+        &self,
+        t: Instant,
+        n: u32,
+        max_gap_s: f64,
+    ) -> Result<Vec<OrbitSample>, StoreError> {
+        let gap = gap_nanos(max_gap_s);
+        let t = t.tai_nanos();
+        let rows: Vec<OrbitColumns> = sqlx::query_as(
+            "SELECT * FROM (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
+               WHERE t <= $1 AND t >= $2 ORDER BY t DESC LIMIT $4) \
+             UNION ALL \
+             SELECT * FROM (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
+               WHERE t > $1 AND t <= $3 ORDER BY t LIMIT $4)",
+        )
+        .bind(t)
+        .bind(t.saturating_sub(gap))
+        .bind(t.saturating_add(gap))
+        .bind(i64::from(n))
+        .fetch_all(&self.reader)
+        .await
+        .map_err(map_err)?;
+        let mut samples: Vec<OrbitSample> = rows.into_iter().map(shared::orbit_sample).collect();
+        samples.sort_by_key(|s| s.t);
+        Ok(samples)
+    }
+
+    /// Store a calibration outside any job.
+    pub async fn save_calibration(
+        &self,
+        calibration: &NewCalibration,
+    ) -> Result<SavedCalibration, StoreError> {
+        let mut tx = self.begin_write().await?;
+        let saved = sql::insert_calibration::<Sqlite>(&mut tx, calibration).await?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(saved)
     }
 }
 
@@ -320,6 +323,8 @@ fn map_migrate_err(error: sqlx::migrate::MigrateError) -> StoreError {
 }
 
 type StarColumns = (i64, i64, f64, f64, f64, f64, bool);
+/// The side of `t` (0 before, 1 after), then the star columns.
+type AroundColumns = (i64, i64, i64, f64, f64, f64, f64, bool);
 type OrbitColumns = (i64, f64, f64, f64, f64, f64, f64);
 
 fn star_from_columns(
@@ -328,16 +333,36 @@ fn star_from_columns(
     star_sample(sensor, t, (w, x, y, z), valid)
 }
 
-#[async_trait]
-impl Store for SqliteStore {
-    async fn ping(&self) -> Result<(), StoreError> {
-        sqlx::query("SELECT 1")
-            .execute(&self.reader)
-            .await
-            .map_err(map_err)?;
-        Ok(())
+impl Dialect for Sqlite {
+    const MODEL_COLUMNS: &'static str = "id, pair, epoch, window_start, window_end, segments, \
+        harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
+        installation_id, created_at";
+    const JOB_COLUMNS: &'static str = "id, window_start, window_end, segments, harmonics, \
+        status, attempts, worker, lease_until, installation_id, model_ids, error, created_at, \
+        updated_at";
+    // JSON is stored as text, and every write holds the one write lock from `BEGIN IMMEDIATE`.
+    const AS_JSON: &'static str = "";
+    const LOCK_ROW: &'static str = "";
+    const LOCK_UNLOCKED_ROW: &'static str = "";
+
+    fn map_err(error: sqlx::Error) -> StoreError {
+        map_err(error)
     }
 
+    fn rows_affected(result: &SqliteQueryResult) -> u64 {
+        result.rows_affected()
+    }
+}
+
+#[async_trait]
+impl Ping for SqliteStore {
+    async fn ping(&self) -> Result<(), StoreError> {
+        sql::ping(&self.reader).await
+    }
+}
+
+#[async_trait]
+impl TelemetryStore for SqliteStore {
     async fn ingest_star_batch(
         &self,
         batch_id: &str,
@@ -474,76 +499,7 @@ impl Store for SqliteStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<OrbitSample>, StoreError> {
-        let rows: Vec<OrbitColumns> = sqlx::query_as(
-            "SELECT t, x, y, z, vx, vy, vz FROM orbit_samples WHERE t >= $1 AND t <= $2 ORDER BY t",
-        )
-        .bind(start.tai_nanos())
-        .bind(end.tai_nanos())
-        .fetch_all(&self.reader)
-        .await
-        .map_err(map_err)?;
-        Ok(rows.into_iter().map(shared::orbit_sample).collect())
-    }
-
-    async fn star_samples_around(
-        &self,
-        sensor: Sensor,
-        t: Instant,
-        max_gap_s: f64,
-    ) -> Result<(Option<StarSample>, Option<StarSample>), StoreError> {
-        let gap = gap_nanos(max_gap_s);
-        let t = t.tai_nanos();
-        let rows: Vec<(i64, i64, i64, f64, f64, f64, f64, bool)> = sqlx::query_as(
-            "SELECT * FROM (SELECT 0, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-               WHERE sensor = $1 AND t <= $2 AND t >= $3 AND valid ORDER BY t DESC LIMIT 1) \
-             UNION ALL \
-             SELECT * FROM (SELECT 1, sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-               WHERE sensor = $1 AND t >= $2 AND t <= $4 AND valid ORDER BY t LIMIT 1)",
-        )
-        .bind(sensor_code(sensor))
-        .bind(t)
-        .bind(t.saturating_sub(gap))
-        .bind(t.saturating_add(gap))
-        .fetch_all(&self.reader)
-        .await
-        .map_err(map_err)?;
-        let (mut before, mut after) = (None, None);
-        for (side, sensor, t, w, x, y, z, valid) in rows {
-            let sample = Some(star_from_columns((sensor, t, w, x, y, z, valid))?);
-            if side == 0 {
-                before = sample;
-            } else {
-                after = sample;
-            }
-        }
-        Ok((before, after))
-    }
-
-    async fn orbit_samples_around(
-        &self,
-        t: Instant,
-        n: u32,
-        max_gap_s: f64,
-    ) -> Result<Vec<OrbitSample>, StoreError> {
-        let gap = gap_nanos(max_gap_s);
-        let t = t.tai_nanos();
-        let rows: Vec<OrbitColumns> = sqlx::query_as(
-            "SELECT * FROM (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
-               WHERE t <= $1 AND t >= $2 ORDER BY t DESC LIMIT $4) \
-             UNION ALL \
-             SELECT * FROM (SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
-               WHERE t > $1 AND t <= $3 ORDER BY t LIMIT $4)",
-        )
-        .bind(t)
-        .bind(t.saturating_sub(gap))
-        .bind(t.saturating_add(gap))
-        .bind(i64::from(n))
-        .fetch_all(&self.reader)
-        .await
-        .map_err(map_err)?;
-        let mut samples: Vec<OrbitSample> = rows.into_iter().map(shared::orbit_sample).collect();
-        samples.sort_by_key(|s| s.t);
-        Ok(samples)
+        sql::orbit_samples(&self.reader, start, end).await
     }
 
     async fn coverage(
@@ -585,41 +541,6 @@ impl Store for SqliteStore {
         shared::coverage_rows(rows)
     }
 
-    async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError> {
-        let rows: Vec<ModelRow> = match pair {
-            Some(pair) => sqlx::query_as(sqlx::AssertSqlSafe(format!(
-                "SELECT {MODEL_COLUMNS} FROM model_versions WHERE pair = $1 \
-                 ORDER BY epoch DESC, created_at DESC, id DESC"
-            )))
-            .bind(pair.as_str())
-            .fetch_all(&self.reader)
-            .await
-            .map_err(map_err)?,
-            None => sqlx::query_as(sqlx::AssertSqlSafe(format!(
-                "SELECT {MODEL_COLUMNS} FROM model_versions \
-                 ORDER BY epoch DESC, created_at DESC, id DESC"
-            )))
-            .fetch_all(&self.reader)
-            .await
-            .map_err(map_err)?,
-        };
-        rows.into_iter().map(ModelRow::into_version).collect()
-    }
-
-    async fn model(&self, id: &str) -> Result<Option<ModelVersion>, StoreError> {
-        let Some(id) = parse_id(id) else {
-            return Ok(None);
-        };
-        let row: Option<ModelRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {MODEL_COLUMNS} FROM model_versions WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.reader)
-        .await
-        .map_err(map_err)?;
-        row.map(ModelRow::into_version).transpose()
-    }
-
     async fn telemetry_stamp(&self) -> Result<String, StoreError> {
         // The count moves with every committed batch, even one whose `seq` is below the
         // maximum (sequences are handed out before commit, in any order).
@@ -630,7 +551,10 @@ impl Store for SqliteStore {
                 .map_err(map_err)?;
         Ok(stamp)
     }
+}
 
+#[async_trait]
+impl VersionStore for SqliteStore {
     async fn versions_stamp(&self) -> Result<String, StoreError> {
         let (stamp,): (String,) = sqlx::query_as(
             "SELECT (SELECT COUNT(*) FROM model_versions) || ':' || \
@@ -643,75 +567,56 @@ impl Store for SqliteStore {
         Ok(stamp)
     }
 
-    async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
-        let rows: Vec<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {INSTALLATION_COLUMNS} FROM installation_versions \
-             ORDER BY epoch DESC, created_at DESC, id DESC"
-        )))
-        .fetch_all(&self.reader)
-        .await
-        .map_err(map_err)?;
-        Ok(rows
-            .into_iter()
-            .map(InstallationRow::into_version)
-            .collect())
-    }
-
-    async fn installation(&self, id: &str) -> Result<Option<InstallationVersion>, StoreError> {
-        let Some(id) = parse_id(id) else {
-            return Ok(None);
+    async fn models(&self, pair: Option<Pair>) -> Result<Vec<ModelVersion>, StoreError> {
+        let rows: Vec<ModelRow> = match pair {
+            Some(pair) => sqlx::query_as(sqlx::AssertSqlSafe(format!(
+                "SELECT {} FROM model_versions WHERE pair = $1 \
+                 ORDER BY epoch DESC, created_at DESC, id DESC",
+                Sqlite::MODEL_COLUMNS
+            )))
+            .bind(pair.as_str())
+            .fetch_all(&self.reader)
+            .await
+            .map_err(map_err)?,
+            None => sqlx::query_as(sqlx::AssertSqlSafe(format!(
+                "SELECT {} FROM model_versions \
+                 ORDER BY epoch DESC, created_at DESC, id DESC",
+                Sqlite::MODEL_COLUMNS
+            )))
+            .fetch_all(&self.reader)
+            .await
+            .map_err(map_err)?,
         };
-        let row: Option<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {INSTALLATION_COLUMNS} FROM installation_versions WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.reader)
-        .await
-        .map_err(map_err)?;
-        Ok(row.map(InstallationRow::into_version))
+        rows.into_iter().map(ModelRow::into_version).collect()
     }
 
+    async fn model(&self, id: ModelId) -> Result<Option<ModelVersion>, StoreError> {
+        sql::model(&self.reader, id).await
+    }
+
+    async fn installations(&self) -> Result<Vec<InstallationVersion>, StoreError> {
+        sql::installations(&self.reader).await
+    }
+
+    async fn installation(
+        &self,
+        id: InstallationId,
+    ) -> Result<Option<InstallationVersion>, StoreError> {
+        sql::installation(&self.reader, id).await
+    }
+}
+
+#[async_trait]
+impl JobStore for SqliteStore {
     async fn enqueue_job(&self, request: &JobRequest) -> Result<(Job, bool), StoreError> {
-        let at = now().tai_nanos();
         // The write lock is held from BEGIN IMMEDIATE, so "insert unless pending, else read
         // the pending one" cannot interleave with another enqueue or a job finishing.
         let mut tx = self.begin_write().await?;
-        let inserted: Option<i64> = sqlx::query_scalar(
-            "INSERT INTO recalibration_jobs (window_start, window_end, segments, harmonics, \
-             status, created_at, updated_at) VALUES ($1, $2, $3, $4, 'queued', $5, $5) \
-             ON CONFLICT (window_start, window_end, segments, harmonics) \
-             WHERE status IN ('queued', 'running') DO NOTHING RETURNING id",
-        )
-        .bind(request.start.tai_nanos())
-        .bind(request.end.tai_nanos())
-        .bind(i64::from(request.segments))
-        .bind(i64::from(request.harmonics))
-        .bind(at)
-        .fetch_optional(&mut *tx)
-        .await
-        .map_err(map_err)?;
-        let (id, created) = match inserted {
-            Some(id) => (id, true),
-            None => {
-                let pending: i64 = sqlx::query_scalar(
-                    "SELECT id FROM recalibration_jobs WHERE window_start = $1 AND window_end = $2 \
-                     AND segments = $3 AND harmonics = $4 AND status IN ('queued', 'running')",
-                )
-                .bind(request.start.tai_nanos())
-                .bind(request.end.tai_nanos())
-                .bind(i64::from(request.segments))
-                .bind(i64::from(request.harmonics))
-                .fetch_one(&mut *tx)
-                .await
-                .map_err(map_err)?;
-                (pending, false)
-            }
-        };
-        let job = Self::job_in(&mut tx, id)
+        let enqueued = sql::enqueue_job::<Sqlite>(&mut tx, request)
             .await?
-            .ok_or_else(|| StoreError::Other(format!("job {id} vanished while enqueuing")))?;
+            .ok_or_else(|| StoreError::Other("the pending job vanished while enqueuing".into()))?;
         tx.commit().await.map_err(map_err)?;
-        Ok((job, created))
+        Ok(enqueued)
     }
 
     async fn claim_job(
@@ -720,210 +625,66 @@ impl Store for SqliteStore {
         lease_s: f64,
         max_attempts: u32,
     ) -> Result<Option<Job>, StoreError> {
-        let at = now();
         let mut tx = self.begin_write().await?;
-        loop {
-            let candidate: Option<(i64, i64)> = sqlx::query_as(
-                "SELECT id, attempts FROM recalibration_jobs \
-                 WHERE status = 'queued' OR (status = 'running' AND lease_until < $1) \
-                 ORDER BY id LIMIT 1",
-            )
-            .bind(at.tai_nanos())
-            .fetch_optional(&mut *tx)
-            .await
-            .map_err(map_err)?;
-            let Some((id, attempts)) = candidate else {
-                tx.commit().await.map_err(map_err)?;
-                return Ok(None);
-            };
-            if attempts >= i64::from(max_attempts) {
-                sqlx::query(
-                    "UPDATE recalibration_jobs SET status = 'failed', error = $1, \
-                     lease_until = NULL, updated_at = $2 WHERE id = $3",
-                )
-                .bind(shared::exhausted_message(attempts))
-                .bind(at.tai_nanos())
-                .bind(id)
-                .execute(&mut *tx)
-                .await
-                .map_err(map_err)?;
-                continue;
-            }
-            sqlx::query(
-                "UPDATE recalibration_jobs SET status = 'running', attempts = attempts + 1, \
-                 worker = $1, lease_until = $2, updated_at = $3 WHERE id = $4",
-            )
-            .bind(worker)
-            .bind(nanos_after(at, lease_s))
-            .bind(at.tai_nanos())
-            .bind(id)
-            .execute(&mut *tx)
-            .await
-            .map_err(map_err)?;
-            let job = Self::job_in(&mut tx, id).await?;
-            tx.commit().await.map_err(map_err)?;
-            return Ok(job);
-        }
+        let job = sql::claim_job::<Sqlite>(&mut tx, worker, lease_s, max_attempts).await?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(job)
     }
 
     async fn renew_lease(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         lease_s: f64,
     ) -> Result<bool, StoreError> {
-        let Some(id) = parse_id(job_id) else {
-            return Ok(false);
-        };
-        let at = now();
         let mut tx = self.begin_write().await?;
-        let renewed = sqlx::query(
-            "UPDATE recalibration_jobs SET lease_until = $1, updated_at = $2 \
-             WHERE id = $3 AND worker = $4 AND status = 'running'",
-        )
-        .bind(nanos_after(at, lease_s))
-        .bind(at.tai_nanos())
-        .bind(id)
-        .bind(worker)
-        .execute(&mut *tx)
-        .await
-        .map_err(map_err)?
-        .rows_affected();
+        let renewed = sql::renew_lease(&mut *tx, job, worker, lease_s).await?;
         tx.commit().await.map_err(map_err)?;
-        Ok(renewed == 1)
+        Ok(renewed)
     }
 
     async fn complete_job(
         &self,
-        job_id: &str,
+        job: JobId,
         worker: &str,
         calibration: &NewCalibration,
     ) -> Result<Option<SavedCalibration>, StoreError> {
-        let Some(id) = parse_id(job_id) else {
-            return Ok(None);
-        };
         let mut tx = self.begin_write().await?;
-        let held: Option<i64> = sqlx::query_scalar(
-            "SELECT id FROM recalibration_jobs WHERE id = $1 AND worker = $2 AND status = 'running'",
-        )
-        .bind(id)
-        .bind(worker)
-        .fetch_optional(&mut *tx)
-        .await
-        .map_err(map_err)?;
-        if held.is_none() {
+        let saved = sql::complete_job::<Sqlite>(&mut tx, job, worker, calibration).await?;
+        if saved.is_some() {
+            tx.commit().await.map_err(map_err)?;
+        } else {
             tx.rollback().await.map_err(map_err)?;
-            return Ok(None);
         }
-        let (installation_id, saved) = Self::insert_calibration(&mut tx, calibration).await?;
-        sqlx::query(
-            "UPDATE recalibration_jobs SET status = 'succeeded', installation_id = $1, \
-             model_ids = $2, lease_until = NULL, error = NULL, updated_at = $3 WHERE id = $4",
-        )
-        .bind(installation_id)
-        .bind(shared::to_json(&saved.model_ids, "model ids")?)
-        .bind(now().tai_nanos())
-        .bind(id)
-        .execute(&mut *tx)
-        .await
-        .map_err(map_err)?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(Some(saved))
+        Ok(saved)
     }
 
-    async fn fail_job(&self, job_id: &str, worker: &str, error: &str) -> Result<bool, StoreError> {
-        let Some(id) = parse_id(job_id) else {
-            return Ok(false);
-        };
+    async fn fail_job(&self, job: JobId, worker: &str, error: &str) -> Result<bool, StoreError> {
         let mut tx = self.begin_write().await?;
-        let failed = sqlx::query(
-            "UPDATE recalibration_jobs SET status = 'failed', error = $1, lease_until = NULL, \
-             updated_at = $2 WHERE id = $3 AND worker = $4 AND status = 'running'",
-        )
-        .bind(error)
-        .bind(now().tai_nanos())
-        .bind(id)
-        .bind(worker)
-        .execute(&mut *tx)
-        .await
-        .map_err(map_err)?
-        .rows_affected();
+        let failed = sql::fail_job(&mut *tx, job, worker, error).await?;
         tx.commit().await.map_err(map_err)?;
-        Ok(failed == 1)
+        Ok(failed)
     }
 
-    async fn job(&self, id: &str) -> Result<Option<Job>, StoreError> {
-        let Some(id) = parse_id(id) else {
-            return Ok(None);
-        };
-        let row: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {JOB_COLUMNS} FROM recalibration_jobs WHERE id = $1"
-        )))
-        .bind(id)
-        .fetch_optional(&self.reader)
-        .await
-        .map_err(map_err)?;
-        row.map(JobRow::into_job).transpose()
+    async fn job(&self, id: JobId) -> Result<Option<Job>, StoreError> {
+        sql::job(&self.reader, id).await
     }
 
     async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError> {
-        let rows: Vec<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-            "SELECT {JOB_COLUMNS} FROM recalibration_jobs ORDER BY id DESC LIMIT $1"
-        )))
-        .bind(i64::from(limit))
-        .fetch_all(&self.reader)
-        .await
-        .map_err(map_err)?;
-        rows.into_iter().map(JobRow::into_job).collect()
+        sql::jobs(&self.reader, limit).await
     }
+}
 
+#[async_trait]
+impl EopStore for SqliteStore {
     async fn store_eop(&self, samples: &[EopSample]) -> Result<u64, StoreError> {
-        let loaded_at = super::now().tai_nanos();
         let mut tx = self.begin_write().await?;
-        for s in samples {
-            sqlx::query("INSERT INTO eop (mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms, loaded_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6) ON CONFLICT (mjd) DO UPDATE SET x_arcsec = excluded.x_arcsec, y_arcsec = excluded.y_arcsec, ut1_minus_utc_s = excluded.ut1_minus_utc_s, lod_ms = excluded.lod_ms, loaded_at = excluded.loaded_at")
-                .bind(s.mjd)
-                .bind(s.x_arcsec)
-                .bind(s.y_arcsec)
-                .bind(s.ut1_minus_utc_s)
-                .bind(s.lod_ms)
-                .bind(loaded_at)
-                .execute(&mut *tx)
-                .await
-                .map_err(map_err)?;
-        }
+        let stored = sql::store_eop::<Sqlite>(&mut tx, samples).await?;
         tx.commit().await.map_err(map_err)?;
-        Ok(samples.len() as u64)
+        Ok(stored)
     }
 
     async fn eop(&self) -> Result<Vec<EopSample>, StoreError> {
-        let rows: Vec<(f64, f64, f64, f64, Option<f64>)> = sqlx::query_as(
-            "SELECT mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms FROM eop ORDER BY mjd",
-        )
-        .fetch_all(&self.reader)
-        .await
-        .map_err(map_err)?;
-        Ok(rows
-            .into_iter()
-            .map(
-                |(mjd, x_arcsec, y_arcsec, ut1_minus_utc_s, lod_ms)| EopSample {
-                    mjd,
-                    x_arcsec,
-                    y_arcsec,
-                    ut1_minus_utc_s,
-                    lod_ms,
-                },
-            )
-            .collect())
-    }
-
-    async fn save_calibration(
-        &self,
-        calibration: &NewCalibration,
-    ) -> Result<SavedCalibration, StoreError> {
-        let mut tx = self.begin_write().await?;
-        let (_, saved) = Self::insert_calibration(&mut tx, calibration).await?;
-        tx.commit().await.map_err(map_err)?;
-        Ok(saved)
+        sql::eop(&self.reader).await
     }
 }

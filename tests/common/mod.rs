@@ -107,6 +107,29 @@ impl Database {
     }
 }
 
+/// Store a calibration outside any job, as the offline tools of a test do: through a store
+/// of its own on `database`, which the service under test notices as another replica's.
+pub async fn save_calibration(
+    database: &Database,
+    calibration: &alfe::storage::NewCalibration,
+) -> alfe::storage::SavedCalibration {
+    let url = database.url();
+    match database {
+        Database::Sqlite(_) => {
+            let store = alfe::storage::SqliteStore::connect(&url).await.unwrap();
+            let saved = store.save_calibration(calibration).await.unwrap();
+            store.close().await;
+            saved
+        }
+        Database::Postgres { .. } => {
+            let store = alfe::storage::PgStore::connect(&url).await.unwrap();
+            let saved = store.save_calibration(calibration).await.unwrap();
+            store.close().await;
+            saved
+        }
+    }
+}
+
 pub const ADMIN_TOKEN: &str = "admin-secret";
 
 /// A running service on a loopback port, with its background loops.
