@@ -39,6 +39,7 @@ use crate::http::models::{InstallationSummary, ModelDetail, ModelSummary};
 use crate::report::{SimulationManifest, config_for};
 use crate::serve::Background;
 use crate::storage::JobStatus;
+use crate::storage::ModelId;
 use crate::wire::QuaternionDto;
 
 /// Ground sample distance of the check-point errors, m (705 km · 2e-5 / 0.7).
@@ -395,15 +396,11 @@ async fn chain(
         let list: Vec<ModelSummary> = client
             .get_json("/v1/models", &[("pair", pair.as_str().to_owned())])
             .await?;
-        let id = list
-            .first()
-            .with_context(|| format!("no {pair} model"))?
-            .id
-            .clone();
+        let id = list.first().with_context(|| format!("no {pair} model"))?.id;
         let detail: ModelDetail = client.get_json(&format!("/v1/models/{id}"), &[]).await?;
         models.push((id, detail));
     }
-    let [(id12, m12), (id13, m13)]: [(String, ModelDetail); 2] = models
+    let [(id12, m12), (id13, m13)]: [(ModelId, ModelDetail); 2] = models
         .try_into()
         .map_err(|_| anyhow::anyhow!("two model pairs"))?;
     let family = m12.summary.family.as_str().to_owned();
@@ -517,10 +514,10 @@ async fn chain(
     Ok((
         summary,
         (
-            installation.id.clone(),
+            installation.id.to_string(),
             PerModelPair {
-                ss12: id12,
-                ss13: id13,
+                ss12: id12.to_string(),
+                ss13: id13.to_string(),
             },
             family,
         ),

@@ -62,7 +62,7 @@ fn residuals() -> PerAngle<ResidualStats> {
 
 fn model_summary() -> ModelSummary {
     ModelSummary {
-        id: "17".into(),
+        id: "17".parse().unwrap(),
         pair: Pair::Ss13,
         epoch: t("2022-01-01T12:00:00Z"),
         window_start: t("2022-01-01T00:00:00Z"),
@@ -71,7 +71,7 @@ fn model_summary() -> ModelSummary {
         harmonics: 8,
         residual_arcsec: residuals(),
         family: ModelFamily::PiecewiseFourier,
-        installation_version: "4".into(),
+        installation_version: "4".parse().unwrap(),
         created_at: t("2022-01-03T00:00:00.000000001Z"),
     }
 }
@@ -130,10 +130,10 @@ fn ingest_response() {
 #[test]
 fn job() {
     assert_round_trips(&JobDto {
-        job_id: "9".into(),
+        job_id: "9".parse().unwrap(),
         status: JobStatus::Failed,
-        installation_version: Some("4".into()),
-        model_versions: vec!["17".into(), "18".into()],
+        installation_version: Some("4".parse().unwrap()),
+        model_versions: vec!["17".parse().unwrap(), "18".parse().unwrap()],
         error: Some("too few valid epochs".into()),
         start: t("2022-01-01T00:00:00Z"),
         end: t("2022-01-01T23:59:59.75Z"),
@@ -164,7 +164,7 @@ fn installations() {
         correction_arcsec: 12.25 * k,
     };
     assert_round_trips(&vec![InstallationSummary {
-        id: "4".into(),
+        id: "4".parse().unwrap(),
         epoch: t("2022-01-01T12:00:00Z"),
         window_start: t("2022-01-01T00:00:00Z"),
         window_end: t("2022-01-02T00:00:00Z"),
@@ -210,23 +210,23 @@ fn compensation_batch() {
         },
         arg_lat_deg: 359.999_999_9,
         model_version,
-        installation_version: "4",
+        installation_version: "4".parse().unwrap(),
         blend,
     };
     let batch = CompensationBatchDto {
         results: vec![
             result(Pair::Ss23, None, None),
-            result(Pair::Ss12, Some("17"), None),
+            result(Pair::Ss12, Some("17".parse().unwrap()), None),
             result(
                 Pair::Ss13,
-                Some("18"),
+                Some("18".parse().unwrap()),
                 Some([
                     BlendPart {
-                        model_version: "18",
+                        model_version: "18".parse().unwrap(),
                         weight: 0.75,
                     },
                     BlendPart {
-                        model_version: "16",
+                        model_version: "16".parse().unwrap(),
                         weight: 0.25,
                     },
                 ]),
@@ -234,7 +234,7 @@ fn compensation_batch() {
         ],
     };
     let answer = answer_of(&batch);
-    let read: CompensationBatchDto<'_> = answer.json().unwrap();
+    let read: CompensationBatchDto = answer.json().unwrap();
     assert_eq!(
         String::from_utf8(serde_json::to_vec(&read).unwrap()).unwrap(),
         String::from_utf8(answer.body.to_vec()).unwrap()

@@ -13,7 +13,7 @@ use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::Instant;
 use crate::service::{calibration, telemetry, versions};
-use crate::storage::{Job, JobRequest, JobStatus};
+use crate::storage::{InstallationId, Job, JobId, JobRequest, JobStatus, ModelId};
 
 pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new()
@@ -73,11 +73,14 @@ pub struct RecalibrationRequestDto {
 
 #[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct JobDto {
-    pub job_id: String,
+    #[schema(value_type = String)]
+    pub job_id: JobId,
     #[schema(value_type = String, example = "queued")]
     pub status: JobStatus,
-    pub installation_version: Option<String>,
-    pub model_versions: Vec<String>,
+    #[schema(value_type = Option<String>)]
+    pub installation_version: Option<InstallationId>,
+    #[schema(value_type = Vec<String>)]
+    pub model_versions: Vec<ModelId>,
     pub error: Option<String>,
     #[schema(value_type = String)]
     pub start: Instant,
@@ -186,8 +189,11 @@ async fn get_recalibration(
     State(app): State<App>,
     Path(job_id): Path<String>,
 ) -> ApiResult<Json<JobDto>> {
-    let job = versions::job(&app, &job_id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no recalibration job {job_id:?}")))?;
+    let job = match job_id.parse::<JobId>() {
+        Ok(id) => versions::job(&app, id).await?,
+        // Not an id: it names no job.
+        Err(_) => None,
+    }
+    .ok_or_else(|| ApiError::not_found(format!("no recalibration job {job_id:?}")))?;
     Ok(Json(job.into()))
 }

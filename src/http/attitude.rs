@@ -26,6 +26,7 @@ use crate::domain::{Instant, Pair, PerSensor, Sensor};
 use crate::service::compensation::{
     BLOCKING_THRESHOLD, BatchError, Failures, Item, ItemFailure, Position, Prepared, Resolved,
 };
+use crate::storage::{InstallationId, ModelId};
 use crate::wire::{Parsed, QuaternionDto, SampleError};
 
 pub fn router() -> OpenApiRouter<App> {
@@ -97,16 +98,16 @@ impl CompensationRequestDto {
     }
 }
 
-#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct BlendPart<'a> {
-    pub model_version: &'a str,
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct BlendPart {
+    #[schema(value_type = String)]
+    pub model_version: ModelId,
     pub weight: f64,
 }
 
-/// One compensated attitude (CONTRACT); the version ids borrow from the catalog snapshot,
-/// and when read back from the answer's bytes (ids are decimal digits, never escaped).
-#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct CompensationResultDto<'a> {
+/// One compensated attitude (CONTRACT).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct CompensationResultDto {
     #[schema(value_type = String)]
     pub t: Instant,
     #[schema(value_type = String)]
@@ -117,17 +118,18 @@ pub struct CompensationResultDto<'a> {
     pub lfe_arcsec: YawRollPitch,
     pub arg_lat_deg: f64,
     /// The model version used; null for the reference pair ss23.
-    #[serde(borrow)]
-    pub model_version: Option<&'a str>,
+    #[schema(value_type = Option<String>)]
+    pub model_version: Option<ModelId>,
     /// The installation version that produced that model (or, for ss23, the nearest one).
-    pub installation_version: &'a str,
+    #[schema(value_type = String)]
+    pub installation_version: InstallationId,
     /// With `version_policy = "interpolate"`: the two versions blended and their weights.
-    #[serde(borrow, skip_serializing_if = "Option::is_none")]
-    pub blend: Option<[BlendPart<'a>; 2]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub blend: Option<[BlendPart; 2]>,
 }
 
-impl<'a> CompensationResultDto<'a> {
-    pub(super) fn new(item: &Item, resolved: Resolved<'a>) -> Self {
+impl CompensationResultDto {
+    pub(super) fn new(item: &Item, resolved: Resolved<'_>) -> Self {
         let Resolved {
             compensated,
             arg_lat_deg,
@@ -139,10 +141,10 @@ impl<'a> CompensationResultDto<'a> {
             q_j2000_from_body_initial: to_dto(&compensated.r_j2000_from_body_initial),
             lfe_arcsec: compensated.lfe_arcsec,
             arg_lat_deg,
-            model_version: compensated.model_version,
-            installation_version: compensated.installation_version,
+            model_version: compensated.model_version.copied(),
+            installation_version: *compensated.installation_version,
             blend: compensated.blend.map(|parts| {
-                parts.map(|(model_version, weight)| BlendPart {
+                parts.map(|(&model_version, weight)| BlendPart {
                     model_version,
                     weight,
                 })
@@ -153,17 +155,16 @@ impl<'a> CompensationResultDto<'a> {
 
 /// `{"results": [..]}`, for the schema: the handler writes it in chunks.
 #[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct CompensationBatchDto<'a> {
-    #[serde(borrow)]
-    pub results: Vec<CompensationResultDto<'a>>,
+pub struct CompensationBatchDto {
+    pub results: Vec<CompensationResultDto>,
 }
 
 /// The 200 body, for the schema: one result for one item, `{"results": [..]}` for a batch.
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 #[serde(untagged)]
-pub enum CompensationResponseDto<'a> {
-    One(CompensationResultDto<'a>),
-    Batch(CompensationBatchDto<'a>),
+pub enum CompensationResponseDto {
+    One(CompensationResultDto),
+    Batch(CompensationBatchDto),
 }
 
 fn to_dto(r: &Rotation3<f64>) -> QuaternionDto {

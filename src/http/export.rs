@@ -218,15 +218,15 @@ fn parse_query(query: ExportQuery, max_items: usize) -> ApiResult<(Pair, Vec<Ins
 
 /// [`CompensationBatchDto`] over borrowed results.
 #[derive(Serialize)]
-struct Results<'a, 'b> {
-    results: &'a [CompensationResultDto<'b>],
+struct Results<'a> {
+    results: &'a [CompensationResultDto],
 }
 
 /// The compensated results in one of the formats.
 fn render(
     format: Format,
     satellite: &str,
-    results: &[CompensationResultDto<'_>],
+    results: &[CompensationResultDto],
 ) -> Result<Vec<u8>, ApiError> {
     match format {
         Format::Json => serde_json::to_vec(&Results { results })
@@ -236,7 +236,7 @@ fn render(
     }
 }
 
-fn csv(results: &[CompensationResultDto<'_>]) -> String {
+fn csv(results: &[CompensationResultDto]) -> String {
     let mut out = String::with_capacity(64 + 300 * results.len());
     out.push_str(
         "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version\n",
@@ -247,6 +247,10 @@ fn csv(results: &[CompensationResultDto<'_>]) -> String {
             r.q_j2000_from_body_initial,
             r.lfe_arcsec,
         );
+        let model_version: &dyn std::fmt::Display = match &r.model_version {
+            Some(id) => id,
+            None => &"",
+        };
         // `{}` of an f64 is its shortest exact decimal: the CSV reads back bit for bit.
         writeln!(
             out,
@@ -265,7 +269,7 @@ fn csv(results: &[CompensationResultDto<'_>]) -> String {
             lfe.roll,
             lfe.pitch,
             r.arg_lat_deg,
-            r.model_version.unwrap_or("")
+            model_version
         )
         .expect("writing to a String");
     }
@@ -276,10 +280,12 @@ fn unit(q: QuaternionDto) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z))
 }
 
-fn aem(satellite: &str, results: &[CompensationResultDto<'_>]) -> Aem {
-    let mut versions: Vec<&str> = results.iter().filter_map(|r| r.model_version).collect();
+fn aem(satellite: &str, results: &[CompensationResultDto]) -> Aem {
+    let distinct: std::collections::HashSet<_> =
+        results.iter().filter_map(|r| r.model_version).collect();
+    // Listed in the order of their text, as they always were.
+    let mut versions: Vec<String> = distinct.iter().map(ToString::to_string).collect();
     versions.sort_unstable();
-    versions.dedup();
     let pair = results.first().map_or("", |r| r.pair.as_str());
     Aem {
         header: Header {
@@ -358,7 +364,7 @@ async fn export_attitude(
     let satellite = app.config().satellite.name.clone();
     let count = epochs.len() as u64;
     let body = tokio::task::spawn_blocking(move || {
-        let results: Vec<CompensationResultDto<'_>> = prepared
+        let results: Vec<CompensationResultDto> = prepared
             .resolve_all()
             .map_err(|e| refused(e, prepared.items()))?
             .into_iter()

@@ -13,7 +13,7 @@ use crate::domain::calibration::ModelFamily;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, Pair, PerSensor};
 use crate::service::versions;
-use crate::storage::{InstallationVersion, ModelVersion};
+use crate::storage::{InstallationId, InstallationVersion, ModelId, ModelVersion};
 use crate::wire::QuaternionDto;
 
 pub fn router() -> OpenApiRouter<App> {
@@ -26,7 +26,8 @@ pub fn router() -> OpenApiRouter<App> {
 /// A model version as listed (CONTRACT), without coefficients.
 #[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ModelSummary {
-    pub id: String,
+    #[schema(value_type = String)]
+    pub id: ModelId,
     #[schema(value_type = String, example = "ss12")]
     pub pair: Pair,
     #[schema(value_type = String)]
@@ -45,7 +46,8 @@ pub struct ModelSummary {
     #[schema(value_type = String)]
     pub family: ModelFamily,
     /// The installation version the LFE was extracted with.
-    pub installation_version: String,
+    #[schema(value_type = String)]
+    pub installation_version: InstallationId,
     #[schema(value_type = String)]
     pub created_at: Instant,
 }
@@ -68,7 +70,7 @@ pub struct ModelDetail {
 impl From<&ModelVersion> for ModelSummary {
     fn from(m: &ModelVersion) -> Self {
         Self {
-            id: m.id.clone(),
+            id: m.id,
             pair: m.pair,
             epoch: m.epoch,
             window_start: m.window_start,
@@ -77,7 +79,7 @@ impl From<&ModelVersion> for ModelSummary {
             harmonics: m.harmonics,
             residual_arcsec: m.residual_arcsec,
             family: m.family,
-            installation_version: m.installation_id.clone(),
+            installation_version: m.installation_id,
             created_at: m.created_at,
         }
     }
@@ -127,9 +129,12 @@ async fn list_models(
     security((), ("bearer" = []))
 )]
 async fn get_model(State(app): State<App>, Path(id): Path<String>) -> ApiResult<Json<ModelDetail>> {
-    let m = versions::model(&app, &id)
-        .await?
-        .ok_or_else(|| ApiError::not_found(format!("no model version {id:?}")))?;
+    let m = match id.parse::<ModelId>() {
+        Ok(model) => versions::model(&app, model).await?,
+        // Not an id: it names no version.
+        Err(_) => None,
+    }
+    .ok_or_else(|| ApiError::not_found(format!("no model version {id:?}")))?;
     Ok(Json(ModelDetail {
         summary: ModelSummary::from(&m),
         model: m.model,
@@ -148,7 +153,8 @@ pub struct SensorInstallation {
 /// An on-orbit installation version (CONTRACT).
 #[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct InstallationSummary {
-    pub id: String,
+    #[schema(value_type = String)]
+    pub id: InstallationId,
     #[schema(value_type = String)]
     pub epoch: Instant,
     #[schema(value_type = String)]
@@ -164,7 +170,7 @@ pub struct InstallationSummary {
 impl From<&InstallationVersion> for InstallationSummary {
     fn from(v: &InstallationVersion) -> Self {
         Self {
-            id: v.id.clone(),
+            id: v.id,
             epoch: v.epoch,
             window_start: v.window_start,
             window_end: v.window_end,

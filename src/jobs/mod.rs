@@ -16,14 +16,14 @@ pub async fn run_job(app: &App, worker: &str, job: Job) {
     let started = WallInstant::now();
     let lease_s = app.config().jobs.lease_s;
     let renew = {
-        let (app, worker, id) = (app.clone(), worker.to_owned(), job.id.clone());
+        let (app, worker, id) = (app.clone(), worker.to_owned(), job.id);
         tokio::spawn(async move {
             let mut tick = tokio::time::interval(Duration::from_secs_f64(lease_s / 3.0));
             tick.tick().await;
             loop {
                 tick.tick().await;
                 if !matches!(
-                    app.store().renew_lease(&id, &worker, lease_s).await,
+                    app.store().renew_lease(id, &worker, lease_s).await,
                     Ok(true)
                 ) {
                     tracing::warn!(job = %id, "lost the lease");
@@ -35,11 +35,7 @@ pub async fn run_job(app: &App, worker: &str, job: Job) {
     let outcome = calibrate_job(app, &job).await;
     renew.abort();
     let label = match outcome {
-        Ok(calibration) => match app
-            .store()
-            .complete_job(&job.id, worker, &calibration)
-            .await
-        {
+        Ok(calibration) => match app.store().complete_job(job.id, worker, &calibration).await {
             Ok(Some(saved)) => {
                 tracing::info!(job = %job.id, installation = %saved.installation_id, models = ?saved.model_ids, "recalibration stored");
                 app.notify_versions_changed();
@@ -57,7 +53,7 @@ pub async fn run_job(app: &App, worker: &str, job: Job) {
         Err(e) => {
             let message = e.to_string();
             tracing::warn!(job = %job.id, error = %message, "recalibration failed");
-            let _ = app.store().fail_job(&job.id, worker, &message).await;
+            let _ = app.store().fail_job(job.id, worker, &message).await;
             "failed"
         }
     };

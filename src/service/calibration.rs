@@ -9,7 +9,7 @@ use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
 use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
 use crate::storage::{
-    InstallationVersion, Job, JobRequest, JobStatus, ModelVersion, NewCalibration, StoreError, now,
+    Job, JobRequest, JobStatus, NewCalibration, NewInstallation, NewModel, StoreError, now,
 };
 
 /// Orbit loaded beyond a calibration window, so u is defined at its edges.
@@ -116,7 +116,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     let load_s = loading.elapsed().as_secs_f64();
     let ground = app.settings().ground_installations;
     let params = job_params(app, &request);
-    let job_id = job.id.clone();
+    let job_id = job.id;
     tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
         let calibration = calibrate(&star, &orbit, &ground, &params).map_err(|source| {
@@ -143,9 +143,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
 
 /// What to store for a calibration.
 pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) -> NewCalibration {
-    let created_at = now();
-    let installation = InstallationVersion {
-        id: String::new(),
+    let installation = NewInstallation {
         epoch: calibration.epoch,
         window_start: calibration.window_start,
         window_end: calibration.window_end,
@@ -154,14 +152,12 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
             .installations
             .map(|_, r| nalgebra::UnitQuaternion::from_rotation_matrix(r)),
         correction_arcsec: calibration.installation.correction_arcsec,
-        created_at,
     };
     let models = Pair::NON_REFERENCE
         .into_iter()
         .map(|pair| {
             let m = calibration.models.get(pair).expect("non-reference pair");
-            ModelVersion {
-                id: String::new(),
+            NewModel {
                 pair,
                 epoch: calibration.epoch,
                 window_start: calibration.window_start,
@@ -173,8 +169,6 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
                 residual_arcsec: m.chosen_residuals(params.family),
                 fourier: SpatialModel::PiecewiseFourier(m.fourier.clone()),
                 fourier_residual_arcsec: m.fourier_residuals,
-                installation_id: String::new(),
-                created_at,
             }
         })
         .collect();

@@ -2,7 +2,7 @@
 
 use crate::app::App;
 use crate::domain::Pair;
-use crate::storage::{InstallationVersion, Job, ModelVersion, StoreError};
+use crate::storage::{InstallationVersion, Job, JobId, ModelId, ModelVersion, StoreError};
 
 /// Jobs the API lists.
 pub const JOBS_LISTED: u32 = 100;
@@ -12,7 +12,7 @@ pub async fn models(app: &App, pair: Option<Pair>) -> Result<Vec<ModelVersion>, 
     app.store().models(pair).await
 }
 
-pub async fn model(app: &App, id: &str) -> Result<Option<ModelVersion>, StoreError> {
+pub async fn model(app: &App, id: ModelId) -> Result<Option<ModelVersion>, StoreError> {
     app.store().model(id).await
 }
 
@@ -21,7 +21,7 @@ pub async fn installations(app: &App) -> Result<Vec<InstallationVersion>, StoreE
     app.store().installations().await
 }
 
-pub async fn job(app: &App, id: &str) -> Result<Option<Job>, StoreError> {
+pub async fn job(app: &App, id: JobId) -> Result<Option<Job>, StoreError> {
     app.store().job(id).await
 }
 
