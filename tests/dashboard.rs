@@ -256,7 +256,7 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
     assert!(overview.contains("<title>ss23 (reference)</title></rect>"));
     assert!(overview.contains("data-series=\"attitude mode\""));
     // The last stored day is drawn by default (the hold-out's 2 h); the first on request.
-    let first_day = alfe::dashboard::html::date(start);
+    let first_day = alfe::dashboard::layout::date(start);
     let day_page = html_ok(&app, &format!("/?day={first_day}"), None).await;
     assert!(day_page.contains(&format!("Attitude mode on {first_day}")));
     for mode in ["ss12", "ss13"] {

@@ -1,13 +1,16 @@
 //! Server-side SVG charts: line/scatter charts, band timelines, heat maps and grouped bar
-//! charts. Every function is pure (data in, markup out); text goes through [`escape`].
+//! charts. Every function is pure (data in, markup out) and returns our own markup as
+//! [`Markup`]. The geometry is numbers and constants written here; every caller string
+//! (titles, labels, series names) enters only through [`text`], [`title`] or [`Escaped`],
+//! which escape it with `maud`.
 //!
 //! Each chart is one `<svg class="chart" data-chart="KIND">` with a `<title>`, and each data
 //! series one element carrying `data-series="NAME"`, so tests (and a browser's DOM) can find
 //! them.
 
-use std::fmt::Write as _;
+use std::fmt::{self, Write as _};
 
-use super::html::escape;
+use maud::{Markup, PreEscaped, Render};
 
 /// Categorical colours (Okabe–Ito, readable by colour-blind users).
 pub const PALETTE: [&str; 8] = [
@@ -15,6 +18,29 @@ pub const PALETTE: [&str; 8] = [
 ];
 
 const FONT: &str = "font-family=\"system-ui, sans-serif\" font-size=\"12\"";
+
+/// Caller text in an attribute value (always double-quoted here), escaped.
+struct Escaped<'a>(&'a str);
+
+impl fmt::Display for Escaped<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0.render().into_string())
+    }
+}
+
+/// A `<text>` element: our `attributes` (numbers and constants), then `content` escaped.
+fn text(out: &mut String, attributes: fmt::Arguments<'_>, content: &str) {
+    let _ = write!(out, "<text {attributes}>");
+    content.render_to(out);
+    out.push_str("</text>");
+}
+
+/// A `<title>` element (a tooltip, or the chart's accessible name), `content` escaped.
+fn title(out: &mut String, content: &str) {
+    out.push_str("<title>");
+    content.render_to(out);
+    out.push_str("</title>");
+}
 
 /// Margins of the plotting area inside a chart, pixels.
 const LEFT: f64 = 64.0;
@@ -162,25 +188,30 @@ impl LineChart {
     }
 }
 
-fn open_svg(out: &mut String, kind: &str, width: f64, height: f64, title: &str) {
+fn open_svg(out: &mut String, kind: &'static str, width: f64, height: f64, chart_title: &str) {
     let _ = write!(
         out,
         "<svg xmlns=\"http://www.w3.org/2000/svg\" class=\"chart\" data-chart=\"{kind}\" \
          viewBox=\"0 0 {width:.0} {height:.0}\" width=\"{width:.0}\" height=\"{height:.0}\" \
-         role=\"img\" {FONT}><title>{}</title>\
-         <text x=\"{LEFT:.0}\" y=\"18\" font-weight=\"bold\" font-size=\"14\">{}</text>",
-        escape(title),
-        escape(title)
+         role=\"img\" {FONT}>"
+    );
+    title(out, chart_title);
+    text(
+        out,
+        format_args!("x=\"{LEFT:.0}\" y=\"18\" font-weight=\"bold\" font-size=\"14\""),
+        chart_title,
     );
 }
 
 fn empty_note(out: &mut String, width: f64, height: f64, note: &str) {
-    let _ = write!(
+    text(
         out,
-        "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#666\">{}</text>",
-        width / 2.0,
-        height / 2.0,
-        escape(note)
+        format_args!(
+            "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#666\"",
+            width / 2.0,
+            height / 2.0
+        ),
+        note,
     );
 }
 
@@ -190,18 +221,21 @@ fn legend(out: &mut String, y: f64, entries: &[(String, &str)]) {
     for (name, color) in entries {
         let _ = write!(
             out,
-            "<g class=\"legend\"><rect x=\"{x:.1}\" y=\"{:.1}\" width=\"12\" height=\"12\" fill=\"{color}\"/>\
-             <text x=\"{:.1}\" y=\"{y:.1}\">{}</text></g>",
-            y - 10.0,
-            x + 16.0,
-            escape(name)
+            "<g class=\"legend\"><rect x=\"{x:.1}\" y=\"{:.1}\" width=\"12\" height=\"12\" fill=\"{color}\"/>",
+            y - 10.0
         );
+        text(
+            out,
+            format_args!("x=\"{:.1}\" y=\"{y:.1}\"", x + 16.0),
+            name,
+        );
+        out.push_str("</g>");
         x += 28.0 + 7.0 * name.chars().count() as f64;
     }
 }
 
 /// A line (or scatter) chart as an SVG element.
-pub fn line_chart(chart: &LineChart) -> String {
+pub fn line_chart(chart: &LineChart) -> Markup {
     let (w, h) = (chart.width, chart.height);
     let mut out = String::new();
     open_svg(&mut out, "line", w, h, &chart.title);
@@ -211,7 +245,7 @@ pub fn line_chart(chart: &LineChart) -> String {
     let (Some((x0, x1)), Some((y0, y1))) = (x_range, y_range) else {
         empty_note(&mut out, w, h, "no data");
         out.push_str("</svg>");
-        return out;
+        return PreEscaped(out);
     };
     let xs = Scale {
         d0: x0,
@@ -269,33 +303,45 @@ pub fn line_chart(chart: &LineChart) -> String {
     );
     out.push_str("<g class=\"ticks\" fill=\"#333\">");
     for &v in &y_ticks {
-        let _ = write!(
-            out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>",
-            LEFT - 6.0,
-            ys.at(v) + 4.0,
-            escape(&tick_label(v, y_step))
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\"",
+                LEFT - 6.0,
+                ys.at(v) + 4.0
+            ),
+            &tick_label(v, y_step),
         );
     }
     for (v, label) in &x_ticks {
-        let _ = write!(
-            out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            xs.at(*v),
-            h - BOTTOM + 16.0,
-            escape(label)
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+                xs.at(*v),
+                h - BOTTOM + 16.0
+            ),
+            label,
         );
     }
-    let _ = write!(
-        out,
-        "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>\
-         <text transform=\"translate(14 {:.1}) rotate(-90)\" text-anchor=\"middle\">{}</text></g>",
-        (LEFT + w - RIGHT) / 2.0,
-        h - 8.0,
-        escape(&chart.x_label),
-        (TOP + h - BOTTOM) / 2.0,
-        escape(&chart.y_label)
+    text(
+        &mut out,
+        format_args!(
+            "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+            (LEFT + w - RIGHT) / 2.0,
+            h - 8.0
+        ),
+        &chart.x_label,
     );
+    text(
+        &mut out,
+        format_args!(
+            "transform=\"translate(14 {:.1}) rotate(-90)\" text-anchor=\"middle\"",
+            (TOP + h - BOTTOM) / 2.0
+        ),
+        &chart.y_label,
+    );
+    out.push_str("</g>");
     // Series, clipped to the plotting area.
     let clip = format!("clip{:x}", fingerprint(&chart.title));
     let _ = write!(
@@ -327,7 +373,7 @@ pub fn line_chart(chart: &LineChart) -> String {
                 }
             }
         }
-        let name = escape(&series.name);
+        let name = Escaped(&series.name);
         let attributes = match series.style {
             SeriesStyle::Line => "stroke-width=\"1.6\" fill=\"none\"",
             SeriesStyle::Dashed => "stroke-width=\"1.6\" fill=\"none\" stroke-dasharray=\"6 4\"",
@@ -360,7 +406,7 @@ pub fn line_chart(chart: &LineChart) -> String {
     out.push_str("</g>");
     legend_top(&mut out, w, &entries);
     out.push_str("</svg>");
-    out
+    PreEscaped(out)
 }
 
 /// The legend in the title row, right-aligned: a colour swatch per entry, or for a line
@@ -390,12 +436,9 @@ fn legend_top(out: &mut String, width: f64, entries: &[(String, &str, Option<Ser
                 format!("<path d=\"M{x:.1} 14h18\" stroke=\"{color}\" stroke-width=\"2\"/>")
             }
         };
-        let _ = write!(
-            out,
-            "<g class=\"legend\">{mark}<text x=\"{:.1}\" y=\"18\">{}</text></g>",
-            x + 22.0,
-            escape(name)
-        );
+        let _ = write!(out, "<g class=\"legend\">{mark}");
+        text(out, format_args!("x=\"{:.1}\" y=\"18\"", x + 22.0), name);
+        out.push_str("</g>");
         x += 34.0 + 7.0 * name.chars().count() as f64;
     }
 }
@@ -442,7 +485,7 @@ pub fn runs(bins: &[Option<usize>], x0: f64, bin_width: f64) -> Vec<(f64, f64, u
 }
 
 /// A band (timeline) chart as an SVG element.
-pub fn band_chart(chart: &BandChart) -> String {
+pub fn band_chart(chart: &BandChart) -> Markup {
     const ROW: f64 = 26.0;
     const LABEL: f64 = 110.0;
     let w = chart.width;
@@ -453,7 +496,7 @@ pub fn band_chart(chart: &BandChart) -> String {
     if chart.rows.is_empty() || x1.partial_cmp(&x0) != Some(std::cmp::Ordering::Greater) {
         empty_note(&mut out, w, h, "no data");
         out.push_str("</svg>");
-        return out;
+        return PreEscaped(out);
     }
     let xs = Scale {
         d0: x0,
@@ -463,18 +506,23 @@ pub fn band_chart(chart: &BandChart) -> String {
     };
     for (r, row) in chart.rows.iter().enumerate() {
         let y = TOP + r as f64 * ROW;
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\"",
+                LABEL - 8.0,
+                y + ROW / 2.0 + 4.0
+            ),
+            &row.label,
+        );
         let _ = write!(
             out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>\
-             <rect x=\"{LABEL:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"#f4f4f4\"/>\
+            "<rect x=\"{LABEL:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"#f4f4f4\"/>\
              <g class=\"band\" data-series=\"{}\">",
-            LABEL - 8.0,
-            y + ROW / 2.0 + 4.0,
-            escape(&row.label),
             y + 2.0,
             w - RIGHT - LABEL,
             ROW - 4.0,
-            escape(&row.label)
+            Escaped(&row.label)
         );
         for &(s, e, category) in &row.segments {
             let (px0, px1) = (xs.at(s.max(x0)), xs.at(e.min(x1)));
@@ -488,12 +536,13 @@ pub fn band_chart(chart: &BandChart) -> String {
                 .unwrap_or(("?", "#999"));
             let _ = write!(
                 out,
-                "<rect x=\"{px0:.2}\" y=\"{:.1}\" width=\"{:.2}\" height=\"{:.1}\" fill=\"{color}\"><title>{}</title></rect>",
+                "<rect x=\"{px0:.2}\" y=\"{:.1}\" width=\"{:.2}\" height=\"{:.1}\" fill=\"{color}\">",
                 y + 2.0,
                 px1 - px0,
-                ROW - 4.0,
-                escape(name)
+                ROW - 4.0
             );
+            title(&mut out, name);
+            out.push_str("</rect>");
         }
         out.push_str("</g>");
     }
@@ -507,19 +556,26 @@ pub fn band_chart(chart: &BandChart) -> String {
         let x = xs.at(*v);
         let _ = write!(
             out,
-            "<line x1=\"{x:.1}\" x2=\"{x:.1}\" y1=\"{axis_y:.1}\" y2=\"{:.1}\" stroke=\"#888\"/>\
-             <text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            axis_y + 5.0,
-            axis_y + 18.0,
-            escape(label)
+            "<line x1=\"{x:.1}\" x2=\"{x:.1}\" y1=\"{axis_y:.1}\" y2=\"{:.1}\" stroke=\"#888\"/>",
+            axis_y + 5.0
+        );
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+                axis_y + 18.0
+            ),
+            label,
         );
     }
-    let _ = write!(
-        out,
-        "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-        (LABEL + w - RIGHT) / 2.0,
-        axis_y + 34.0,
-        escape(&chart.x_label)
+    text(
+        &mut out,
+        format_args!(
+            "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+            (LABEL + w - RIGHT) / 2.0,
+            axis_y + 34.0
+        ),
+        &chart.x_label,
     );
     let entries: Vec<(String, &str)> = chart
         .categories
@@ -528,7 +584,7 @@ pub fn band_chart(chart: &BandChart) -> String {
         .collect();
     legend(&mut out, h - 6.0, &entries);
     out.push_str("</svg>");
-    out
+    PreEscaped(out)
 }
 
 /// A heat map: rows × columns of values over evenly spaced x.
@@ -563,7 +619,7 @@ pub fn diverging_color(v: f64, limit: f64) -> String {
 }
 
 /// A heat map with a colour bar, symmetric about zero.
-pub fn heat_map(map: &HeatMap) -> String {
+pub fn heat_map(map: &HeatMap) -> Markup {
     const LABEL: f64 = 170.0;
     const BAR: f64 = 80.0;
     let rows = map.values.len();
@@ -582,7 +638,7 @@ pub fn heat_map(map: &HeatMap) -> String {
     if rows == 0 || columns == 0 {
         empty_note(&mut out, w, h, "no data");
         out.push_str("</svg>");
-        return out;
+        return PreEscaped(out);
     }
     let (x0, x1) = map.x_range;
     let xs = Scale {
@@ -608,12 +664,14 @@ pub fn heat_map(map: &HeatMap) -> String {
     out.push_str("</g>");
     let label_every = (rows / 30).max(1);
     for (r, label) in map.row_labels.iter().enumerate().step_by(label_every) {
-        let _ = write!(
-            out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\" font-size=\"11\">{}</text>",
-            LABEL - 6.0,
-            TOP + (r as f64 + 0.5) * row_h + 4.0,
-            escape(label)
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\" font-size=\"11\"",
+                LABEL - 6.0,
+                TOP + (r as f64 + 0.5) * row_h + 4.0
+            ),
+            label,
         );
     }
     let axis_y = TOP + rows as f64 * row_h;
@@ -627,19 +685,26 @@ pub fn heat_map(map: &HeatMap) -> String {
         let x = xs.at(v);
         let _ = write!(
             out,
-            "<line x1=\"{x:.1}\" x2=\"{x:.1}\" y1=\"{axis_y:.1}\" y2=\"{:.1}\" stroke=\"#888\"/>\
-             <text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            axis_y + 5.0,
-            axis_y + 18.0,
-            escape(&tick_label(v, step))
+            "<line x1=\"{x:.1}\" x2=\"{x:.1}\" y1=\"{axis_y:.1}\" y2=\"{:.1}\" stroke=\"#888\"/>",
+            axis_y + 5.0
+        );
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+                axis_y + 18.0
+            ),
+            &tick_label(v, step),
         );
     }
-    let _ = write!(
-        out,
-        "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-        (xs.p0 + xs.p1) / 2.0,
-        axis_y + 36.0,
-        escape(&map.x_label)
+    text(
+        &mut out,
+        format_args!(
+            "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+            (xs.p0 + xs.p1) / 2.0,
+            axis_y + 36.0
+        ),
+        &map.x_label,
     );
     // Colour bar: top +limit, bottom −limit.
     let (bar_x, bar_top, bar_h) = (w - RIGHT - BAR + 16.0, TOP, (axis_y - TOP).max(60.0));
@@ -668,21 +733,26 @@ pub fn heat_map(map: &HeatMap) -> String {
         1.0
     };
     for v in ticks {
-        let _ = write!(
-            out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text>",
-            bar_x + 18.0,
-            bar_scale.at(v) + 4.0,
-            escape(&tick_label(v, step))
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\"",
+                bar_x + 18.0,
+                bar_scale.at(v) + 4.0
+            ),
+            &tick_label(v, step),
         );
     }
-    let _ = write!(
-        out,
-        "<text x=\"{bar_x:.1}\" y=\"{:.1}\" font-size=\"11\">{}</text></g></svg>",
-        bar_top + bar_h + 16.0,
-        escape(&map.unit)
+    text(
+        &mut out,
+        format_args!(
+            "x=\"{bar_x:.1}\" y=\"{:.1}\" font-size=\"11\"",
+            bar_top + bar_h + 16.0
+        ),
+        &map.unit,
     );
-    out
+    out.push_str("</g></svg>");
+    PreEscaped(out)
 }
 
 /// Grouped bars: one group per label, one bar per series in each.
@@ -698,7 +768,7 @@ pub struct BarChart {
 }
 
 /// A grouped bar chart from zero upwards (negative values are drawn below zero).
-pub fn bar_chart(chart: &BarChart) -> String {
+pub fn bar_chart(chart: &BarChart) -> Markup {
     let (w, h) = (chart.width, chart.height);
     let mut out = String::new();
     open_svg(&mut out, "bar", w, h, &chart.title);
@@ -709,7 +779,7 @@ pub fn bar_chart(chart: &BarChart) -> String {
     if chart.groups.is_empty() || chart.series.is_empty() {
         empty_note(&mut out, w, h, "no data");
         out.push_str("</svg>");
-        return out;
+        return PreEscaped(out);
     }
     let hi = if hi - lo < 1e-12 {
         lo + 1.0
@@ -732,19 +802,26 @@ pub fn bar_chart(chart: &BarChart) -> String {
         let y = ys.at(*v);
         let _ = write!(
             out,
-            "<line x1=\"{LEFT:.1}\" x2=\"{:.1}\" y1=\"{y:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\
-             <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>",
-            w - RIGHT,
-            LEFT - 6.0,
-            y + 4.0,
-            escape(&tick_label(*v, step))
+            "<line x1=\"{LEFT:.1}\" x2=\"{:.1}\" y1=\"{y:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>",
+            w - RIGHT
+        );
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\"",
+                LEFT - 6.0,
+                y + 4.0
+            ),
+            &tick_label(*v, step),
         );
     }
-    let _ = write!(
-        out,
-        "<text transform=\"translate(14 {:.1}) rotate(-90)\" text-anchor=\"middle\">{}</text>",
-        (TOP + h - BOTTOM) / 2.0,
-        escape(&chart.y_label)
+    text(
+        &mut out,
+        format_args!(
+            "transform=\"translate(14 {:.1}) rotate(-90)\" text-anchor=\"middle\"",
+            (TOP + h - BOTTOM) / 2.0
+        ),
+        &chart.y_label,
     );
     let group_w = (w - RIGHT - LEFT) / chart.groups.len() as f64;
     let bar_w = 0.8 * group_w / chart.series.len() as f64;
@@ -755,7 +832,7 @@ pub fn bar_chart(chart: &BarChart) -> String {
         let _ = write!(
             out,
             "<g class=\"series\" data-series=\"{}\" fill=\"{color}\">",
-            escape(name)
+            Escaped(name)
         );
         for (g, &v) in values.iter().enumerate().take(chart.groups.len()) {
             if !v.is_finite() {
@@ -765,22 +842,25 @@ pub fn bar_chart(chart: &BarChart) -> String {
             let (y_a, y_b) = (ys.at(v), ys.at(0.0));
             let _ = write!(
                 out,
-                "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\"><title>{}: {v:.3}</title></rect>",
+                "<rect x=\"{x:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\">",
                 y_a.min(y_b),
                 bar_w - 1.0,
-                (y_a - y_b).abs(),
-                escape(name)
+                (y_a - y_b).abs()
             );
+            title(&mut out, &format!("{name}: {v:.3}"));
+            out.push_str("</rect>");
         }
         out.push_str("</g>");
     }
     for (g, label) in chart.groups.iter().enumerate() {
-        let _ = write!(
-            out,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            LEFT + (g as f64 + 0.5) * group_w,
-            h - BOTTOM + 16.0,
-            escape(label)
+        text(
+            &mut out,
+            format_args!(
+                "x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\"",
+                LEFT + (g as f64 + 0.5) * group_w,
+                h - BOTTOM + 16.0
+            ),
+            label,
         );
     }
     let _ = write!(
@@ -792,7 +872,7 @@ pub fn bar_chart(chart: &BarChart) -> String {
     );
     legend_top(&mut out, w, &entries);
     out.push_str("</svg>");
-    out
+    PreEscaped(out)
 }
 
 #[cfg(test)]
@@ -835,7 +915,7 @@ mod tests {
         chart
             .series
             .push(Series::new("dots", vec![(10.0, 0.5)], SeriesStyle::Points));
-        let svg = line_chart(&chart);
+        let svg = line_chart(&chart).into_string();
         assert!(svg.starts_with("<svg xmlns=\"http://www.w3.org/2000/svg\""));
         assert!(svg.ends_with("</svg>"));
         assert!(svg.contains("<title>LFE &lt;yaw&gt;</title>"));
@@ -853,7 +933,7 @@ mod tests {
 
     #[test]
     fn an_empty_chart_says_so() {
-        let svg = line_chart(&LineChart::new("t", "x", "y"));
+        let svg = line_chart(&LineChart::new("t", "x", "y")).into_string();
         assert!(svg.contains("no data") && svg.ends_with("</svg>"));
         let svg = heat_map(&HeatMap {
             title: "h".into(),
@@ -863,7 +943,8 @@ mod tests {
             values: vec![],
             unit: "arcsec".into(),
             width: 800.0,
-        });
+        })
+        .into_string();
         assert!(svg.contains("no data"));
         let svg = bar_chart(&BarChart {
             title: "b".into(),
@@ -872,7 +953,8 @@ mod tests {
             series: vec![],
             width: 600.0,
             height: 300.0,
-        });
+        })
+        .into_string();
         assert!(svg.contains("no data"));
     }
 
@@ -900,7 +982,7 @@ mod tests {
             categories: vec![("ss23".into(), "#009e73"), ("ss12".into(), "#e69f00")],
             width: 1000.0,
         };
-        let svg = band_chart(&chart);
+        let svg = band_chart(&chart).into_string();
         assert_eq!(svg.matches("<title>ss23</title></rect>").count(), 2);
         assert_eq!(svg.matches("<title>ss12</title></rect>").count(), 1);
         assert!(svg.contains("data-chart=\"band\""));
@@ -925,7 +1007,7 @@ mod tests {
             unit: "arcsec".into(),
             width: 900.0,
         };
-        let svg = heat_map(&map);
+        let svg = heat_map(&map).into_string();
         let cells = svg.split("class=\"cells\"").nth(1).unwrap();
         let cells = &cells[..cells.find("</g>").unwrap()];
         assert_eq!(cells.matches("<rect").count(), 6);
@@ -945,7 +1027,8 @@ mod tests {
             ],
             width: 600.0,
             height: 300.0,
-        });
+        })
+        .into_string();
         assert_eq!(svg.matches("</title></rect>").count(), 3);
         assert!(svg.contains("data-series=\"compensated\""));
     }
