@@ -280,15 +280,9 @@ fn day_picker(day: Instant, coverage: &Coverage) -> Markup {
     }
 }
 
-/// Band chart categories: the four modes (indexed as [`Mode`]), then a sensor's state.
-const CATEGORIES: [(&str, &str); 6] = [
-    ("ss23 (reference)", "#009e73"),
-    ("ss12", "#e69f00"),
-    ("ss13", "#cc79a7"),
-    ("no valid pair", "#000000"),
-    ("sensor valid", "#56b4e9"),
-    ("sensor invalid", "#d55e00"),
-];
+/// Band colours of the modes, in [`Mode::ALL`] order.
+const MODE_COLORS: [&str; 4] = ["#009e73", "#e69f00", "#cc79a7", "#000000"];
+/// Band categories after the modes': a sensor's state.
 const CATEGORY_VALID: usize = 4;
 const CATEGORY_INVALID: usize = 5;
 
@@ -333,9 +327,13 @@ fn timeline_section(day: Instant, timeline: &Timeline) -> Markup {
             .map(|h| (f64::from(h), h.to_string()))
             .collect(),
         rows,
-        categories: CATEGORIES
-            .iter()
-            .map(|&(name, color)| (name.to_owned(), color))
+        categories: Mode::ALL
+            .into_iter()
+            .map(|mode| (mode.name().to_owned(), MODE_COLORS[mode as usize]))
+            .chain([
+                ("sensor valid".to_owned(), "#56b4e9"),
+                ("sensor invalid".to_owned(), "#d55e00"),
+            ])
             .collect(),
         width: 1100.0,
     };

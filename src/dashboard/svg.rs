@@ -989,6 +989,55 @@ mod tests {
     }
 
     #[test]
+    fn caller_text_is_escaped_in_every_chart() {
+        let hostile = "<b>&\"";
+        let escaped = "&lt;b&gt;&amp;&quot;";
+        let mut line = LineChart::new(hostile, hostile, hostile);
+        line.x_ticks = Some(vec![(0.0, hostile.into())]);
+        line.series
+            .push(Series::new(hostile, vec![(0.0, 1.0)], SeriesStyle::Line));
+        let band = BandChart {
+            title: hostile.into(),
+            x_label: hostile.into(),
+            x_range: (0.0, 24.0),
+            x_ticks: vec![(0.0, hostile.into())],
+            rows: vec![BandRow {
+                label: hostile.into(),
+                segments: vec![(0.0, 6.0, 0)],
+            }],
+            categories: vec![(hostile.into(), "#009e73")],
+            width: 1000.0,
+        };
+        let heat = HeatMap {
+            title: hostile.into(),
+            x_label: hostile.into(),
+            x_range: (0.0, 360.0),
+            row_labels: vec![hostile.into()],
+            values: vec![vec![1.0]],
+            unit: hostile.into(),
+            width: 900.0,
+        };
+        let bar = BarChart {
+            title: hostile.into(),
+            y_label: hostile.into(),
+            groups: vec![hostile.into()],
+            series: vec![(hostile.into(), vec![1.0])],
+            width: 600.0,
+            height: 300.0,
+        };
+        for svg in [
+            line_chart(&line),
+            band_chart(&band),
+            heat_map(&heat),
+            bar_chart(&bar),
+        ] {
+            let svg = svg.into_string();
+            assert!(!svg.contains("<b>") && !svg.contains("&\""), "{svg}");
+            assert!(svg.contains(escaped), "{svg}");
+        }
+    }
+
+    #[test]
     fn diverging_colours_are_white_at_zero_and_saturate() {
         assert_eq!(diverging_color(0.0, 1.0), "#ffffff");
         assert_eq!(diverging_color(-1.0, 1.0), "#2166ac");
