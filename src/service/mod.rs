@@ -5,6 +5,7 @@
 
 pub mod calibration;
 pub mod compensation;
+pub mod dashboard;
 pub mod export;
 pub mod geolocation;
 pub mod telemetry;
