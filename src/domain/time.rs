@@ -4,6 +4,12 @@
 //! (1900-01-01T00:00:00 TAI), so differences are true elapsed SI seconds even
 //! across leap seconds; the UTC calendar (and its leap-second table) is applied
 //! only when parsing and formatting, through `hifitime`.
+//!
+//! This is the crate's one calendar: [`CalendarDate`] (Gregorian dates, day of year, MJD)
+//! and the UTC-day methods of [`Instant`] ([`Instant::utc_day_start`],
+//! [`Instant::tai_minus_utc_s`], [`Instant::from_utc_mjd`]...). hifitime supplies the
+//! leap-second table and the date check; the day count is one small function here (see
+//! [`CalendarDate::days_since_1900`] for why).
 
 use std::fmt;
 use std::str::FromStr;
@@ -71,44 +77,108 @@ impl Instant {
         second: u8,
         nanos: u32,
     ) -> Option<Self> {
-        if !(1..=12).contains(&month)
-            || day < 1
-            || day > days_in_month(year, month)
-            || hour > 23
-            || minute > 59
-            || second > 60
-            || nanos >= 1_000_000_000
-        {
+        let date = CalendarDate::new(year, month, day)?;
+        if hour > 23 || minute > 59 || second > 60 || nanos >= 1_000_000_000 {
             return None;
         }
-        let naive_day_start = days_from_civil(year, month, day) * 86_400;
+        let naive_day_start = date.days_since_1900() * 86_400;
         let naive = naive_day_start + i64::from(hour) * 3_600 + i64::from(minute) * 60;
-        let tai_s = if second == 60 {
+        if second == 60 {
             // 23:59:60 exists only where the next midnight starts a one-second leap.
             let midnight = naive_day_start + 86_400;
             let before = tai_minus_utc_at_naive(midnight - 1);
             if hour != 23 || minute != 59 || tai_minus_utc_at_naive(midnight) != before + 1 {
                 return None;
             }
-            midnight - 1 + before + 1
+            (midnight + before)
+                .checked_mul(1_000_000_000)?
+                .checked_add(i64::from(nanos))
+                .map(Self)
         } else {
-            let naive = naive + i64::from(second);
-            naive + tai_minus_utc_at_naive(naive)
-        };
-        tai_s
-            .checked_mul(1_000_000_000)?
-            .checked_add(i64::from(nanos))
-            .map(Self)
+            Self::from_naive_utc(naive + i64::from(second), nanos)
+        }
     }
 
     /// From a Unix time (UTC seconds since 1970 without leap seconds) and nanoseconds.
     pub fn from_unix(seconds: i64, nanos: u32) -> Option<Self> {
         // 1900-01-01 → 1970-01-01 is 25 567 days.
-        let naive = seconds.checked_add(25_567 * 86_400)?;
-        (naive + tai_minus_utc_at_naive(naive))
+        Self::from_naive_utc(seconds.checked_add(25_567 * 86_400)?, nanos)
+    }
+
+    /// The instant of a UTC Modified Julian Date (fractional days allowed), if representable.
+    /// The fraction counts 86 400 s of the day, as IERS tables do: a leap second at the end
+    /// of the day is not part of it.
+    ///
+    /// ```
+    /// use alfe::domain::time::Instant;
+    /// let t = Instant::from_utc_mjd(59_580.5).unwrap();
+    /// assert_eq!(t.to_string(), "2022-01-01T12:00:00Z");
+    /// ```
+    pub fn from_utc_mjd(mjd: f64) -> Option<Self> {
+        if !mjd.is_finite() {
+            return None;
+        }
+        let whole = mjd.floor();
+        let frac_ns = ((mjd - whole) * NANOS_PER_DAY as f64).round() as i64;
+        let naive = (whole as i64)
+            .checked_sub(MJD_OF_1900_01_01)?
+            .checked_mul(86_400)?
+            .checked_add(frac_ns / 1_000_000_000)?;
+        Self::from_naive_utc(naive, (frac_ns % 1_000_000_000) as u32)
+    }
+
+    /// From a naive UTC second count since 1900 (a day is always 86 400 of them) and
+    /// nanoseconds; `None` outside the representable span.
+    fn from_naive_utc(naive: i64, nanos: u32) -> Option<Self> {
+        naive
+            .checked_add(tai_minus_utc_at_naive(naive))?
             .checked_mul(1_000_000_000)?
             .checked_add(i64::from(nanos))
             .map(Self)
+    }
+
+    /// The start (00:00:00 UTC) of the UTC day holding `self`; `None` only on the first day of
+    /// the representable span (1607), whose midnight lies before it.
+    ///
+    /// ```
+    /// use alfe::domain::time::Instant;
+    /// let t: Instant = "2016-12-31T23:59:60.5Z".parse().unwrap(); // inside the leap second
+    /// let day = t.utc_day_start().unwrap();
+    /// assert_eq!(day.to_string(), "2016-12-31T00:00:00Z");
+    /// assert_eq!(day.next_utc_day_start().unwrap().seconds_since(day), 86_401.0);
+    /// ```
+    pub fn utc_day_start(self) -> Option<Self> {
+        let naive = self.naive_utc_seconds();
+        Self::from_naive_utc(naive - naive.rem_euclid(86_400), 0)
+    }
+
+    /// The start of the UTC day after the one holding `self` (86 400 s after the day's start,
+    /// 86 401 s across a leap second: the leap-second table decides); `None` past the
+    /// representable span (2192).
+    pub fn next_utc_day_start(self) -> Option<Self> {
+        let naive = self.naive_utc_seconds();
+        Self::from_naive_utc(naive - naive.rem_euclid(86_400) + 86_400, 0)
+    }
+
+    /// TAI − UTC in whole seconds at `self`. Inside a leap second (23:59:60) this is still the
+    /// old value: UTC is taken to run on to 24:00:00 and step back by one second there.
+    ///
+    /// ```
+    /// use alfe::domain::time::Instant;
+    /// let t = |s: &str| s.parse::<Instant>().unwrap();
+    /// assert_eq!(t("2016-12-31T23:59:60.5Z").tai_minus_utc_s(), 36);
+    /// assert_eq!(t("2017-01-01T00:00:00Z").tai_minus_utc_s(), 37);
+    /// ```
+    pub fn tai_minus_utc_s(self) -> i64 {
+        let tai_s = self.0.div_euclid(1_000_000_000);
+        let (naive, in_leap) = naive_utc_from_tai(tai_s);
+        // In the leap second the naive count is that of 23:59:59, one second short of 23:59:60.
+        tai_s - naive - i64::from(in_leap)
+    }
+
+    /// The naive UTC second count of `self` (that of 23:59:59 inside a leap second).
+    fn naive_utc_seconds(self) -> i64 {
+        naive_utc_from_tai(self.0.div_euclid(1_000_000_000)).0
     }
 
     /// Calendar UTC fields `(year, month, day, hour, minute, second, nanos)`; `second` is 60
@@ -119,12 +189,12 @@ impl Instant {
         let (naive, in_leap) = naive_utc_from_tai(tai_s);
         let day = naive.div_euclid(86_400);
         let secs = naive.rem_euclid(86_400);
-        let (y, mo, d) = civil_from_days(day);
+        let date = CalendarDate::from_days_since_1900(day);
         let second = (secs % 60) as u8 + u8::from(in_leap);
         (
-            y,
-            mo,
-            d,
+            date.year,
+            date.month,
+            date.day,
             (secs / 3_600) as u8,
             (secs / 60 % 60) as u8,
             second,
@@ -188,38 +258,102 @@ fn naive_utc_from_tai(tai_s: i64) -> (i64, bool) {
     (tai_s - delta, false)
 }
 
-/// Days since 1900-01-01 of a proleptic Gregorian date (H. Hinnant's algorithm).
-fn days_from_civil(year: i32, month: u8, day: u8) -> i64 {
-    let y = i64::from(year) - i64::from(month <= 2);
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let m = i64::from(month);
-    let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + i64::from(day) - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    // Hinnant counts from 0000-03-01; 1900-01-01 is day 693 901 of that count.
-    era * 146_097 + doe - 693_901
+/// MJD of 1900-01-01, the day [`Instant`]'s count starts on (MJD 0 is 1858-11-17).
+const MJD_OF_1900_01_01: i64 = 15_020;
+const NANOS_PER_DAY: i64 = 86_400_000_000_000;
+
+/// A date of the proleptic Gregorian calendar (as UTC and TAI both name their days); it
+/// always exists.
+///
+/// ```
+/// use alfe::domain::time::CalendarDate;
+/// assert_eq!(CalendarDate::new(1858, 11, 17).unwrap().mjd(), 0);
+/// assert_eq!(CalendarDate::new(2000, 1, 1).unwrap().mjd(), 51_544);
+/// assert!(CalendarDate::new(2023, 2, 29).is_none());
+/// let leap_day = CalendarDate::from_day_of_year(2024, 60).unwrap();
+/// assert_eq!((leap_day.month(), leap_day.day()), (2, 29));
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct CalendarDate {
+    year: i32,
+    month: u8,
+    day: u8,
 }
 
-/// The inverse of [`days_from_civil`].
-fn civil_from_days(days: i64) -> (i32, u8, u8) {
-    let z = days + 693_901;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = (doy - (153 * mp + 2) / 5 + 1) as u8;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 } as u8;
-    let year = (yoe + era * 400 + i64::from(month <= 2)) as i32;
-    (year, month, day)
-}
+impl CalendarDate {
+    /// The date, if it exists (month 1–12, day within the month, 29 February in leap years).
+    pub fn new(year: i32, month: u8, day: u8) -> Option<Self> {
+        // hifitime's check is right (Gregorian leap years) and a few comparisons; at 00:00:00
+        // it never reaches its leap-second clause.
+        hifitime::is_gregorian_valid(year, month, day, 0, 0, 0, 0).then_some(Self {
+            year,
+            month,
+            day,
+        })
+    }
 
-fn days_in_month(year: i32, month: u8) -> u8 {
-    match month {
-        2 if (year % 4 == 0 && year % 100 != 0) || year % 400 == 0 => 29,
-        2 => 28,
-        4 | 6 | 9 | 11 => 30,
-        _ => 31,
+    /// The `day_of_year`-th day of `year` (1 is 1 January), if the year has that many.
+    pub fn from_day_of_year(year: i32, day_of_year: u16) -> Option<Self> {
+        let january_1 = Self {
+            year,
+            month: 1,
+            day: 1,
+        };
+        let date =
+            Self::from_days_since_1900(january_1.days_since_1900() + i64::from(day_of_year) - 1);
+        (day_of_year >= 1 && date.year == year).then_some(date)
+    }
+
+    pub fn year(self) -> i32 {
+        self.year
+    }
+
+    /// 1 (January) to 12.
+    pub fn month(self) -> u8 {
+        self.month
+    }
+
+    /// 1 to 31.
+    pub fn day(self) -> u8 {
+        self.day
+    }
+
+    /// The Modified Julian Date of the day (MJD 0 is 1858-11-17).
+    pub fn mjd(self) -> i64 {
+        self.days_since_1900() + MJD_OF_1900_01_01
+    }
+
+    /// Days since 1900-01-01 (H. Hinnant's `days_from_civil`,
+    /// <https://howardhinnant.github.io/date_algorithms.html>).
+    ///
+    /// Not hifitime's: its Gregorian constructor adds the leap days one year at a time in
+    /// `Duration` arithmetic, and its day-to-date inverse is private and steps through
+    /// `i128`; parse and Display run these for every timestamp of a batch answer. The unit
+    /// tests check both directions against hifitime.
+    fn days_since_1900(self) -> i64 {
+        let y = i64::from(self.year) - i64::from(self.month <= 2);
+        let era = y.div_euclid(400);
+        let yoe = y - era * 400;
+        let m = i64::from(self.month);
+        let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + i64::from(self.day) - 1;
+        let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+        // Hinnant counts from 0000-03-01; 1900-01-01 is day 693 901 of that count.
+        era * 146_097 + doe - 693_901
+    }
+
+    /// The inverse of [`Self::days_since_1900`] (Hinnant's `civil_from_days`), for day counts
+    /// whose year fits an `i32` (all of [`Instant`]'s span and far beyond).
+    fn from_days_since_1900(days: i64) -> Self {
+        let z = days + 693_901;
+        let era = z.div_euclid(146_097);
+        let doe = z - era * 146_097;
+        let yoe = (doe - doe / 1_460 + doe / 36_524 - doe / 146_096) / 365;
+        let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+        let mp = (5 * doy + 2) / 153;
+        let day = (doy - (153 * mp + 2) / 5 + 1) as u8;
+        let month = if mp < 10 { mp + 3 } else { mp - 9 } as u8;
+        let year = (yoe + era * 400 + i64::from(month <= 2)) as i32;
+        Self { year, month, day }
     }
 }
 
@@ -421,7 +555,142 @@ mod tests {
         }
     }
 
+    #[test]
+    fn mjd_of_known_dates() {
+        let mjd = |y, m, d| CalendarDate::new(y, m, d).unwrap().mjd();
+        assert_eq!(mjd(1858, 11, 17), 0);
+        assert_eq!(mjd(1900, 1, 1), 15_020);
+        assert_eq!(mjd(2000, 1, 1), 51_544);
+        assert_eq!(mjd(2017, 1, 1), 57_754);
+        // JD − 2 400 000.5 of dates in Meeus, "Astronomical Algorithms", ch. 7, and the
+        // Unix epoch: before 1970, before 1900 and after 2100.
+        assert_eq!(mjd(1600, 1, 1), -94_553); // JD 2 305 447.5
+        assert_eq!(mjd(1957, 10, 4), 36_115); // JD 2 436 115.5 (Sputnik 1)
+        assert_eq!(mjd(1970, 1, 1), 40_587);
+        assert_eq!(mjd(2100, 1, 1), 88_069); // JD 2 488 069.5
+        assert_eq!(mjd(2100, 3, 1), 88_128); // 2100 is not a leap year
+    }
+
+    #[test]
+    fn only_existing_dates_are_dates() {
+        assert!(CalendarDate::new(2000, 2, 29).is_some());
+        assert!(CalendarDate::new(2024, 2, 29).is_some());
+        for (y, m, d) in [
+            (1900, 2, 29),
+            (2100, 2, 29),
+            (2023, 2, 29),
+            (2024, 4, 31),
+            (2024, 13, 1),
+            (2024, 0, 1),
+            (2024, 1, 0),
+            (2024, 1, 32),
+        ] {
+            assert!(CalendarDate::new(y, m, d).is_none(), "{y}-{m}-{d}");
+        }
+    }
+
+    #[test]
+    fn days_of_the_year() {
+        let md = |y, doy| CalendarDate::from_day_of_year(y, doy).map(|d| (d.month(), d.day()));
+        assert_eq!(md(2022, 1), Some((1, 1)));
+        assert_eq!(md(2024, 60), Some((2, 29)));
+        assert_eq!(md(2023, 60), Some((3, 1)));
+        assert_eq!(md(2100, 60), Some((3, 1)));
+        assert_eq!(md(2000, 60), Some((2, 29)));
+        assert_eq!(md(2016, 366), Some((12, 31)));
+        assert_eq!(md(2022, 365), Some((12, 31)));
+        assert_eq!(md(2022, 366), None);
+        assert_eq!(md(2022, 0), None);
+    }
+
+    #[test]
+    fn tai_minus_utc_steps_at_the_2016_leap_second() {
+        let t = |s: &str| s.parse::<Instant>().unwrap();
+        assert_eq!(t("2016-12-31T23:59:59.9Z").tai_minus_utc_s(), 36);
+        assert_eq!(t("2016-12-31T23:59:60.5Z").tai_minus_utc_s(), 36);
+        assert_eq!(t("2017-01-01T00:00:00Z").tai_minus_utc_s(), 37);
+        assert_eq!(t("2022-06-01T12:00:00Z").tai_minus_utc_s(), 37);
+        assert_eq!(t("1972-01-01T00:00:00Z").tai_minus_utc_s(), 10);
+        assert_eq!(
+            Instant::from_utc_mjd(57_754.0),
+            Some(t("2017-01-01T00:00:00Z"))
+        );
+        assert_eq!(
+            Instant::from_utc_mjd(59_580.5),
+            Some(t("2022-01-01T12:00:00Z"))
+        );
+        assert_eq!(Instant::from_utc_mjd(f64::NAN), None);
+        assert_eq!(Instant::from_utc_mjd(-1e300), None);
+    }
+
+    #[test]
+    fn utc_days_are_86_400_s_or_86_401_s_on_leap_second_days() {
+        let day_length = |date: &str| {
+            let start: Instant = format!("{date}T00:00:00Z").parse().unwrap();
+            assert_eq!(start.utc_day_start(), Some(start));
+            let noon = start.plus_seconds(43_200.0);
+            assert_eq!(noon.utc_day_start(), Some(start));
+            let next = noon.next_utc_day_start().unwrap();
+            assert_eq!(next.plus_seconds(-1e-9).utc_day_start(), Some(start));
+            next.seconds_since(start)
+        };
+        // Leap seconds from IERS Bulletin C.
+        for leap_day in ["1972-06-30", "1998-12-31", "2015-06-30", "2016-12-31"] {
+            assert_eq!(day_length(leap_day), 86_401.0, "{leap_day}");
+        }
+        for day in [
+            "1957-10-04",
+            "1969-07-20",
+            "2000-02-29",
+            "2017-01-01",
+            "2150-12-31",
+        ] {
+            assert_eq!(day_length(day), 86_400.0, "{day}");
+        }
+    }
+
+    #[test]
+    fn utc_days_at_the_ends_of_the_span() {
+        let first = Instant::from_tai_nanos(i64::MIN);
+        assert_eq!(first.utc_day_start(), None);
+        assert!(first.next_utc_day_start().is_some());
+        let last = Instant::from_tai_nanos(i64::MAX);
+        assert!(last.utc_day_start().is_some());
+        assert_eq!(last.next_utc_day_start(), None);
+    }
+
     proptest! {
+        /// Both directions of the day count against hifitime's own calendar (its Gregorian
+        /// constructor counts leap days year by year, independently of Hinnant's algorithm).
+        #[test]
+        fn calendar_agrees_with_hifitime(days in -106_000i64..106_000) {
+            let date = CalendarDate::from_days_since_1900(days);
+            prop_assert_eq!(date.days_since_1900(), days);
+            prop_assert_eq!(CalendarDate::new(date.year, date.month, date.day), Some(date));
+            let midnight = Epoch::from_gregorian_tai_at_midnight(date.year, date.month, date.day);
+            prop_assert_eq!(
+                Instant::from_epoch(midnight).map(Instant::tai_nanos),
+                Some(days * NANOS_PER_DAY)
+            );
+            let (y, m, d, ..) = midnight.to_gregorian_tai();
+            prop_assert_eq!((y, m, d), (date.year, date.month, date.day));
+        }
+
+        /// The UTC-day methods agree with the calendar fields of `to_utc`/`from_utc`.
+        #[test]
+        fn utc_days_agree_with_the_utc_fields(nanos in -9_000_000_000_000_000_000i64..9_000_000_000_000_000_000i64) {
+            let t = Instant::from_tai_nanos(nanos);
+            let (y, mo, d, h, mi, s, ns) = t.to_utc();
+            let start = Instant::from_utc(y, mo, d, 0, 0, 0, 0).unwrap();
+            prop_assert_eq!(t.utc_day_start(), Some(start));
+            let naive_since_1900 = CalendarDate::new(y, mo, d).unwrap().days_since_1900() * 86_400
+                + i64::from(h) * 3_600
+                + i64::from(mi) * 60
+                + i64::from(s);
+            let tai_s = (nanos - i64::from(ns)).div_euclid(1_000_000_000);
+            prop_assert_eq!(t.tai_minus_utc_s(), tai_s - naive_since_1900);
+        }
+
         #[test]
         fn display_parse_round_trip(nanos in 2_900_000_000_000_000_000i64..4_000_000_000_000_000_000i64) {
             let t = Instant::from_tai_nanos(nanos);
