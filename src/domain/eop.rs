@@ -23,10 +23,9 @@
 //! libration terms (§5.5.1–5.5.3, up to ~0.1 ms in UT1 and ~0.5 mas in polar motion) are not
 //! added: they are below this project's needs (0.1 ms of UT1 moves the ground by ≤ 5 cm).
 
+use super::time::CalendarDate;
 use super::{Error, Instant};
 
-/// Days between MJD 0 and 1970-01-01 (Unix epoch).
-const MJD_UNIX_EPOCH: i64 = 40_587;
 /// Interpolation refuses to bridge a hole in the table wider than this (days).
 pub const MAX_GAP_DAYS: f64 = 4.0;
 const NANOS_PER_DAY: i64 = 86_400_000_000_000;
@@ -103,11 +102,11 @@ impl EopTable {
                     samples[i - 1].mjd
                 )));
             }
-            let t = instant_of_utc_mjd(s.mjd).ok_or_else(|| {
+            let t = Instant::from_utc_mjd(s.mjd).ok_or_else(|| {
                 Error::OutOfRange(format!("row {i}: MJD {} is outside the time range", s.mjd))
             })?;
             node_tai.push(t.tai_nanos());
-            ut1_minus_tai.push(s.ut1_minus_utc_s - tai_minus_utc_s(t) as f64);
+            ut1_minus_tai.push(s.ut1_minus_utc_s - t.tai_minus_utc_s() as f64);
         }
         Ok(Self {
             samples,
@@ -185,7 +184,7 @@ impl EopTable {
         Some(EopValues {
             x_arcsec,
             y_arcsec,
-            ut1_minus_utc_s: ut1_minus_tai + tai_minus_utc_s(t) as f64,
+            ut1_minus_utc_s: ut1_minus_tai + t.tai_minus_utc_s() as f64,
             lod_ms,
         })
     }
@@ -308,57 +307,18 @@ pub fn parse_finals2000a(text: &str) -> Result<EopTable, Error> {
 /// The date columns must name the day of the MJD (years 00–99 map to 1900+ for
 /// MJD ≤ 51543 and 2000+ after, per the format's readme).
 fn check_date(yy: &str, mm: &str, dd: &str, mjd: f64) -> Result<(), String> {
-    let parse = |s: &str| s.parse::<u32>().ok();
+    let parse = |s: &str| s.parse::<u8>().ok();
     let (Some(yy), Some(mm), Some(dd)) = (parse(yy), parse(mm), parse(dd)) else {
         return Err("malformed date in columns 1-6".into());
     };
     let century = if mjd <= 51_543.0 { 1900 } else { 2000 };
-    let year = century + yy as i32;
-    let expect = mjd_from_civil(year, mm, dd);
-    if !(1..=12).contains(&mm) || !(1..=31).contains(&dd) || expect != mjd.floor() as i64 {
-        return Err(format!(
+    let year = century + i32::from(yy);
+    match CalendarDate::new(year, mm, dd) {
+        Some(date) if date.mjd() == mjd.floor() as i64 => Ok(()),
+        _ => Err(format!(
             "date {year:04}-{mm:02}-{dd:02} does not match MJD {mjd}"
-        ));
+        )),
     }
-    Ok(())
-}
-
-/// MJD of a proleptic Gregorian calendar date (H. Hinnant's days-from-civil).
-pub fn mjd_from_civil(year: i32, month: u32, day: u32) -> i64 {
-    let y = i64::from(year) - i64::from(month <= 2);
-    let era = y.div_euclid(400);
-    let yoe = y - era * 400;
-    let m = i64::from(month);
-    let doy = (153 * (if m > 2 { m - 3 } else { m + 9 }) + 2) / 5 + i64::from(day) - 1;
-    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
-    // Days since 1970-01-01, then to MJD.
-    era * 146_097 + doe - 719_468 + MJD_UNIX_EPOCH
-}
-
-/// TAI − UTC in whole seconds at `t` (from the leap-second table of [`Instant`]).
-///
-/// Inside a leap second (23:59:60) this is still the old value, i.e. UTC is taken to run on
-/// to 24:00:00 and step back by one second there.
-pub fn tai_minus_utc_s(t: Instant) -> i64 {
-    let (y, mo, d, h, mi, s, ns) = t.to_utc();
-    let naive_since_mjd0 = mjd_from_civil(y, u32::from(mo), u32::from(d)) * 86_400
-        + i64::from(h) * 3_600
-        + i64::from(mi) * 60
-        + i64::from(s);
-    // Instant counts from 1900-01-01 = MJD 15020.
-    let tai_s = (t.tai_nanos() - i64::from(ns)).div_euclid(1_000_000_000);
-    tai_s - (naive_since_mjd0 - 15_020 * 86_400)
-}
-
-/// The instant of a UTC MJD (fractional days allowed), if representable.
-pub fn instant_of_utc_mjd(mjd: f64) -> Option<Instant> {
-    if !mjd.is_finite() {
-        return None;
-    }
-    let whole = mjd.floor();
-    let frac_ns = ((mjd - whole) * NANOS_PER_DAY as f64).round() as i64;
-    let unix_s = (whole as i64 - MJD_UNIX_EPOCH).checked_mul(86_400)? + frac_ns / 1_000_000_000;
-    Instant::from_unix(unix_s, (frac_ns % 1_000_000_000) as u32)
 }
 
 #[cfg(test)]
@@ -380,30 +340,6 @@ mod tests {
 
     fn t(s: &str) -> Instant {
         s.parse().unwrap()
-    }
-
-    #[test]
-    fn mjd_of_known_dates() {
-        assert_eq!(mjd_from_civil(1858, 11, 17), 0);
-        assert_eq!(mjd_from_civil(1900, 1, 1), 15_020);
-        assert_eq!(mjd_from_civil(2000, 1, 1), 51_544);
-        assert_eq!(mjd_from_civil(2017, 1, 1), 57_754);
-    }
-
-    #[test]
-    fn tai_minus_utc_steps_at_the_2016_leap_second() {
-        assert_eq!(tai_minus_utc_s(t("2016-12-31T23:59:59.9Z")), 36);
-        assert_eq!(tai_minus_utc_s(t("2016-12-31T23:59:60.5Z")), 36);
-        assert_eq!(tai_minus_utc_s(t("2017-01-01T00:00:00Z")), 37);
-        assert_eq!(tai_minus_utc_s(t("2022-06-01T12:00:00Z")), 37);
-        assert_eq!(
-            instant_of_utc_mjd(57_754.0),
-            Some(t("2017-01-01T00:00:00Z"))
-        );
-        assert_eq!(
-            instant_of_utc_mjd(59_580.5),
-            Some(t("2022-01-01T12:00:00Z"))
-        );
     }
 
     #[test]
@@ -445,8 +381,8 @@ mod tests {
         let ea = table.interpolate(after).unwrap();
         assert!((eb.ut1_minus_utc_s + 0.40870).abs() < 1e-5, "{eb:?}");
         assert!((ea.ut1_minus_utc_s - 0.59130).abs() < 1e-5, "{ea:?}");
-        let ut1_before = eb.ut1_minus_utc_s - tai_minus_utc_s(before) as f64;
-        let ut1_after = ea.ut1_minus_utc_s - tai_minus_utc_s(after) as f64;
+        let ut1_before = eb.ut1_minus_utc_s - before.tai_minus_utc_s() as f64;
+        let ut1_after = ea.ut1_minus_utc_s - after.tai_minus_utc_s() as f64;
         // UT1 − TAI changes by ~LOD × 2 s / 1 day over those 2 SI seconds.
         assert!((ut1_after - ut1_before).abs() < 1e-7);
         // Mid-day of the leap day lies between the tabulated values, not half a second off.

@@ -30,7 +30,7 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use sofars::erst::era00;
 use sofars::pnp::{c2i06a, c2t06a, pom00, sp00};
 
-use super::eop::{EopTable, EopValues, tai_minus_utc_s};
+use super::eop::{EopTable, EopValues};
 use super::{Error, Instant, OrbitSample};
 
 /// The nominal rate of the Earth rotation angle, rad per SI second of UT1:
@@ -64,7 +64,7 @@ pub fn jd_tt(t: Instant) -> (f64, f64) {
 
 /// UT1 − TAI at `t`, seconds: (UT1 − UTC from `eop`, or 0) − (TAI − UTC).
 pub fn ut1_minus_tai_s(t: Instant, eop: Option<&EopValues>) -> f64 {
-    eop.map_or(0.0, |e| e.ut1_minus_utc_s) - tai_minus_utc_s(t) as f64
+    eop.map_or(0.0, |e| e.ut1_minus_utc_s) - t.tai_minus_utc_s() as f64
 }
 
 /// UT1 of `t` as a two-part Julian date.
@@ -281,7 +281,7 @@ impl EarthRotation {
                 })
             })
             .collect::<Result<Vec<_>, Error>>()?;
-        let mut leaps = vec![(t0.tai_nanos(), tai_minus_utc_s(t0))];
+        let mut leaps = vec![(t0.tai_nanos(), t0.tai_minus_utc_s())];
         find_leaps(t0.tai_nanos(), t1.tai_nanos(), &mut leaps);
         Ok(Self {
             t0: t0.tai_nanos(),
@@ -363,7 +363,7 @@ impl EarthRotation {
 
 /// Append the instants in `(a, b]` where TAI − UTC changes, found by bisection.
 fn find_leaps(a: i64, b: i64, out: &mut Vec<(i64, i64)>) {
-    let at = |ns| tai_minus_utc_s(Instant::from_tai_nanos(ns));
+    let at = |ns| Instant::from_tai_nanos(ns).tai_minus_utc_s();
     let (la, lb) = (at(a), at(b));
     if la == lb {
         // Leap seconds are months apart; an interval shorter than 28 days holds at most one,
