@@ -28,6 +28,7 @@ use std::iter::Peekable;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::domain::rotation::checked_unit_quaternion;
+use crate::domain::time::CalendarDate;
 use crate::domain::{Instant, OrbitSample};
 
 /// The media type of an AEM in KVN.
@@ -136,9 +137,11 @@ pub fn parse_epoch(text: &str, system: TimeSystem) -> Result<Instant, String> {
         [y, m, d] => (num(y, 4)?, num(m, 2)?, num(d, 2)?),
         [y, doy] => {
             let year = num(y, 4)?;
-            let (m, d) = month_day_of_year(year as i32, num(doy, 3)?)
+            let date = u16::try_from(num(doy, 3)?)
+                .ok()
+                .and_then(|doy| CalendarDate::from_day_of_year(year as i32, doy))
                 .ok_or_else(|| fail("day of year out of range"))?;
-            (year, m, d)
+            (year, u32::from(date.month()), u32::from(date.day()))
         }
         _ => return Err(fail("expected YYYY-MM-DD or YYYY-DDD before T")),
     };
@@ -187,32 +190,6 @@ pub fn parse_epoch(text: &str, system: TimeSystem) -> Result<Instant, String> {
             .ok_or_else(|| fail("no such TAI date and time"))
         }
     }
-}
-
-fn month_day_of_year(year: i32, doy: u32) -> Option<(u32, u32)> {
-    let leap = (year % 4 == 0 && year % 100 != 0) || year % 400 == 0;
-    let lengths = [
-        31,
-        if leap { 29 } else { 28 },
-        31,
-        30,
-        31,
-        30,
-        31,
-        31,
-        30,
-        31,
-        30,
-        31,
-    ];
-    let mut left = doy;
-    for (m, len) in lengths.into_iter().enumerate() {
-        if left >= 1 && left <= len {
-            return Some((m as u32 + 1, left));
-        }
-        left = left.checked_sub(len)?;
-    }
-    None
 }
 
 /// An epoch as written in our messages: UTC, no zone suffix (`TIME_SYSTEM = UTC` says it).
