@@ -34,7 +34,6 @@ use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, Pair, Sensor, YawRollPitch};
 use crate::http::geolocation::{AccuracyResponseDto, AccuracyStatsDto};
 use crate::http::{AppState, auth};
-use crate::jobs::utc_day_start;
 use crate::storage::{DailyCoverage, JobStatus, ModelVersion, StoreError};
 use html::{date, escape, num, page, short_time, table, url_encode};
 use svg::{BandChart, BandRow, BarChart, HeatMap, LineChart, PALETTE, Series, SeriesStyle};
@@ -183,7 +182,10 @@ async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) 
     let jobs = state.store.jobs(JOBS_LISTED).await?;
     // Every day from 2000 to a year ahead (coverage answers from its per-day table).
     let far_past = Instant::from_utc(2000, 1, 1, 0, 0, 0, 0).expect("a valid date");
-    let ahead = utc_day_start(crate::storage::now().plus_seconds(366.0 * 86_400.0));
+    let ahead = crate::storage::now()
+        .plus_seconds(366.0 * 86_400.0)
+        .utc_day_start()
+        .expect("a calendar day");
     let coverage = state.store.coverage(far_past, ahead).await?;
 
     let mut body = String::from("<h1>Overview</h1>");
@@ -314,7 +316,7 @@ async fn overview(State(state): State<AppState>, Query(query): Query<DayQuery>) 
         None => body
             .push_str("<p class=\"note\">No telemetry to draw an attitude-mode timeline from.</p>"),
         Some(day) => {
-            let day = utc_day_start(day);
+            let day = day.utc_day_start().expect("a calendar day");
             let timeline = timeline_of(&state, day).await?;
             body.push_str(&day_picker(day, &coverage));
             body.push_str(&timeline_section(day, &timeline));
@@ -559,7 +561,7 @@ async fn timeline_of(state: &AppState, day: Instant) -> Result<Arc<Timeline>, St
     {
         return Ok(Arc::clone(t));
     }
-    let day_end = utc_day_start(day.plus_seconds(86_400.0 + 1.0));
+    let day_end = day.next_utc_day_start().expect("a calendar day");
     let mut timeline = Timeline::new(day_end.seconds_since(day));
     // An hour at a time, so a day of 4 Hz telemetry is never all in memory at once.
     let mut from = day;

@@ -211,7 +211,7 @@ pub async fn catalog_refresher(state: AppState, mut shutdown: watch::Receiver<bo
 /// version yet (and no failed job), looking back `lookback_days`.
 pub async fn schedule_daily(state: &AppState, lookback_days: i64) -> anyhow::Result<Vec<Job>> {
     const DAY_NS: i64 = 86_400 * 1_000_000_000;
-    let today = utc_day_start(now());
+    let today = now().utc_day_start().expect("a calendar day");
     let start = Instant::from_tai_nanos(today.tai_nanos() - lookback_days * DAY_NS);
     let coverage = state.store.coverage(start, today).await?;
     let models = state.store.models(None).await?;
@@ -225,7 +225,7 @@ pub async fn schedule_daily(state: &AppState, lookback_days: i64) -> anyhow::Res
     days.dedup();
     let mut queued = Vec::new();
     for day in days {
-        let next = utc_day_start(day.plus_seconds(86_400.0 + 1.0));
+        let next = day.next_utc_day_start().expect("a calendar day");
         let end = next.plus_seconds(-1e-9);
         let calibrated = models
             .iter()
@@ -249,12 +249,6 @@ pub async fn schedule_daily(state: &AppState, lookback_days: i64) -> anyhow::Res
         }
     }
     Ok(queued)
-}
-
-/// The start (00:00:00 UTC) of the UTC day holding `t`.
-pub fn utc_day_start(t: Instant) -> Instant {
-    let (y, mo, d, ..) = t.to_utc();
-    Instant::from_utc(y, mo, d, 0, 0, 0, 0).expect("a calendar day")
 }
 
 /// Run [`schedule_daily`] every `period` until shutdown.

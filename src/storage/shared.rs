@@ -61,20 +61,16 @@ fn out_of_range(t: i64) -> StoreError {
 
 /// The UTC midnight (as TAI nanoseconds) that starts the day holding `t`.
 pub(super) fn utc_day_start(t: i64) -> Result<i64, StoreError> {
-    let (year, month, day, ..) = Instant::from_tai_nanos(t).to_utc();
-    Instant::from_utc(year, month, day, 0, 0, 0, 0)
-        .map(Instant::tai_nanos)
-        .ok_or_else(|| out_of_range(t))
+    let start = Instant::from_tai_nanos(t).utc_day_start();
+    start.map(Instant::tai_nanos).ok_or_else(|| out_of_range(t))
 }
 
 /// The UTC midnight after the one at `day_start` (86 400 s later, 86 401 s across a leap
 /// second: the leap-second table decides, through [`Instant`]).
 pub(super) fn next_utc_day(day_start: i64) -> Result<i64, StoreError> {
-    // 86 401 s after a midnight is always within the next day (at its midnight on a leap day).
-    let probe = day_start
-        .checked_add(86_401_000_000_000)
-        .ok_or_else(|| out_of_range(day_start))?;
-    utc_day_start(probe)
+    let next = Instant::from_tai_nanos(day_start).next_utc_day_start();
+    next.map(Instant::tai_nanos)
+        .ok_or_else(|| out_of_range(day_start))
 }
 
 /// The UTC day holding `t` as `[start, end)` in TAI nanoseconds.
