@@ -13,7 +13,6 @@ use super::layout::{
 };
 use super::svg::{self, BandChart, BandRow, LineChart, PALETTE, Series, SeriesStyle};
 use crate::domain::{Instant, Sensor};
-use crate::service::calibration::utc_day_start;
 use crate::service::dashboard::{self as data, Coverage, Mode, Overview, TIMELINE_BIN_S, Timeline};
 
 #[derive(Debug, Deserialize)]
@@ -44,7 +43,7 @@ pub async fn overview(State(pages): State<Pages>, Query(query): Query<DayQuery>)
     let timeline = match requested_day.or(overview.coverage.latest_day()) {
         None => None,
         Some(day) => {
-            let day = utc_day_start(day);
+            let day = day.utc_day_start().expect("a calendar day");
             Some((day, data::timeline(&pages.app, &pages.caches, day).await?))
         }
     };

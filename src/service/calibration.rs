@@ -183,7 +183,7 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
 pub async fn schedule_daily(app: &App, lookback_days: i64) -> Result<Vec<Job>, StoreError> {
     const DAY_NS: i64 = 86_400 * 1_000_000_000;
     let store = app.store();
-    let today = utc_day_start(now());
+    let today = now().utc_day_start().expect("a calendar day");
     let start = Instant::from_tai_nanos(today.tai_nanos() - lookback_days * DAY_NS);
     let coverage = store.coverage(start, today).await?;
     let models = store.models(None).await?;
@@ -197,7 +197,7 @@ pub async fn schedule_daily(app: &App, lookback_days: i64) -> Result<Vec<Job>, S
     days.dedup();
     let mut queued = Vec::new();
     for day in days {
-        let next = utc_day_start(day.plus_seconds(86_400.0 + 1.0));
+        let next = day.next_utc_day_start().expect("a calendar day");
         let end = next.plus_seconds(-1e-9);
         let calibrated = models
             .iter()
@@ -220,10 +220,4 @@ pub async fn schedule_daily(app: &App, lookback_days: i64) -> Result<Vec<Job>, S
         }
     }
     Ok(queued)
-}
-
-/// The start (00:00:00 UTC) of the UTC day holding `t`.
-pub fn utc_day_start(t: Instant) -> Instant {
-    let (y, mo, d, ..) = t.to_utc();
-    Instant::from_utc(y, mo, d, 0, 0, 0, 0).expect("a calendar day")
 }

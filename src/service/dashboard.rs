@@ -12,7 +12,7 @@ use crate::domain::model::{PerAngle, ResidualStats};
 use crate::domain::orbit::OrbitTrack;
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, Pair, Sensor, StarSample, YawRollPitch};
-use crate::service::calibration::{Window, load_window, utc_day_start};
+use crate::service::calibration::{Window, load_window};
 use crate::storage::{
     DailyCoverage, InstallationId, InstallationVersion, Job, ModelId, ModelVersion, StoreError,
 };
@@ -91,7 +91,10 @@ pub struct Coverage {
 /// table).
 pub async fn coverage(app: &App) -> Result<Coverage, StoreError> {
     let far_past = Instant::from_utc(2000, 1, 1, 0, 0, 0, 0).expect("a valid date");
-    let ahead = utc_day_start(crate::storage::now().plus_seconds(366.0 * 86_400.0));
+    let ahead = crate::storage::now()
+        .plus_seconds(366.0 * 86_400.0)
+        .utc_day_start()
+        .expect("a calendar day");
     let rows = app.store().coverage(far_past, ahead).await?;
     let mut days: Vec<Instant> = rows.iter().map(|c| c.day).collect();
     days.sort();
@@ -267,7 +270,7 @@ pub async fn timeline(
     {
         return Ok(Arc::clone(&cached.timeline));
     }
-    let day_end = utc_day_start(day.plus_seconds(86_400.0 + 1.0));
+    let day_end = day.next_utc_day_start().expect("a calendar day");
     let mut timeline = Timeline::new(day_end.seconds_since(day));
     // An hour at a time, so a day of 4 Hz telemetry is never all in memory at once.
     let mut from = day;
