@@ -18,7 +18,8 @@
 # ("1 16 64"), TARGET_ROUNDS (5) × TARGET_SECONDS (6) for the 64-connection target, alternated,
 # UPLOAD_CONCURRENCY (4), REPEATS (batch repeats, 5), PG_URL (postgres://postgres@127.0.0.1:5432),
 # OUT (target/bench-http), SKIP_BUILD (1 reuses the binaries as built), BACKENDS ("sqlite
-# postgres"), BATCH_ONLY (1 skips the wrk runs and the \copy baseline: a quick batch check).
+# postgres"), BATCH_ONLY (1 skips the wrk runs and the \copy baseline: a quick batch check),
+# ALFE and BASELINE (other binaries to measure; scripts/bench_ab.sh compares two builds).
 #
 # Every wrk run and batch timing also records the server's CPU time and the share of the machine
 # that other processes used meanwhile ("others' share"): on a shared 2-core machine that share,
@@ -41,8 +42,8 @@ BATCH_ONLY=${BATCH_ONLY:-0}
 OUT=${OUT:-$ROOT/target/bench-http}
 TOKEN=bench-admin-token
 PY="python3 $ROOT/scripts/bench_http.py"
-ALFE=$ROOT/target/release/alfe
-BASELINE=$ROOT/target/release/examples/baseline_server
+ALFE=${ALFE:-$ROOT/target/release/alfe}
+BASELINE=${BASELINE:-$ROOT/target/release/examples/baseline_server}
 SERVER_PIDS=()
 
 log() { printf '== %s\n' "$*" >&2; }
