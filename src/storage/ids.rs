@@ -50,7 +50,9 @@ macro_rules! id_type {
 
         impl Serialize for $name {
             fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-                serializer.collect_str(self)
+                // Through a stack buffer, not `collect_str`'s formatter: a 100 000-item
+                // compensation answer writes 200 000 ids.
+                serializer.serialize_str(itoa::Buffer::new().format(self.0))
             }
         }
 
