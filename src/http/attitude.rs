@@ -24,7 +24,7 @@ use crate::domain::orbit::Pass;
 use crate::domain::rotation::YawRollPitch;
 use crate::domain::{Instant, Pair, PerSensor, Sensor};
 use crate::service::compensation::{
-    BLOCKING_THRESHOLD, BatchError, Failures, Item, ItemFailure, Position, Prepared, Resolved,
+    BLOCKING_THRESHOLD, BatchError, Item, ItemFailure, Position, Prepared, Resolved,
 };
 use crate::storage::{InstallationId, ModelId};
 use crate::wire::{Parsed, QuaternionDto, SampleError};
@@ -432,14 +432,7 @@ async fn compensate(
         let result = prepared
             .resolve(item)
             .map(|resolved| CompensationResultDto::new(item, resolved))
-            .map_err(|failure| {
-                let mut failures = Failures::default();
-                failures.record_item(0, failure);
-                let refusal = failures
-                    .into_result()
-                    .expect_err("a recorded failure is an error");
-                refused(refusal.into())
-            })?;
+            .map_err(|failure| refused(BatchError::of_one(failure)))?;
         metrics::counter!("alfe_compensations_total").increment(count);
         return Ok(Json(result).into_response());
     }

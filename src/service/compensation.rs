@@ -78,6 +78,16 @@ pub enum BatchError {
     Items(Vec<(usize, ItemFailure)>),
 }
 
+impl BatchError {
+    /// The error of a request of one item that failed.
+    pub fn of_one(failure: ItemFailure) -> Self {
+        match failure {
+            ItemFailure::NoModel(message) => Self::NoModel(message),
+            other => Self::Items(vec![(0, other)]),
+        }
+    }
+}
+
 /// What a run of items could not do, by item index.
 #[derive(Debug)]
 pub struct Failures<F> {
