@@ -53,4 +53,7 @@ echo "== cargo test"
 cargo test --all-targets --locked
 cargo test --doc --locked
 echo "== schemathesis against /openapi.json (bad input: no 5xx, every answer as documented)"
-ALFE=$PWD/target/debug/alfe scripts/schemathesis.sh
+# Where cargo put the binary: CARGO_TARGET_DIR or a config may move it out of ./target.
+target_dir=$(cargo metadata --format-version 1 --no-deps --locked |
+  python3 -c 'import json, sys; print(json.load(sys.stdin)["target_directory"])')
+ALFE=$target_dir/debug/alfe scripts/schemathesis.sh
