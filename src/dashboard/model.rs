@@ -26,7 +26,7 @@ fn points(u_deg: &[f64], values: &[YawRollPitch], angle: usize) -> Vec<(f64, f64
 
 pub async fn model_page(State(pages): State<Pages>, Path(id): Path<String>) -> PageResult {
     let found = match id.parse() {
-        Ok(model) => data::model_version(&pages.app, model).await?,
+        Ok(model) => crate::service::versions::model(&pages.app, model).await?,
         // Not an id: it names no version.
         Err(_) => None,
     };

@@ -299,12 +299,22 @@ pub(super) fn item_error(index: usize, failure: ItemFailure) -> SampleError {
     }
 }
 
-/// 409 when a model is missing (nothing the items could fix), else a 422 naming each item.
-fn refused(e: BatchError) -> ApiError {
+/// 409 when a model is missing (nothing the items could fix), else the 422 `invalid` makes
+/// of the failing items; a store failure as the store's.
+pub(super) fn refused_with(
+    e: BatchError,
+    invalid: impl FnOnce(Vec<(usize, ItemFailure)>) -> ApiError,
+) -> ApiError {
     match e {
         BatchError::Store(e) => e.into(),
         BatchError::NoModel(message) => ApiError::no_model(message),
-        BatchError::Items(items) => ApiError::unprocessable(
+        BatchError::Items(items) => invalid(items),
+    }
+}
+
+fn refused(e: BatchError) -> ApiError {
+    refused_with(e, |items| {
+        ApiError::unprocessable(
             "invalid_items",
             format!("{} items cannot be compensated", items.len()),
         )
@@ -313,8 +323,8 @@ fn refused(e: BatchError) -> ApiError {
                 .into_iter()
                 .map(|(index, failure)| item_error(index, failure))
                 .collect::<Vec<_>>(),
-        ),
-    }
+        )
+    })
 }
 
 /// A result's JSON is about 455 bytes; buffers are sized for all of a chunk's results at

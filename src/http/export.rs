@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use super::attitude::{CompensationBatchDto, CompensationResultDto, item_error};
+use super::attitude::{CompensationBatchDto, CompensationResultDto, item_error, refused_with};
 use super::error::ErrorBody;
 use super::{ApiError, ApiResult};
 use crate::app::App;
@@ -74,10 +74,8 @@ struct EpochError {
 
 /// 409 without a model; else a 422 naming each epoch that cannot be compensated.
 fn refused(e: BatchError, items: &[Item]) -> ApiError {
-    match e {
-        BatchError::Store(e) => e.into(),
-        BatchError::NoModel(message) => ApiError::no_model(message),
-        BatchError::Items(failures) => ApiError::unprocessable(
+    refused_with(e, |failures| {
+        ApiError::unprocessable(
             "invalid_items",
             format!(
                 "{} of {} epochs cannot be compensated",
@@ -98,8 +96,8 @@ fn refused(e: BatchError, items: &[Item]) -> ApiError {
                     }
                 })
                 .collect::<Vec<_>>(),
-        ),
-    }
+        )
+    })
 }
 
 /// The representations `GET /v1/attitude` answers in.

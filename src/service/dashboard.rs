@@ -301,11 +301,6 @@ pub async fn timeline(
 
 // ---------------------------------------------------------------- model versions
 
-pub async fn model_version(app: &App, id: ModelId) -> Result<Option<ModelVersion>, StoreError> {
-    app.store().model(id).await
-}
-
-/// Every stored version of `pair`, oldest first.
 pub async fn model_versions(app: &App, pair: Pair) -> Result<Vec<ModelVersion>, StoreError> {
     let mut models = app.store().models(Some(pair)).await?;
     models.sort_by_key(|m| (m.epoch, m.created_at));
