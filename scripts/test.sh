@@ -1,11 +1,22 @@
 #!/usr/bin/env bash
 # The one command that passes alfe's tests on a fresh machine.
 # It makes sure a PostgreSQL server answers on 127.0.0.1:5432 (installing it from
-# Debian's packages when missing), that headless Chromium and the Python CCSDS parsers are
+# Debian's packages when missing) with a role and database for the tests, that headless Chromium and the Python CCSDS parsers are
 # there, then runs every check: format, lints, all tests, and schemathesis against the served
 # OpenAPI description (scripts/schemathesis.sh, which installs it into target/ from PyPI).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+# The PostgreSQL cluster the tests use: Debian's `main` on 5432 unless told otherwise
+# (ALFE_PG_CLUSTER / ALFE_PG_PORT, e.g. a second cluster made with pg_createcluster).
+PG_CLUSTER=${ALFE_PG_CLUSTER:-main}
+PG_PORT=${ALFE_PG_PORT:-5432}
+# The role and database the tests log in as. They are made here, as the `postgres` system
+# user over the local socket (Debian's default `peer` authentication), with a password, so
+# that the tests' TCP logins pass Debian's default `scram-sha-256` rule for 127.0.0.1 as well
+# as a `trust` one.
+PG_TEST_ROLE=alfe_test
+PG_TEST_PASSWORD=alfe_test
 
 ensure_postgres() {
   if ! command -v pg_ctlcluster >/dev/null 2>&1; then
@@ -13,13 +24,42 @@ ensure_postgres() {
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq && apt-get install -y -qq postgresql >/dev/null
   fi
-  if ! pg_isready -q -h 127.0.0.1 -p 5432; then
-    echo "== starting PostgreSQL"
+  if ! pg_isready -q -h 127.0.0.1 -p "$PG_PORT"; then
+    echo "== starting PostgreSQL ($PG_CLUSTER on port $PG_PORT)"
     version=$(ls /etc/postgresql | sort -V | tail -n 1)
-    pg_ctlcluster --skip-systemctl-redirect "$version" main start || true
-    for _ in $(seq 1 30); do pg_isready -q -h 127.0.0.1 -p 5432 && break; sleep 1; done
+    pg_ctlcluster --skip-systemctl-redirect "$version" "$PG_CLUSTER" start || true
+    for _ in $(seq 1 30); do pg_isready -q -h 127.0.0.1 -p "$PG_PORT" && break; sleep 1; done
   fi
-  pg_isready -h 127.0.0.1 -p 5432
+  pg_isready -h 127.0.0.1 -p "$PG_PORT"
+}
+
+# psql as the database superuser, over the socket, as Debian's default authentication allows.
+psql_as_postgres() {
+  if [[ $(id -un) == postgres ]]; then
+    psql -X -q -v ON_ERROR_STOP=1 -p "$PG_PORT" "$@"
+  elif [[ $(id -u) == 0 ]]; then
+    runuser -u postgres -- psql -X -q -v ON_ERROR_STOP=1 -p "$PG_PORT" "$@"
+  else
+    sudo -n -u postgres psql -X -q -v ON_ERROR_STOP=1 -p "$PG_PORT" "$@"
+  fi
+}
+
+ensure_test_database() {
+  echo "== PostgreSQL role and database $PG_TEST_ROLE"
+  # psql runs from / : the postgres user may not be able to enter this checkout.
+  (cd / && psql_as_postgres -d postgres) <<SQL
+SELECT format('CREATE ROLE %I LOGIN CREATEDB PASSWORD %L', '$PG_TEST_ROLE', '$PG_TEST_PASSWORD')
+WHERE NOT EXISTS (SELECT FROM pg_roles WHERE rolname = '$PG_TEST_ROLE')
+\gexec
+ALTER ROLE $PG_TEST_ROLE LOGIN CREATEDB PASSWORD '$PG_TEST_PASSWORD';
+SELECT format('CREATE DATABASE %I OWNER %I', '$PG_TEST_ROLE', '$PG_TEST_ROLE')
+WHERE NOT EXISTS (SELECT FROM pg_database WHERE datname = '$PG_TEST_ROLE')
+\gexec
+SQL
+  export ALFE_TEST_POSTGRES_URL="postgres://$PG_TEST_ROLE:$PG_TEST_PASSWORD@127.0.0.1:$PG_PORT/$PG_TEST_ROLE"
+  # Prove the tests' own login works before an hour of tests finds out it does not.
+  PGPASSWORD=$PG_TEST_PASSWORD psql -X -q -h 127.0.0.1 -p "$PG_PORT" -U "$PG_TEST_ROLE" \
+    -d "$PG_TEST_ROLE" -c 'SELECT 1' >/dev/null
 }
 
 apt_install() {
@@ -40,8 +80,9 @@ ensure_test_tools() {
 }
 
 ensure_postgres
+# A URL given from outside is used as it is; otherwise the role and database made here.
+if [[ -z ${ALFE_TEST_POSTGRES_URL:-} ]]; then ensure_test_database; fi
 ensure_test_tools
-export ALFE_TEST_POSTGRES_URL="${ALFE_TEST_POSTGRES_URL:-postgres://postgres@127.0.0.1:5432/test}"
 # Tests that need a browser or the Python parsers fail, rather than skip, under this command.
 export ALFE_REQUIRE_BROWSER=1 ALFE_REQUIRE_CCSDS_CHECK=1
 

@@ -32,6 +32,7 @@ use alfe::config::Config;
 use alfe::domain::simulator::{SimulatedSpan, Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Pair};
 use alfe::report::config_for;
+use alfe::storage::Batch;
 use alfe::wire::{StarBatchDto, StarSampleDto};
 use common::{ADMIN_TOKEN, Backend, Database, unique_name};
 
@@ -906,13 +907,13 @@ async fn ingest_span(url: &str) {
     let s = span();
     for (k, chunk) in s.orbit_samples.chunks(10_000).enumerate() {
         store
-            .ingest_orbit_batch(&format!("{tag}-orbit-{k}"), chunk)
+            .ingest_orbit_batch(Batch::new(&format!("{tag}-orbit-{k}"), chunk))
             .await
             .unwrap();
     }
     for (k, chunk) in s.star_samples.chunks(10_000).enumerate() {
         store
-            .ingest_star_batch(&format!("{tag}-star-{k}"), chunk)
+            .ingest_star_batch(Batch::new(&format!("{tag}-star-{k}"), chunk))
             .await
             .unwrap();
     }

@@ -129,7 +129,27 @@ impl From<StoreError> for ApiError {
                 tracing::warn!(error = %m, "database unavailable");
                 Self::unavailable("database unavailable; retry later")
             }
-            StoreError::Conflict(m) => Self::new(StatusCode::CONFLICT, "conflict", m),
+            StoreError::Conflict(m) => {
+                tracing::warn!(error = %m, "conflicting write");
+                Self::new(
+                    StatusCode::CONFLICT,
+                    "conflict",
+                    "a concurrent write conflicted with this one; retry",
+                )
+            }
+            StoreError::BatchConflict(batch_id) => Self::new(
+                StatusCode::CONFLICT,
+                "batch_conflict",
+                format!(
+                    "batch_id {batch_id:?} is already stored with other content; \
+                     nothing was stored: send new samples under a new batch_id"
+                ),
+            )
+            .with_details([serde_json::json!({
+                "field": "batch_id",
+                "reason": "already stored with other content",
+                "batch_id": batch_id,
+            })]),
             StoreError::Corrupt(m) => Self::internal(format!("stored data is corrupt: {m}")),
             StoreError::Other(m) => Self::internal(format!("database error: {m}")),
         }

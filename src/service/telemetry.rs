@@ -4,7 +4,7 @@ use crate::app::App;
 use crate::domain::eop::EopTable;
 use crate::domain::frames;
 use crate::domain::{OrbitSample, StarSample};
-use crate::storage::{IngestOutcome, StoreError};
+use crate::storage::{Batch, BatchDigest, IngestOutcome, StoreError};
 
 /// The frame an orbit batch arrives in; every orbit is stored in J2000.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,7 +38,10 @@ pub async fn ingest_star(
     batch_id: &str,
     samples: &[StarSample],
 ) -> Result<IngestOutcome, StoreError> {
-    let outcome = app.store().ingest_star_batch(batch_id, samples).await?;
+    let outcome = app
+        .store()
+        .ingest_star_batch(Batch::new(batch_id, samples))
+        .await?;
     count("star", outcome);
     Ok(outcome)
 }
@@ -51,6 +54,12 @@ pub async fn ingest_orbit(
     mut samples: Vec<OrbitSample>,
     frame: OrbitFrame,
 ) -> Result<OrbitIngest, IngestError> {
+    // The digest of what arrived: a re-sent WGS84 batch is the same batch even when the
+    // Earth orientation it would be converted with has changed since.
+    let digest = match frame {
+        OrbitFrame::J2000 => BatchDigest::of(&samples),
+        OrbitFrame::Wgs84 => BatchDigest::tagged(b"alfe orbit WGS84 v1", &samples),
+    };
     let mut eop_applied = None;
     if frame == OrbitFrame::Wgs84 {
         let table = app.eop_table();
@@ -63,7 +72,10 @@ pub async fn ingest_orbit(
         samples = converted;
         eop_applied = Some(applied);
     }
-    let outcome = app.store().ingest_orbit_batch(batch_id, &samples).await?;
+    let outcome = app
+        .store()
+        .ingest_orbit_batch(Batch::converted(batch_id, digest, &samples))
+        .await?;
     count("orbit", outcome);
     Ok(OrbitIngest {
         outcome,

@@ -29,7 +29,7 @@ use async_trait::async_trait;
 use tokio::sync::OnceCell;
 
 use super::{
-    DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
+    Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration, Store,
     StoreError, TelemetryStore, VersionStore,
 };
@@ -306,24 +306,22 @@ impl Ping for CachedStore {
 impl TelemetryStore for CachedStore {
     async fn ingest_star_batch(
         &self,
-        batch_id: &str,
-        samples: &[StarSample],
+        batch: Batch<'_, StarSample>,
     ) -> Result<IngestOutcome, StoreError> {
-        let outcome = self.inner.ingest_star_batch(batch_id, samples).await?;
+        let outcome = self.inner.ingest_star_batch(batch).await?;
         if outcome.accepted > 0 {
-            self.invalidate(samples.iter().map(|s| s.t));
+            self.invalidate(batch.samples.iter().map(|s| s.t));
         }
         Ok(outcome)
     }
 
     async fn ingest_orbit_batch(
         &self,
-        batch_id: &str,
-        samples: &[OrbitSample],
+        batch: Batch<'_, OrbitSample>,
     ) -> Result<IngestOutcome, StoreError> {
-        let outcome = self.inner.ingest_orbit_batch(batch_id, samples).await?;
+        let outcome = self.inner.ingest_orbit_batch(batch).await?;
         if outcome.accepted > 0 {
-            self.invalidate(samples.iter().map(|s| s.t));
+            self.invalidate(batch.samples.iter().map(|s| s.t));
         }
         Ok(outcome)
     }

@@ -16,6 +16,7 @@ use crate::domain::installation::Installations;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
+mod batch;
 mod cached;
 mod ids;
 mod postgres;
@@ -23,6 +24,7 @@ mod shared;
 mod sql;
 mod sqlite;
 
+pub use batch::{Batch, BatchContent, BatchDigest};
 pub use cached::CachedStore;
 pub use ids::{InstallationId, InvalidId, JobId, ModelId};
 pub use postgres::PgStore;
@@ -36,6 +38,10 @@ pub enum StoreError {
     Unavailable(String),
     #[error("conflict: {0}")]
     Conflict(String),
+    /// A batch id already stored with other content (CONTRACT: a replay is the same
+    /// batch re-sent; a reused id is refused and nothing is stored).
+    #[error("batch {0:?} is already stored with other content")]
+    BatchConflict(String),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
     #[error("database error: {0}")]
@@ -238,20 +244,19 @@ pub trait Ping: Send + Sync + std::fmt::Debug + 'static {
 /// Star-sensor and orbit telemetry: ingest and reads.
 #[async_trait]
 pub trait TelemetryStore: Send + Sync + std::fmt::Debug + 'static {
-    /// Store a star-sensor batch all-or-nothing. A `batch_id` already stored writes
-    /// nothing and answers `replayed: true, accepted: 0`; a sample whose
-    /// `(sensor, t)` is stored (or repeated in the batch) counts as a duplicate.
+    /// Store a star-sensor batch all-or-nothing. A batch id already stored with the same
+    /// digest writes nothing and answers `replayed: true, accepted: 0`; with another
+    /// digest it writes nothing and fails with [`StoreError::BatchConflict`]. A sample
+    /// whose `(sensor, t)` is stored (or repeated in the batch) counts as a duplicate.
     async fn ingest_star_batch(
         &self,
-        batch_id: &str,
-        samples: &[StarSample],
+        batch: Batch<'_, StarSample>,
     ) -> Result<IngestOutcome, StoreError>;
 
     /// The same for J2000 orbit samples, keyed by `t`.
     async fn ingest_orbit_batch(
         &self,
-        batch_id: &str,
-        samples: &[OrbitSample],
+        batch: Batch<'_, OrbitSample>,
     ) -> Result<IngestOutcome, StoreError>;
 
     /// Star samples with `start <= t <= end`, ordered by `(t, sensor)`.

@@ -25,13 +25,14 @@ use crate::domain::eop::EopSample;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgQueryResult};
 use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
+use super::batch::{REPLAYED, check_replay};
 use super::shared::{
     self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_coverage, plan_orbit_batch,
     plan_star_batch, sensor_code, star_sample,
 };
 use super::sql::{self, Dialect};
 use super::{
-    DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
+    Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
     StoreError, TelemetryStore, VersionStore, now,
 };
@@ -172,18 +173,17 @@ impl PgStore {
         Ok(())
     }
 
-    /// One attempt at a star batch. Errors stay sqlx errors so the caller can recognise a
-    /// partition dropped behind the cache's back.
+    /// One attempt at a star batch.
     async fn ingest_star_once(
         &self,
-        batch_id: &str,
-        count: usize,
+        batch: &Batch<'_, StarSample>,
         plan: &StarPlan<'_>,
-    ) -> Result<IngestOutcome, sqlx::Error> {
+    ) -> Result<IngestOutcome, AttemptError> {
+        let count = batch.samples.len();
         let mut tx = self.pool.begin().await?;
-        let Some(seq) = open_batch(&mut tx, "star", batch_id, count).await? else {
+        let Some(seq) = open_batch(&mut tx, "star", batch).await? else {
             tx.rollback().await?;
-            return Ok(replayed());
+            return Ok(REPLAYED);
         };
         let coverage = match insert_new_star_rows(&mut tx, seq, plan).await? {
             Some(coverage) => coverage,
@@ -616,32 +616,64 @@ fn partition_name(day_start: i64) -> String {
     format!("star_samples_p{year:04}{month:02}{day:02}")
 }
 
-fn replayed() -> IngestOutcome {
-    IngestOutcome {
-        accepted: 0,
-        duplicates: 0,
-        replayed: true,
+/// Why one attempt at a star batch failed: a row routed to a day whose partition was
+/// dropped (retention) after this process cached it is worth one retry.
+enum AttemptError {
+    MissingPartition(sqlx::Error),
+    Store(StoreError),
+}
+
+impl From<sqlx::Error> for AttemptError {
+    fn from(error: sqlx::Error) -> Self {
+        if is_missing_partition(&error) {
+            Self::MissingPartition(error)
+        } else {
+            Self::Store(map_err(error))
+        }
     }
 }
 
-/// Record a new batch; `None` when `(kind, batch_id)` is already stored. A concurrent
-/// transaction inserting the same key makes this wait for it: if it commits, this is a replay.
-async fn open_batch(
+impl From<StoreError> for AttemptError {
+    fn from(error: StoreError) -> Self {
+        Self::Store(error)
+    }
+}
+
+impl From<AttemptError> for StoreError {
+    fn from(error: AttemptError) -> Self {
+        match error {
+            AttemptError::MissingPartition(error) => map_err(error),
+            AttemptError::Store(error) => error,
+        }
+    }
+}
+
+/// Record a new batch and return its provenance number; `None` when its id is stored with
+/// the same content (a replay), [`StoreError::BatchConflict`] with other content. A
+/// concurrent transaction inserting the same id makes this wait for it: if it commits, the
+/// digest it stored decides (each statement reads the latest committed rows).
+async fn open_batch<S>(
     tx: &mut Transaction<'static, Postgres>,
     kind: &str,
-    batch_id: &str,
-    samples: usize,
-) -> Result<Option<i32>, sqlx::Error> {
-    sqlx::query_scalar(
-        "INSERT INTO batches (kind, batch_id, samples, received_at) VALUES ($1, $2, $3, $4) \
-         ON CONFLICT (kind, batch_id) DO NOTHING RETURNING seq",
+    batch: &Batch<'_, S>,
+) -> Result<Option<i32>, StoreError> {
+    let seq: Option<i32> = sqlx::query_scalar(
+        "INSERT INTO batches (kind, batch_id, samples, received_at, digest) \
+         VALUES ($1, $2, $3, $4, $5) ON CONFLICT (kind, batch_id) DO NOTHING RETURNING seq",
     )
     .bind(kind)
-    .bind(batch_id)
-    .bind(i32::try_from(samples).unwrap_or(i32::MAX))
+    .bind(batch.id)
+    .bind(i32::try_from(batch.samples.len()).unwrap_or(i32::MAX))
     .bind(now().tai_nanos())
+    .bind(&batch.digest.as_bytes()[..])
     .fetch_optional(&mut **tx)
     .await
+    .map_err(map_err)?;
+    if seq.is_none() {
+        let stored = sql::stored_digest::<Postgres>(&mut **tx, kind, batch.id).await?;
+        check_replay(batch, stored.as_deref())?;
+    }
+    Ok(seq)
 }
 
 async fn close_batch(
@@ -741,13 +773,12 @@ impl Ping for PgStore {
 impl TelemetryStore for PgStore {
     async fn ingest_star_batch(
         &self,
-        batch_id: &str,
-        samples: &[StarSample],
+        batch: Batch<'_, StarSample>,
     ) -> Result<IngestOutcome, StoreError> {
-        let plan = plan_star_batch(samples)?;
+        let plan = plan_star_batch(batch.samples)?;
         self.ensure_partitions(&plan.days).await?;
-        match self.ingest_star_once(batch_id, samples.len(), &plan).await {
-            Err(error) if is_missing_partition(&error) => {
+        match self.ingest_star_once(&batch, &plan).await {
+            Err(AttemptError::MissingPartition(_)) => {
                 {
                     let mut known = self.known_partitions();
                     for (start, _) in &plan.days {
@@ -755,27 +786,24 @@ impl TelemetryStore for PgStore {
                     }
                 }
                 self.ensure_partitions(&plan.days).await?;
-                self.ingest_star_once(batch_id, samples.len(), &plan)
+                self.ingest_star_once(&batch, &plan)
                     .await
-                    .map_err(map_err)
+                    .map_err(StoreError::from)
             }
-            other => other.map_err(map_err),
+            other => other.map_err(StoreError::from),
         }
     }
 
     async fn ingest_orbit_batch(
         &self,
-        batch_id: &str,
-        samples: &[OrbitSample],
+        batch: Batch<'_, OrbitSample>,
     ) -> Result<IngestOutcome, StoreError> {
+        let samples = batch.samples;
         let rows = plan_orbit_batch(samples);
         let mut tx = self.pool.begin().await.map_err(map_err)?;
-        let Some(seq) = open_batch(&mut tx, "orbit", batch_id, samples.len())
-            .await
-            .map_err(map_err)?
-        else {
+        let Some(seq) = open_batch(&mut tx, "orbit", &batch).await? else {
             tx.rollback().await.map_err(map_err)?;
-            return Ok(replayed());
+            return Ok(REPLAYED);
         };
         let accepted = match insert_new_orbit_rows(&mut tx, seq, &rows)
             .await

@@ -52,6 +52,28 @@ pub(super) async fn ping<'c, D: Dialect>(
     Ok(())
 }
 
+/// The digest kept for a stored batch id (`None` inside when it was stored before digests
+/// were kept).
+pub(super) async fn stored_digest<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+    kind: &str,
+    batch_id: &str,
+) -> Result<Option<Vec<u8>>, StoreError>
+where
+    for<'q> &'q str: Encode<'q, D> + Type<D>,
+    for<'r> Option<Vec<u8>>: Decode<'r, D> + Type<D>,
+    for<'r> (Option<Vec<u8>>,): FromRow<'r, D::Row>,
+{
+    let (digest,): (Option<Vec<u8>>,) =
+        sqlx::query_as("SELECT digest FROM batches WHERE kind = $1 AND batch_id = $2")
+            .bind(kind)
+            .bind(batch_id)
+            .fetch_one(db)
+            .await
+            .map_err(D::map_err)?;
+    Ok(digest)
+}
+
 pub(super) async fn orbit_samples<'c, D: Dialect>(
     db: impl Executor<'c, Database = D>,
     start: Instant,

@@ -27,13 +27,14 @@ use sqlx::sqlite::{
 };
 use sqlx::{Sqlite, SqlitePool, Transaction};
 
+use super::batch::{REPLAYED, check_replay};
 use super::shared::{
     self, CoverageDelta, ModelRow, chunk_sizes, gap_nanos, plan_coverage, plan_orbit_batch,
     plan_star_batch, sensor_code, star_sample,
 };
 use super::sql::{self, Dialect};
 use super::{
-    DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
+    Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
     StoreError, TelemetryStore, VersionStore, now,
 };
@@ -144,24 +145,30 @@ impl SqliteStore {
             .map_err(map_err)
     }
 
-    /// Record a new batch; `None` when `(kind, batch_id)` is already stored (a replay).
-    async fn open_batch(
+    /// Record a new batch and return its provenance number; `None` when its id is stored
+    /// with the same content (a replay), [`StoreError::BatchConflict`] with other content.
+    async fn open_batch<S>(
         tx: &mut Transaction<'static, Sqlite>,
         kind: &str,
-        batch_id: &str,
-        samples: usize,
+        batch: &Batch<'_, S>,
     ) -> Result<Option<i64>, StoreError> {
-        sqlx::query_scalar(
-            "INSERT INTO batches (kind, batch_id, samples, received_at) VALUES ($1, $2, $3, $4) \
-             ON CONFLICT (kind, batch_id) DO NOTHING RETURNING seq",
+        let seq: Option<i64> = sqlx::query_scalar(
+            "INSERT INTO batches (kind, batch_id, samples, received_at, digest) \
+             VALUES ($1, $2, $3, $4, $5) ON CONFLICT (kind, batch_id) DO NOTHING RETURNING seq",
         )
         .bind(kind)
-        .bind(batch_id)
-        .bind(samples as i64)
+        .bind(batch.id)
+        .bind(batch.samples.len() as i64)
         .bind(now().tai_nanos())
+        .bind(&batch.digest.as_bytes()[..])
         .fetch_optional(&mut **tx)
         .await
-        .map_err(map_err)
+        .map_err(map_err)?;
+        if seq.is_none() {
+            let stored = sql::stored_digest::<Sqlite>(&mut **tx, kind, batch.id).await?;
+            check_replay(batch, stored.as_deref())?;
+        }
+        Ok(seq)
     }
 
     async fn close_batch(
@@ -365,18 +372,14 @@ impl Ping for SqliteStore {
 impl TelemetryStore for SqliteStore {
     async fn ingest_star_batch(
         &self,
-        batch_id: &str,
-        samples: &[StarSample],
+        batch: Batch<'_, StarSample>,
     ) -> Result<IngestOutcome, StoreError> {
+        let samples = batch.samples;
         let plan = plan_star_batch(samples)?;
         let mut tx = self.begin_write().await?;
-        let Some(seq) = Self::open_batch(&mut tx, "star", batch_id, samples.len()).await? else {
+        let Some(seq) = Self::open_batch(&mut tx, "star", &batch).await? else {
             tx.rollback().await.map_err(map_err)?;
-            return Ok(IngestOutcome {
-                accepted: 0,
-                duplicates: 0,
-                replayed: true,
-            });
+            return Ok(REPLAYED);
         };
         let mut accepted = 0;
         let mut coverage = CoverageDelta::default();
@@ -418,18 +421,14 @@ impl TelemetryStore for SqliteStore {
 
     async fn ingest_orbit_batch(
         &self,
-        batch_id: &str,
-        samples: &[OrbitSample],
+        batch: Batch<'_, OrbitSample>,
     ) -> Result<IngestOutcome, StoreError> {
+        let samples = batch.samples;
         let rows = plan_orbit_batch(samples);
         let mut tx = self.begin_write().await?;
-        let Some(seq) = Self::open_batch(&mut tx, "orbit", batch_id, samples.len()).await? else {
+        let Some(seq) = Self::open_batch(&mut tx, "orbit", &batch).await? else {
             tx.rollback().await.map_err(map_err)?;
-            return Ok(IngestOutcome {
-                accepted: 0,
-                duplicates: 0,
-                replayed: true,
-            });
+            return Ok(REPLAYED);
         };
         let mut accepted = 0;
         let mut rest = &rows[..];

@@ -96,6 +96,40 @@ async fn invalid_batch_stores_nothing_and_replay_is_idempotent(backend: Backend)
         // A replay stores nothing; overlapping samples in a new batch are duplicates.
         let (_, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&good), None).await;
         assert_eq!(body, json!({"batch_id": "b-1", "accepted": 0, "duplicates": 0, "replayed": true}));
+        // The same id with other samples is refused, naming the id, and stores nothing.
+        let reused = json!({"batch_id": "b-1", "samples": (100..140).map(|k| sample("ss1", k)).collect::<Vec<_>>()});
+        let (status, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&reused), None).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{body}");
+        assert_error_shape(&body, "batch_conflict");
+        assert_eq!(body["error"]["details"][0]["batch_id"], "b-1", "{body}");
+        assert!(body["error"]["message"].as_str().unwrap().contains("\"b-1\""), "{body}");
+        let stored = app
+            .state
+            .store()
+            .star_samples("2022-01-01T00:00:00Z".parse().unwrap(), "2022-01-01T01:00:00Z".parse().unwrap())
+            .await
+            .unwrap();
+        assert_eq!(stored.len(), 40, "nothing of the refused batch is stored");
+        // The same samples written differently (other number and time spellings) replay.
+        let respelled: Vec<Value> = (0..40)
+            .map(|k| {
+                let mut s = sample("ss1", k);
+                s["q_j2000_from_sensor"] = json!({"z": 0, "y": 0.0, "x": -0.0, "w": 1});
+                s
+            })
+            .collect();
+        let respelled = serde_json::to_string_pretty(&json!({"samples": respelled, "batch_id": "b-1"})).unwrap();
+        let response = app
+            .client
+            .post(app.url("/v1/telemetry/star-sensors"))
+            .header("content-type", "application/json")
+            .body(respelled)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::OK);
+        let body: Value = response.json().await.unwrap();
+        assert_eq!(body["replayed"], true, "{body}");
         let overlap = json!({"batch_id": "b-2", "samples": (30..50).map(|k| sample("ss1", k)).collect::<Vec<_>>()});
         let (_, body) = send(app, reqwest::Method::POST, "/v1/telemetry/star-sensors", Some(&overlap), None).await;
         assert_eq!(body, json!({"batch_id": "b-2", "accepted": 10, "duplicates": 10, "replayed": false}));

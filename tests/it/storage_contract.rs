@@ -20,7 +20,7 @@ use alfe::domain::calibration::ModelFamily;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 use alfe::storage::prelude::*;
 use alfe::storage::{
-    CachedStore, InstallationId, JobId, JobRequest, JobStatus, ModelId, ModelVersion,
+    Batch, CachedStore, InstallationId, JobId, JobRequest, JobStatus, ModelId, ModelVersion,
     NewCalibration, NewInstallation, NewModel, PgStore, SavedCalibration, SqliteStore, StoreError,
 };
 
@@ -357,7 +357,10 @@ async fn check_ping(store: &dyn Store) {
 async fn check_ingest_round_trip(store: &dyn Store) {
     let start = utc("2022-01-02T03:46:10.234Z");
     let stars = star_samples(start, 240, 0.25);
-    let outcome = store.ingest_star_batch("s-1", &stars).await.unwrap();
+    let outcome = store
+        .ingest_star_batch(Batch::new("s-1", &stars))
+        .await
+        .unwrap();
     assert_eq!(
         (outcome.accepted, outcome.duplicates, outcome.replayed),
         (720, 0, false)
@@ -384,7 +387,10 @@ async fn check_ingest_round_trip(store: &dyn Store) {
     );
 
     let orbit = orbit_samples(start, 120, 1.0);
-    let outcome = store.ingest_orbit_batch("o-1", &orbit).await.unwrap();
+    let outcome = store
+        .ingest_orbit_batch(Batch::new("o-1", &orbit))
+        .await
+        .unwrap();
     assert_eq!((outcome.accepted, outcome.duplicates), (120, 0));
     let back = store
         .orbit_samples(start, start.plus_seconds(119.0))
@@ -405,7 +411,7 @@ async fn check_duplicates_counted(store: &dyn Store) {
         .collect();
     assert_eq!(
         store
-            .ingest_star_batch("d-1", &first)
+            .ingest_star_batch(Batch::new("d-1", &first))
             .await
             .unwrap()
             .accepted,
@@ -421,7 +427,10 @@ async fn check_duplicates_counted(store: &dyn Store) {
     second.extend(&fresh);
     second.push(star(Sensor::Ss1, fresh[0].t, false, 999));
     second.push(first[0]);
-    let outcome = store.ingest_star_batch("d-2", &second).await.unwrap();
+    let outcome = store
+        .ingest_star_batch(Batch::new("d-2", &second))
+        .await
+        .unwrap();
     assert_eq!(
         (outcome.accepted, outcome.duplicates, outcome.replayed),
         (5, 7, false)
@@ -440,7 +449,7 @@ async fn check_duplicates_counted(store: &dyn Store) {
     let other = [star(Sensor::Ss2, start, true, 1)];
     assert_eq!(
         store
-            .ingest_star_batch("d-3", &other)
+            .ingest_star_batch(Batch::new("d-3", &other))
             .await
             .unwrap()
             .accepted,
@@ -448,10 +457,16 @@ async fn check_duplicates_counted(store: &dyn Store) {
     );
 
     let orbit = orbit_samples(start, 10, 1.0);
-    store.ingest_orbit_batch("od-1", &orbit[..6]).await.unwrap();
+    store
+        .ingest_orbit_batch(Batch::new("od-1", &orbit[..6]))
+        .await
+        .unwrap();
     let mut again = orbit[4..].to_vec();
     again.push(orbit[9]);
-    let outcome = store.ingest_orbit_batch("od-2", &again).await.unwrap();
+    let outcome = store
+        .ingest_orbit_batch(Batch::new("od-2", &again))
+        .await
+        .unwrap();
     assert_eq!((outcome.accepted, outcome.duplicates), (4, 3));
     assert_eq!(
         store
@@ -465,60 +480,112 @@ async fn check_duplicates_counted(store: &dyn Store) {
 async fn check_replay_writes_nothing(store: &dyn Store) {
     let start = utc("2022-03-02T00:00:00Z");
     let batch = star_samples(start, 20, 1.0);
-    let first = store.ingest_star_batch("r-1", &batch).await.unwrap();
+    let first = store
+        .ingest_star_batch(Batch::new("r-1", &batch))
+        .await
+        .unwrap();
     assert_eq!((first.accepted, first.replayed), (60, false));
 
-    // The same id with other samples: a replay stores nothing, not even the new samples.
-    let other = star_samples(start.plus_seconds(1_000.0), 20, 1.0);
-    let replay = store.ingest_star_batch("r-1", &other).await.unwrap();
+    // The same id with the same samples: a replay, nothing new stored.
+    let replay = store
+        .ingest_star_batch(Batch::new("r-1", &batch))
+        .await
+        .unwrap();
     assert_eq!(
         (replay.accepted, replay.duplicates, replay.replayed),
         (0, 0, true)
     );
+    // The same id with other samples (or the same ones reordered, or one changed):
+    // refused, and none of them stored.
+    let other = star_samples(start.plus_seconds(1_000.0), 20, 1.0);
+    let mut reordered = batch.clone();
+    reordered.swap(0, 1);
+    let mut changed = batch.clone();
+    changed[7].valid = !changed[7].valid;
+    for refused in [&other, &reordered, &changed] {
+        let error = store.ingest_star_batch(Batch::new("r-1", refused)).await;
+        assert!(
+            matches!(&error, Err(StoreError::BatchConflict(id)) if id == "r-1"),
+            "{error:?}"
+        );
+    }
     let stored = store
         .star_samples(start, start.plus_seconds(5_000.0))
         .await
         .unwrap();
-    assert_eq!(stored, sorted_star(batch));
+    assert_eq!(stored, sorted_star(batch.clone()));
+    // The refusals left the batch as it was: its re-send is still a replay.
+    assert!(
+        store
+            .ingest_star_batch(Batch::new("r-1", &batch))
+            .await
+            .unwrap()
+            .replayed
+    );
 
     let orbit = orbit_samples(start, 5, 1.0);
     assert!(
         !store
-            .ingest_orbit_batch("or-1", &orbit)
+            .ingest_orbit_batch(Batch::new("or-1", &orbit))
             .await
             .unwrap()
             .replayed
     );
     let replay = store
-        .ingest_orbit_batch("or-1", &orbit_samples(start.plus_seconds(100.0), 5, 1.0))
+        .ingest_orbit_batch(Batch::new("or-1", &orbit))
         .await
         .unwrap();
-    assert!(replay.replayed);
-    assert_eq!(replay.accepted, 0);
+    assert_eq!((replay.accepted, replay.replayed), (0, true));
+    let moved = orbit_samples(start.plus_seconds(100.0), 5, 1.0);
+    let error = store.ingest_orbit_batch(Batch::new("or-1", &moved)).await;
+    assert!(
+        matches!(&error, Err(StoreError::BatchConflict(id)) if id == "or-1"),
+        "{error:?}"
+    );
+    // A converted batch is known by the digest of what was received.
+    let received = alfe::storage::BatchDigest::tagged(b"as received", &moved);
+    let error = store
+        .ingest_orbit_batch(Batch::converted("or-1", received, &orbit))
+        .await;
+    assert!(
+        matches!(error, Err(StoreError::BatchConflict(_))),
+        "{error:?}"
+    );
     assert_eq!(
         store
             .orbit_samples(start, start.plus_seconds(1_000.0))
             .await
-            .unwrap()
-            .len(),
-        5
+            .unwrap(),
+        orbit
     );
 
     // Batch ids are per kind: an orbit upload may reuse the id of its star upload.
     let shared_id = store
-        .ingest_orbit_batch("r-1", &orbit_samples(start.plus_seconds(500.0), 5, 1.0))
+        .ingest_orbit_batch(Batch::new(
+            "r-1",
+            &orbit_samples(start.plus_seconds(500.0), 5, 1.0),
+        ))
         .await
         .unwrap();
     assert_eq!((shared_id.accepted, shared_id.replayed), (5, false));
 }
 
 async fn check_empty_batch(store: &dyn Store) {
-    let outcome = store.ingest_star_batch("e-1", &[]).await.unwrap();
+    let outcome = store
+        .ingest_star_batch(Batch::new("e-1", &[]))
+        .await
+        .unwrap();
     assert_eq!(
         (outcome.accepted, outcome.duplicates, outcome.replayed),
         (0, 0, false)
     );
-    assert!(store.ingest_star_batch("e-1", &[]).await.unwrap().replayed);
+    assert!(
+        store
+            .ingest_star_batch(Batch::new("e-1", &[]))
+            .await
+            .unwrap()
+            .replayed
+    );
 }
 
 async fn check_batch_is_all_or_nothing(store: &dyn Store) {
@@ -530,7 +597,7 @@ async fn check_batch_is_all_or_nothing(store: &dyn Store) {
     let mut bad = good.clone();
     bad[1_500].q_j2000_from_sensor =
         UnitQuaternion::new_unchecked(Quaternion::new(2.0, 0.0, 0.0, 0.0));
-    let error = store.ingest_star_batch("a-1", &bad).await;
+    let error = store.ingest_star_batch(Batch::new("a-1", &bad)).await;
     assert!(
         matches!(error, Err(StoreError::Other(_))),
         "a refused sample fails the batch: {error:?}"
@@ -551,7 +618,12 @@ async fn check_batch_is_all_or_nothing(store: &dyn Store) {
     let mut nan = good.clone();
     nan[2_999].q_j2000_from_sensor =
         UnitQuaternion::new_unchecked(Quaternion::new(f64::NAN, 0.0, 0.0, 0.0));
-    assert!(store.ingest_star_batch("a-1", &nan).await.is_err());
+    assert!(
+        store
+            .ingest_star_batch(Batch::new("a-1", &nan))
+            .await
+            .is_err()
+    );
     assert!(
         store
             .star_samples(whole.0, whole.1)
@@ -561,12 +633,20 @@ async fn check_batch_is_all_or_nothing(store: &dyn Store) {
     );
 
     // The batch id was not recorded: the corrected batch is stored in full.
-    let outcome = store.ingest_star_batch("a-1", &good).await.unwrap();
+    let outcome = store
+        .ingest_star_batch(Batch::new("a-1", &good))
+        .await
+        .unwrap();
     assert_eq!((outcome.accepted, outcome.replayed), (3_000, false));
 
     let mut orbit = orbit_samples(start, 50, 1.0);
     orbit[25].position_m.y = f64::INFINITY;
-    assert!(store.ingest_orbit_batch("ao-1", &orbit).await.is_err());
+    assert!(
+        store
+            .ingest_orbit_batch(Batch::new("ao-1", &orbit))
+            .await
+            .is_err()
+    );
     assert!(
         store
             .orbit_samples(whole.0, whole.1)
@@ -575,7 +655,10 @@ async fn check_batch_is_all_or_nothing(store: &dyn Store) {
             .is_empty()
     );
     orbit[25].position_m.y = 1.0;
-    let outcome = store.ingest_orbit_batch("ao-1", &orbit).await.unwrap();
+    let outcome = store
+        .ingest_orbit_batch(Batch::new("ao-1", &orbit))
+        .await
+        .unwrap();
     assert_eq!((outcome.accepted, outcome.replayed), (50, false));
 }
 
@@ -585,8 +668,8 @@ async fn check_concurrent_same_batch_id(store: &dyn Store) {
         let id = format!("race-{round}");
         let batch = star_samples(start.plus_seconds(round as f64 * 10_000.0), 2_000, 0.25);
         let (a, b) = tokio::join!(
-            store.ingest_star_batch(&id, &batch),
-            store.ingest_star_batch(&id, &batch)
+            store.ingest_star_batch(Batch::new(&id, &batch)),
+            store.ingest_star_batch(Batch::new(&id, &batch))
         );
         let (a, b) = (a.unwrap(), b.unwrap());
         assert!(
@@ -596,11 +679,25 @@ async fn check_concurrent_same_batch_id(store: &dyn Store) {
         let stored = if a.replayed { b } else { a };
         assert_eq!((stored.accepted, stored.duplicates), (6_000, 0));
     }
-    let all = store
-        .star_samples(start, start.plus_seconds(60_000.0))
-        .await
-        .unwrap();
-    assert_eq!(all.len(), 5 * 6_000);
+    // Two concurrent sends of one id with different content: one stores, the other is
+    // refused whichever commits first, and only the winner's samples are there.
+    let first = star_samples(start.plus_seconds(60_000.0), 2_000, 0.25);
+    let second = star_samples(start.plus_seconds(70_000.0), 2_000, 0.25);
+    let (a, b) = tokio::join!(
+        store.ingest_star_batch(Batch::new("race-conflict", &first)),
+        store.ingest_star_batch(Batch::new("race-conflict", &second))
+    );
+    let (winner, loser) = match (&a, &b) {
+        (Ok(_), Err(StoreError::BatchConflict(_))) => (&first, &second),
+        (Err(StoreError::BatchConflict(_)), Ok(_)) => (&second, &first),
+        other => panic!("one store and one conflict, got {other:?}"),
+    };
+    let span_of = |samples: &[StarSample]| (samples[0].t, samples[samples.len() - 1].t);
+    let (from, to) = span_of(winner);
+    let stored = store.star_samples(from, to).await.unwrap();
+    assert_eq!(stored, sorted_star(winner.clone()));
+    let (from, to) = span_of(loser);
+    assert!(store.star_samples(from, to).await.unwrap().is_empty());
 }
 
 async fn check_concurrent_overlapping_batches(store: &dyn Store) {
@@ -610,8 +707,8 @@ async fn check_concurrent_overlapping_batches(store: &dyn Store) {
     let mut reversed = batch.clone();
     reversed.reverse();
     let (a, b) = tokio::join!(
-        store.ingest_star_batch("ov-1", &batch),
-        store.ingest_star_batch("ov-2", &reversed)
+        store.ingest_star_batch(Batch::new("ov-1", &batch)),
+        store.ingest_star_batch(Batch::new("ov-2", &reversed))
     );
     let (a, b) = (a.unwrap(), b.unwrap());
     assert_eq!(a.accepted + b.accepted, 9_000);
@@ -624,8 +721,8 @@ async fn check_concurrent_overlapping_batches(store: &dyn Store) {
 
     let orbit = orbit_samples(start, 2_000, 1.0);
     let (a, b) = tokio::join!(
-        store.ingest_orbit_batch("ovo-1", &orbit),
-        store.ingest_orbit_batch("ovo-2", &orbit[1_000..])
+        store.ingest_orbit_batch(Batch::new("ovo-1", &orbit)),
+        store.ingest_orbit_batch(Batch::new("ovo-2", &orbit[1_000..]))
     );
     let (a, b) = (a.unwrap(), b.unwrap());
     assert_eq!(a.accepted + b.accepted, 2_000);
@@ -646,13 +743,19 @@ async fn check_sparse_batch_over_stored_range(store: &dyn Store) {
     let dense: Vec<StarSample> = (0..500)
         .map(|i| star(Sensor::Ss1, start.plus_seconds(i as f64), true, i))
         .collect();
-    store.ingest_star_batch("dense", &dense).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("dense", &dense))
+        .await
+        .unwrap();
     let sparse = vec![
         star(Sensor::Ss1, start.plus_seconds(0.5), true, 1),
         dense[250],
         star(Sensor::Ss1, start.plus_seconds(499.5), false, 2),
     ];
-    let outcome = store.ingest_star_batch("sparse", &sparse).await.unwrap();
+    let outcome = store
+        .ingest_star_batch(Batch::new("sparse", &sparse))
+        .await
+        .unwrap();
     assert_eq!((outcome.accepted, outcome.duplicates), (2, 1));
     let stored = store
         .star_samples(start, start.plus_seconds(1_000.0))
@@ -678,7 +781,10 @@ async fn check_star_samples_around(store: &dyn Store, direct: &dyn Direct) {
     // Other sensors close by must not be picked up for ss1.
     samples.push(star(Sensor::Ss2, at(5.2), true, 100));
     samples.push(star(Sensor::Ss3, at(4.8), true, 101));
-    store.ingest_star_batch("around", &samples).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("around", &samples))
+        .await
+        .unwrap();
 
     // The sample at 5 s is invalid: the neighbours are 4 s and 6 s.
     let (before, after) = direct.star_samples_around(Sensor::Ss1, at(5.0), 2.0).await;
@@ -705,7 +811,10 @@ async fn check_star_samples_around(store: &dyn Store, direct: &dyn Direct) {
 async fn check_orbit_samples_around(store: &dyn Store, direct: &dyn Direct) {
     let t0 = utc("2022-04-02T00:00:00Z");
     let orbit = orbit_samples(t0, 10, 10.0); // 0, 10, … 90 s
-    store.ingest_orbit_batch("oa", &orbit).await.unwrap();
+    store
+        .ingest_orbit_batch(Batch::new("oa", &orbit))
+        .await
+        .unwrap();
 
     let got = direct
         .orbit_samples_around(t0.plus_seconds(45.0), 2, 100.0)
@@ -764,10 +873,13 @@ async fn check_coverage_per_day(store: &dyn Store) {
             i,
         ));
     }
-    store.ingest_star_batch("c-1", &samples).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("c-1", &samples))
+        .await
+        .unwrap();
     // Duplicates must not inflate the counts.
     store
-        .ingest_star_batch("c-2", &samples[50..70])
+        .ingest_star_batch(Batch::new("c-2", &samples[50..70]))
         .await
         .unwrap();
 
@@ -819,7 +931,10 @@ async fn check_coverage_per_day(store: &dyn Store) {
         star(Sensor::Ss3, utc("2016-12-31T23:59:60.5Z"), true, 1),
         star(Sensor::Ss3, utc("2017-01-01T00:00:00Z"), true, 2),
     ];
-    store.ingest_star_batch("c-leap", &leap).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("c-leap", &leap))
+        .await
+        .unwrap();
     let rows = store
         .coverage(leap_day, utc("2017-01-02T00:00:00Z"))
         .await
@@ -906,20 +1021,20 @@ async fn check_telemetry_stamp_changes_with_each_batch(store: &dyn Store) {
     let empty = store.telemetry_stamp().await.unwrap();
     let start = utc("2022-03-01T00:00:00Z");
     store
-        .ingest_star_batch("s-1", &star_samples(start, 8, 0.25))
+        .ingest_star_batch(Batch::new("s-1", &star_samples(start, 8, 0.25)))
         .await
         .unwrap();
     let one = store.telemetry_stamp().await.unwrap();
     assert_ne!(one, empty);
     store
-        .ingest_orbit_batch("o-1", &orbit_samples(start, 8, 1.0))
+        .ingest_orbit_batch(Batch::new("o-1", &orbit_samples(start, 8, 1.0)))
         .await
         .unwrap();
     let two = store.telemetry_stamp().await.unwrap();
     assert_ne!(two, one);
     // A replay stores nothing, so the stamp stays.
     store
-        .ingest_star_batch("s-1", &star_samples(start, 8, 0.25))
+        .ingest_star_batch(Batch::new("s-1", &star_samples(start, 8, 0.25)))
         .await
         .unwrap();
     assert_eq!(store.telemetry_stamp().await.unwrap(), two);
@@ -934,13 +1049,19 @@ async fn check_reads_see_every_committed_batch(store: &dyn Store) {
     assert!(store.star_samples(start, end).await.unwrap().is_empty());
     assert!(store.orbit_samples(start, end).await.unwrap().is_empty());
     let first = star_samples(start, 240, 0.25);
-    store.ingest_star_batch("a", &first).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("a", &first))
+        .await
+        .unwrap();
     assert_eq!(
         store.star_samples(start, end).await.unwrap(),
         sorted_star(first.clone())
     );
     let later = star_samples(start.plus_seconds(60.0), 240, 0.25);
-    store.ingest_star_batch("b", &later).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("b", &later))
+        .await
+        .unwrap();
     let both = sorted_star(first.into_iter().chain(later).collect());
     assert_eq!(store.star_samples(start, end).await.unwrap(), both);
     let inner = start.plus_seconds(30.0);
@@ -955,7 +1076,10 @@ async fn check_reads_see_every_committed_batch(store: &dyn Store) {
             .collect::<Vec<_>>()
     );
     let orbit = orbit_samples(start, 120, 1.0);
-    store.ingest_orbit_batch("o", &orbit).await.unwrap();
+    store
+        .ingest_orbit_batch(Batch::new("o", &orbit))
+        .await
+        .unwrap();
     assert_eq!(store.orbit_samples(start, end).await.unwrap(), orbit);
 }
 
@@ -1368,7 +1492,10 @@ async fn postgres_days_are_dropped_for_retention() {
         star(Sensor::Ss1, day.plus_seconds(10.0), true, 1),
         star(Sensor::Ss1, next.plus_seconds(10.0), true, 2),
     ];
-    store.ingest_star_batch("ret-1", &batch).await.unwrap();
+    store
+        .ingest_star_batch(Batch::new("ret-1", &batch))
+        .await
+        .unwrap();
     assert!(
         store
             .drop_star_day(day.plus_seconds(3_600.0))
@@ -1389,7 +1516,10 @@ async fn postgres_days_are_dropped_for_retention() {
     assert_eq!(coverage[0].day, next);
 
     // A late batch for the dropped day recreates its partition.
-    let late = store.ingest_star_batch("ret-2", &batch).await.unwrap();
+    let late = store
+        .ingest_star_batch(Batch::new("ret-2", &batch))
+        .await
+        .unwrap();
     assert_eq!((late.accepted, late.duplicates), (1, 1));
 
     // Dropped behind this process's back (another replica, an operator): still recreated.
@@ -1400,7 +1530,10 @@ async fn postgres_days_are_dropped_for_retention() {
         .await
         .unwrap();
     let _ = admin.close().await;
-    let again = store.ingest_star_batch("ret-3", &batch).await.unwrap();
+    let again = store
+        .ingest_star_batch(Batch::new("ret-3", &batch))
+        .await
+        .unwrap();
     assert_eq!((again.accepted, again.duplicates), (1, 1));
     assert_eq!(
         store
@@ -1419,7 +1552,7 @@ async fn sqlite_in_memory_serves_reads_and_writes() {
     let batch = star_samples(start, 10, 1.0);
     assert_eq!(
         store
-            .ingest_star_batch("m-1", &batch)
+            .ingest_star_batch(Batch::new("m-1", &batch))
             .await
             .unwrap()
             .accepted,
@@ -1443,13 +1576,16 @@ async fn sqlite_file_persists_across_connections() {
     let batch = star_samples(start, 10, 1.0);
     {
         let store = SqliteStore::connect(&url).await.unwrap();
-        store.ingest_star_batch("p-1", &batch).await.unwrap();
+        store
+            .ingest_star_batch(Batch::new("p-1", &batch))
+            .await
+            .unwrap();
         store.close().await;
     }
     let store = SqliteStore::connect(&url).await.unwrap();
     assert!(
         store
-            .ingest_star_batch("p-1", &batch)
+            .ingest_star_batch(Batch::new("p-1", &batch))
             .await
             .unwrap()
             .replayed
@@ -1482,7 +1618,7 @@ async fn measure_ingest(name: &str, store: &dyn Store) {
     let clock = std::time::Instant::now();
     for (b, batch) in batches.iter().enumerate() {
         let outcome = store
-            .ingest_star_batch(&format!("tp-{b}"), batch)
+            .ingest_star_batch(Batch::new(&format!("tp-{b}"), batch))
             .await
             .unwrap();
         assert_eq!(outcome.accepted, BATCH as u64);
@@ -1498,7 +1634,7 @@ async fn measure_ingest(name: &str, store: &dyn Store) {
     let clock = std::time::Instant::now();
     for (b, batch) in orbit.iter().enumerate() {
         store
-            .ingest_orbit_batch(&format!("tpo-{b}"), batch)
+            .ingest_orbit_batch(Batch::new(&format!("tpo-{b}"), batch))
             .await
             .unwrap();
     }
@@ -1572,7 +1708,10 @@ async fn cached_store_sees_another_replicas_batches_within_the_stamp_period() {
     assert_eq!((replica.cached_blocks(), eager.cached_blocks()), (1, 1));
 
     let theirs = star_samples(start, 40, 0.25);
-    other.ingest_star_batch("theirs", &theirs).await.unwrap();
+    other
+        .ingest_star_batch(Batch::new("theirs", &theirs))
+        .await
+        .unwrap();
     assert_eq!(eager.star_samples(start, end).await.unwrap().len(), 120);
     assert!(
         replica.star_samples(start, end).await.unwrap().is_empty(),
@@ -1582,7 +1721,10 @@ async fn cached_store_sees_another_replicas_batches_within_the_stamp_period() {
     assert_eq!(replica.star_samples(start, end).await.unwrap().len(), 120);
 
     let ours = star_samples(start.plus_seconds(10.0), 40, 0.25);
-    replica.ingest_star_batch("ours", &ours).await.unwrap();
+    replica
+        .ingest_star_batch(Batch::new("ours", &ours))
+        .await
+        .unwrap();
     assert_eq!(replica.star_samples(start, end).await.unwrap().len(), 240);
 
     other.close().await;
