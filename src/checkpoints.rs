@@ -1,14 +1,17 @@
 //! Simulated ground check points: where a pixel of the simulated camera truly lands,
 //! from the simulator's true attitude and orbit. `alfe demo` and the geolocation tests
 //! send them to `POST /v1/accuracy` to score the service's geolocation (METHOD step 8).
+//!
+//! The ground truth is the simulator's own ray trace ([`Simulator::true_ground_point`]),
+//! not `domain::geolocation`: the code being scored must not make its own answer key.
 
 use anyhow::Context;
 use nalgebra::{Rotation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
 use crate::domain::frames;
-use crate::domain::geolocation::{Camera, LightModel, LineGeometry, geolocate};
-use crate::domain::simulator::{EpochTruth, Simulator};
+use crate::domain::geolocation::{Camera, LineGeometry};
+use crate::domain::simulator::{EpochTruth, PushBroomOptics, Simulator};
 use crate::domain::{Instant, Pair};
 use crate::report::config_for;
 
@@ -30,6 +33,17 @@ pub fn camera_of(simulator: &Simulator) -> Camera {
         focal_length_m: c.focal_length_m,
         pixel_pitch_m: c.pixel_pitch_m,
         samples: c.samples,
+        center_sample: c.center_sample,
+    }
+}
+
+/// The camera optics of the service's configuration for this simulator, for the
+/// simulator's ray tracer (which uses its own true mounting).
+pub fn optics_of(simulator: &Simulator) -> PushBroomOptics {
+    let c = config_for(simulator).satellite.camera;
+    PushBroomOptics {
+        focal_length_m: c.focal_length_m,
+        pixel_pitch_m: c.pixel_pitch_m,
         center_sample: c.center_sample,
     }
 }
@@ -72,7 +86,8 @@ pub fn check_points(
     pair: Pair,
     count: usize,
 ) -> anyhow::Result<Vec<CheckPoint>> {
-    let camera = camera_of(simulator);
+    let samples = config_for(simulator).satellite.camera.samples as usize;
+    let optics = optics_of(simulator);
     let (a, b) = pair.sensors();
     let valid: Vec<&EpochTruth> = epochs
         .iter()
@@ -91,11 +106,11 @@ pub fn check_points(
         .take(count)
         .enumerate()
         .map(|(k, e)| {
-            let sample = ((k * 397) % camera.samples as usize) as f64 + 0.25;
+            let sample = ((k * 397) % samples) as f64 + 0.25;
             let height_m = ((k * 131) % 2000) as f64;
-            let line = true_line(simulator, e.t, e.q_j2000_from_body);
-            let ground = geolocate(&line, &camera, sample, height_m, LightModel::default())
-                .with_context(|| format!("{pair}: geolocating the truth at {}", e.t))?;
+            let ground = simulator
+                .true_ground_point(e.t, sample, height_m, &optics)
+                .with_context(|| format!("{pair}: tracing the true ground point at {}", e.t))?;
             Ok(CheckPoint {
                 t: e.t,
                 sample,

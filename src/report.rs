@@ -15,12 +15,11 @@ use crate::domain::evaluation::{
     AttitudeErrorStats, attitude_errors, installation_axis_errors_arcsec, rms_per_angle,
 };
 use crate::domain::installation::Installations;
-use crate::domain::lfe::PairGeometries;
 use crate::domain::model::{
     FourierConfig, PerAngle, PiecewiseFourier, ResidualStats, SpatialModel,
 };
 use crate::domain::orbit::OrbitTrack;
-use crate::domain::rotation::{YawRollPitch, boresight_of};
+use crate::domain::rotation::YawRollPitch;
 use crate::domain::simulator::{EpochTruth, SimulatedSpan, Simulator, SimulatorConfig};
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, OrbitSample, Pair, PerModelPair, Sensor, StarSample};
@@ -285,21 +284,18 @@ fn score_against_truth(
         .map(|_, q| q.to_rotation_matrix());
     let installed = &calibration.installation.installations;
 
-    // The true LFE: D_p from noise-free measurements, with the calibrated installations,
-    // so that what is scored is the model alone.
-    let geometries = PairGeometries::new(installed, params.lfe.solver)?;
+    // The true LFE from the simulator's own thermal model and pair geometry
+    // (`Simulator::true_lfe`, independent of `domain::lfe`), with the calibrated
+    // installations, so that what is scored is the model alone (the installations are
+    // scored against the simulator's expectation above).
     let mut true_lfe = PerModelPair::<Vec<(f64, YawRollPitch)>>::default();
     for e in cal_truth.iter().filter(|e| e.all_valid()) {
-        let z = crate::domain::PerSensor::from_fn(|s| {
-            boresight_of(&simulator.noise_free_q_j2000_from_sensor(e, s))
-        });
-        let solved = geometries.solve(&z)?;
+        let lfe = simulator.true_lfe(e, installed, params.lfe.solver);
         for pair in Pair::NON_REFERENCE {
-            let d = YawRollPitch::from_rotation(&(solved.get(pair).inverse() * solved.ss23));
             true_lfe
                 .get_mut(pair)
                 .expect("non-reference pair")
-                .push((e.arg_lat_deg, d));
+                .push((e.arg_lat_deg, *lfe.get(pair).expect("non-reference pair")));
         }
     }
     let model_error = |pair: Pair, model: &dyn Fn(f64) -> YawRollPitch| {

@@ -17,6 +17,29 @@ use alfe::domain::telemetry::AlignedTelemetry;
 use alfe::domain::{Error, Instant, OrbitSample, Pair, StarSample};
 use alfe::report::{OfflineReport, config_for, report_from_samples};
 
+// Acceptance thresholds, each set within about 2× of the value measured on the default
+// simulation (the measured values are printed beside them when the tests run; the
+// measured worst case is in each comment).
+/// Installation axis error vs truth + mean thermal offset, arcsec (measured ≤ 0.014″).
+const INSTALLATION_AXIS_ARCSEC: f64 = 0.03;
+/// RMS of (chosen model − true LFE) per angle, arcsec (measured ≤ 0.033″).
+const MODEL_VS_TRUE_LFE_ARCSEC: f64 = 0.07;
+/// Compensated non-reference attitude error over the reference mode's: per sample and
+/// low-frequency (upper bounds; measured ≤ 1.111× and ≤ 1.015×), and the uncompensated
+/// one (lower bound; measured ≥ 3.48×).
+const PER_SAMPLE_RATIO: f64 = 1.15;
+const LOW_FREQUENCY_RATIO: f64 = 1.15;
+const INITIAL_RATIO: f64 = 3.0;
+/// The launch shift must show in the raw mode difference (lower bound, measured ≥ 196.6″).
+const RAW_MODE_DIFFERENCE_ARCSEC: f64 = 100.0;
+/// Compensated over installation-calibrated mode difference, per angle (upper bound,
+/// measured ≤ 0.607).
+const COMPENSATED_OVER_INSTALLED: f64 = 1.0;
+/// Symmetric-solver over TRIAD per-sample error: ss23 (no worse; measured 0.922) and
+/// ss12/ss13 (better; measured ≤ 0.886).
+const SYMMETRIC_OVER_TRIAD_REFERENCE: f64 = 1.02;
+const SYMMETRIC_OVER_TRIAD_NON_REFERENCE: f64 = 0.9;
+
 fn two_days() -> &'static OfflineReport {
     static REPORT: OnceLock<OfflineReport> = OnceLock::new();
     REPORT.get_or_init(|| {
@@ -38,20 +61,27 @@ fn two_days() -> &'static OfflineReport {
 }
 
 #[test]
-fn installation_is_within_half_an_arcsec_per_axis_of_truth_plus_mean_thermal_offset() {
+fn installation_is_within_a_few_hundredths_of_an_arcsec_per_axis_of_truth_plus_mean_thermal_offset()
+{
     let truth = two_days().truth.as_ref().unwrap();
     for s in alfe::domain::Sensor::ALL {
         for (axis, error) in ["X", "Y", "Z"]
             .iter()
             .zip(truth.installation_axis_error_arcsec.get(s))
         {
-            assert!(*error <= 0.5, "{s} {axis}: {error:.3}″");
+            eprintln!(
+                "installation {s} {axis}: {error:.3}″ (threshold {INSTALLATION_AXIS_ARCSEC}″)"
+            );
+            assert!(
+                *error <= INSTALLATION_AXIS_ARCSEC,
+                "{s} {axis}: {error:.3}″"
+            );
         }
     }
 }
 
 #[test]
-fn the_chosen_model_reproduces_the_true_lfe_within_0_3_arcsec_per_angle() {
+fn the_chosen_model_reproduces_the_simulators_true_lfe_per_angle() {
     let report = two_days();
     let truth = report.truth.as_ref().unwrap();
     let family = CalibrationParams::default().family;
@@ -62,7 +92,13 @@ fn the_chosen_model_reproduces_the_true_lfe_within_0_3_arcsec_per_angle() {
     for pair in Pair::NON_REFERENCE {
         let e = errors.get(pair).unwrap();
         for (angle, v) in [("yaw", e.yaw), ("roll", e.roll), ("pitch", e.pitch)] {
-            assert!(v <= 0.3, "{pair} {angle}: model − true LFE RMS {v:.3}″");
+            eprintln!(
+                "{pair} {angle}: chosen model − true LFE RMS {v:.3}″ (threshold {MODEL_VS_TRUE_LFE_ARCSEC}″)"
+            );
+            assert!(
+                v <= MODEL_VS_TRUE_LFE_ARCSEC,
+                "{pair} {angle}: model − true LFE RMS {v:.3}″"
+            );
         }
     }
 }
@@ -88,19 +124,28 @@ fn compensated_non_reference_modes_match_the_reference_mode_on_the_hold_out_day(
         let initial = stats(&format!("{pair} initial")).low_frequency_rms_arcsec;
         let compensated_stats = stats(&format!("{pair} compensated ({family})"));
         let compensated = compensated_stats.low_frequency_rms_arcsec;
-        // Per sample too (noise included): ss1 is the noisier sensor, yet within 1.15×.
+        // Per sample too (noise included): ss1 is the noisier sensor, yet close.
+        eprintln!(
+            "{pair}: per-sample {:.3}″ = {:.3}× the reference (threshold {PER_SAMPLE_RATIO}×); \
+             low-frequency compensated {:.3}× (threshold {LOW_FREQUENCY_RATIO}×), \
+             initial {:.2}× (threshold ≥ {INITIAL_RATIO}×)",
+            compensated_stats.rms_arcsec,
+            compensated_stats.rms_arcsec / stats("ss23").rms_arcsec,
+            compensated / reference,
+            initial / reference
+        );
         assert!(
-            compensated_stats.rms_arcsec <= 1.15 * stats("ss23").rms_arcsec,
+            compensated_stats.rms_arcsec <= PER_SAMPLE_RATIO * stats("ss23").rms_arcsec,
             "{pair}: per-sample {:.3}″ vs reference {:.3}″",
             compensated_stats.rms_arcsec,
             stats("ss23").rms_arcsec
         );
         assert!(
-            compensated <= 1.15 * reference,
+            compensated <= LOW_FREQUENCY_RATIO * reference,
             "{pair}: compensated {compensated:.3}″ vs reference {reference:.3}″"
         );
         assert!(
-            initial >= 3.0 * reference,
+            initial >= INITIAL_RATIO * reference,
             "{pair}: uncompensated {initial:.3}″ is not several times the reference {reference:.3}″"
         );
     }
@@ -114,13 +159,21 @@ fn compensation_removes_most_of_the_mode_difference_on_the_hold_out_day() {
         let raw = t.raw.get(pair).unwrap();
         let installed = t.installed.get(pair).unwrap();
         let compensated = t.compensated_spline.get(pair).unwrap();
+        let largest_raw = raw.yaw.max(raw.roll).max(raw.pitch);
+        eprintln!(
+            "{pair}: largest raw mode difference {largest_raw:.1}″ (threshold > {RAW_MODE_DIFFERENCE_ARCSEC}″); \
+             compensated/installed per angle {:.3?} (threshold < {COMPENSATED_OVER_INSTALLED})",
+            std::array::from_fn::<f64, 3, _>(
+                |a| compensated.to_array()[a] / installed.to_array()[a]
+            )
+        );
         assert!(
-            raw.yaw.max(raw.roll).max(raw.pitch) > 50.0,
+            largest_raw > RAW_MODE_DIFFERENCE_ARCSEC,
             "{pair} raw {raw:?}"
         );
         for (a, b) in installed.to_array().iter().zip(compensated.to_array()) {
             assert!(
-                b < *a,
+                b < COMPENSATED_OVER_INSTALLED * *a,
                 "{pair}: compensated {compensated:?} vs installed {installed:?}"
             );
         }
@@ -167,11 +220,26 @@ fn the_symmetric_solver_beats_triad_on_non_reference_pairs() {
             rms(PairSolver::Triad, pair),
             rms(PairSolver::Symmetric, pair),
         );
-        eprintln!("{pair}: TRIAD {triad:.3}″, symmetric {symmetric:.3}″ per-sample RMS");
+        eprintln!(
+            "{pair}: TRIAD {triad:.3}″, symmetric {symmetric:.3}″ per-sample RMS, ratio {:.4} \
+             (threshold {})",
+            symmetric / triad,
+            if pair == Pair::Ss23 {
+                format!("≤ {SYMMETRIC_OVER_TRIAD_REFERENCE}")
+            } else {
+                format!("< {SYMMETRIC_OVER_TRIAD_NON_REFERENCE}")
+            }
+        );
         if pair == Pair::Ss23 {
-            assert!(symmetric <= triad * 1.02, "{pair}: {symmetric} vs {triad}");
+            assert!(
+                symmetric <= triad * SYMMETRIC_OVER_TRIAD_REFERENCE,
+                "{pair}: {symmetric} vs {triad}"
+            );
         } else {
-            assert!(symmetric < 0.9 * triad, "{pair}: {symmetric} vs {triad}");
+            assert!(
+                symmetric < SYMMETRIC_OVER_TRIAD_NON_REFERENCE * triad,
+                "{pair}: {symmetric} vs {triad}"
+            );
         }
     }
 }
@@ -243,4 +311,185 @@ proptest! {
         let params = CalibrationParams { min_installation_epochs: min_epochs, ..CalibrationParams::default() };
         let _ = calibrate(&samples, &orbit, &ground(), &params);
     }
+}
+
+/// RMS over rows and angles of `estimate[labels[a]] − truth[a]`, arcsec.
+fn labelled_rms(estimate: &[[f64; 3]], truth: &[[f64; 3]], labels: [usize; 3]) -> f64 {
+    let sum: f64 = estimate
+        .iter()
+        .zip(truth)
+        .map(|(e, t)| (0..3).map(|a| (e[labels[a]] - t[a]).powi(2)).sum::<f64>())
+        .sum();
+    (sum / (3 * truth.len()) as f64).sqrt()
+}
+
+fn rms_of(v: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+    (sum / n as f64).sqrt()
+}
+
+/// Issue 12: the yaw/roll/pitch labels of the extracted LFE (`LfeSeries::smoothed`, what
+/// `lfe_arcsec` reports) and of the fitted models are the simulator's.
+///
+/// The thermal error is put on one sensor-frame axis of one sensor at a time, noise off.
+/// A bent bracket cannot move the LFE about one body axis only: every non-reference pair
+/// shares a sensor with the reference pair and solves its attitude from two boresights,
+/// so one boresight's tilt spreads over the three angles in a fixed ratio. The
+/// simulator's independent truth (`Simulator::true_lfe`) gives that split, and:
+/// - the extraction and the model put the same amount on the same label, and every other
+///   assignment of the three labels misses by far more;
+/// - the three tilts are chosen so that ss13's LFE lands mostly on yaw, roll and pitch in
+///   turn: the extraction's largest angle is the truth's, the other two are small;
+/// - a turn about the boresight (sensor Z) is invisible to boresight-only pairs: no LFE.
+#[test]
+fn lfe_labels_match_the_simulators_per_axis_truth() {
+    use alfe::domain::{PerSensor, Sensor};
+    const LABELS: [&str; 3] = ["yaw", "roll", "pitch"];
+    const PERMUTATIONS: [[usize; 3]; 6] = [
+        [0, 1, 2],
+        [0, 2, 1],
+        [1, 0, 2],
+        [1, 2, 0],
+        [2, 0, 1],
+        [2, 1, 0],
+    ];
+    // Measured (noise-free, 12 h): extraction − truth ≤ 0.0021″, model − truth ≤ 0.0052″;
+    // the best wrong labelling is ≥ 68× worse; on ss13 the two lesser angles are ≤ 0.22 of
+    // the largest; a boresight turn leaves ≤ 1.7e-7″ (rounding). Bounds about 2× those.
+    const EXTRACTED_VS_TRUTH_ARCSEC: f64 = 0.0045;
+    const MODEL_VS_TRUTH_ARCSEC: f64 = 0.011;
+    const WRONG_LABELS_AT_LEAST: f64 = 34.0;
+    const LESSER_ANGLES_AT_MOST: f64 = 0.44;
+    const BORESIGHT_TURN_ARCSEC: f64 = 4e-7;
+    let params = CalibrationParams::default();
+    let start = SimulatorConfig::default().reference_epoch;
+    let mut ss13_dominant = Vec::new();
+    for (sensor, axis) in [
+        (Sensor::Ss3, 0),
+        (Sensor::Ss2, 1),
+        (Sensor::Ss1, 1),
+        (Sensor::Ss1, 2),
+    ] {
+        let mut thermal_axis_scale = PerSensor::from_fn(|_| [0.0; 3]);
+        thermal_axis_scale.get_mut(sensor)[axis] = 1.0;
+        let simulator = Simulator::new(SimulatorConfig {
+            noise: false,
+            gaps: false,
+            thermal_axis_scale,
+            ..SimulatorConfig::default()
+        })
+        .unwrap();
+        let span = simulator.run(start, 12.0 * 3600.0);
+        let ground = simulator
+            .ground_installations()
+            .map(|_, q| q.to_rotation_matrix());
+        let calibration =
+            calibrate(&span.star_samples, &span.orbit_samples, &ground, &params).unwrap();
+        let installed = &calibration.installation.installations;
+        let lfe = &calibration.lfe;
+        let truth_at: std::collections::HashMap<Instant, &alfe::domain::simulator::EpochTruth> =
+            span.truth.iter().map(|e| (e.t, e)).collect();
+        let truths: Vec<_> = lfe
+            .t
+            .iter()
+            .map(|t| simulator.true_lfe(truth_at[t], installed, params.lfe.solver))
+            .collect();
+        let about_boresight = axis == 2;
+        for pair in Pair::NON_REFERENCE {
+            let truth: Vec<[f64; 3]> = truths
+                .iter()
+                .map(|d| d.get(pair).unwrap().to_array())
+                .collect();
+            let extracted: Vec<[f64; 3]> = lfe
+                .smoothed
+                .get(pair)
+                .unwrap()
+                .iter()
+                .map(|d| d.to_array())
+                .collect();
+            let model = calibration.models.get(pair).unwrap().chosen(params.family);
+            let modelled: Vec<[f64; 3]> = lfe
+                .arg_lat_deg
+                .iter()
+                .map(|&u| model.eval(u).to_array())
+                .collect();
+            let per_axis = |v: &[[f64; 3]]| -> [f64; 3] {
+                std::array::from_fn(|a| rms_of(v.iter().map(|r| r[a])))
+            };
+            let (true_rms, extracted_rms) = (per_axis(&truth), per_axis(&extracted));
+            eprintln!(
+                "{sensor} axis {axis}, {pair}: RMS yaw/roll/pitch true {:.4}/{:.4}/{:.4}″, \
+                 extracted {:.4}/{:.4}/{:.4}″",
+                true_rms[0],
+                true_rms[1],
+                true_rms[2],
+                extracted_rms[0],
+                extracted_rms[1],
+                extracted_rms[2]
+            );
+            if about_boresight {
+                let largest = extracted_rms.into_iter().fold(0.0, f64::max);
+                eprintln!(
+                    "  boresight turn: largest extracted {largest:.1e}″ (bound {BORESIGHT_TURN_ARCSEC:.0e}″)"
+                );
+                assert!(
+                    largest <= BORESIGHT_TURN_ARCSEC,
+                    "{sensor} {pair}: {extracted_rms:?}"
+                );
+                continue;
+            }
+            for (what, estimate, bound) in [
+                ("extracted", &extracted, EXTRACTED_VS_TRUTH_ARCSEC),
+                ("model", &modelled, MODEL_VS_TRUTH_ARCSEC),
+            ] {
+                let errors = PERMUTATIONS.map(|labels| labelled_rms(estimate, &truth, labels));
+                let best_wrong = errors[1..].iter().copied().fold(f64::INFINITY, f64::min);
+                eprintln!(
+                    "  {what}: RMS vs truth {:.4}″ (bound {bound}″) with the labels as they are; \
+                     best other labelling {best_wrong:.4}″ = {:.0}× (bound ≥ {WRONG_LABELS_AT_LEAST}×)",
+                    errors[0],
+                    best_wrong / errors[0]
+                );
+                assert!(
+                    errors[0] <= bound,
+                    "{sensor} axis {axis}, {pair} {what}: {:.4}″ from the truth",
+                    errors[0]
+                );
+                for (labels, e) in PERMUTATIONS.iter().zip(errors).skip(1) {
+                    assert!(
+                        e >= WRONG_LABELS_AT_LEAST * errors[0],
+                        "{sensor} axis {axis}, {pair} {what}: labels {labels:?} fit as well ({e:.4}″)"
+                    );
+                }
+            }
+            if pair == Pair::Ss13 {
+                let dominant =
+                    |rms: &[f64; 3]| (0..3).max_by(|&a, &b| rms[a].total_cmp(&rms[b])).unwrap();
+                let (truth_axis, extracted_axis) = (dominant(&true_rms), dominant(&extracted_rms));
+                let lesser = (0..3)
+                    .filter(|&a| a != extracted_axis)
+                    .map(|a| extracted_rms[a] / extracted_rms[extracted_axis])
+                    .fold(0.0, f64::max);
+                eprintln!(
+                    "  lands on {} (truth: {}); lesser angles ≤ {lesser:.2} of it (bound {LESSER_ANGLES_AT_MOST})",
+                    LABELS[extracted_axis], LABELS[truth_axis]
+                );
+                assert_eq!(
+                    extracted_axis, truth_axis,
+                    "{sensor} axis {axis}: {extracted_rms:?} vs {true_rms:?}"
+                );
+                assert!(
+                    lesser <= LESSER_ANGLES_AT_MOST,
+                    "{sensor} axis {axis}: {extracted_rms:?}"
+                );
+                ss13_dominant.push(truth_axis);
+            }
+        }
+    }
+    ss13_dominant.sort();
+    assert_eq!(
+        ss13_dominant,
+        [0, 1, 2],
+        "each angle should be the dominant one once"
+    );
 }

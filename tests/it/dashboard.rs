@@ -19,8 +19,7 @@ use reqwest::StatusCode;
 use serde_json::json;
 
 use crate::common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
-use alfe::checkpoints::{camera_of, true_line};
-use alfe::domain::geolocation::{LightModel, geolocate};
+use alfe::checkpoints::{camera_of, optics_of};
 use alfe::domain::simulator::{EpochTruth, Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Pair};
 use alfe::report::config_for;
@@ -118,9 +117,10 @@ async fn request_accuracy(
             .take(CHECK_POINTS)
             .enumerate()
             .map(|(k, e)| {
-                let line = true_line(simulator, e.t, e.q_j2000_from_body);
                 let sample = ((k * 397) % camera.samples as usize) as f64 + 0.25;
-                let ground = geolocate(&line, &camera, sample, 0.0, LightModel::default()).unwrap();
+                let ground = simulator
+                    .true_ground_point(e.t, sample, 0.0, &optics_of(simulator))
+                    .unwrap();
                 json!({"t": e.t.to_string(), "sample": sample, "ref_lat_deg": ground.lat_deg,
                        "ref_lon_deg": ground.lon_deg, "ref_height_m": ground.height_m})
             })

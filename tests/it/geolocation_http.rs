@@ -1,6 +1,7 @@
 //! `/v1/geolocate` and `/v1/accuracy` over real HTTP on SQLite: simulate → ingest →
 //! recalibrate the first day → geolocate hold-out check points whose ground truth comes
-//! from the simulator's true attitude and orbit.
+//! from the simulator's true attitude and orbit, traced by the simulator's own ray tracer
+//! (`Simulator::true_ground_point`), never by the `domain::geolocation` under test.
 
 use std::time::Duration;
 
@@ -8,8 +9,8 @@ use reqwest::StatusCode;
 use serde_json::json;
 
 use crate::common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
-use alfe::checkpoints::{camera_of, true_attitude, true_line, usable_epochs};
-use alfe::domain::geolocation::{Geodetic, LightModel, geolocate, project};
+use alfe::checkpoints::{camera_of, optics_of, true_attitude, true_line, usable_epochs};
+use alfe::domain::geolocation::{Geodetic, LightModel, project};
 use alfe::domain::simulator::{EpochTruth, Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Pair};
 use alfe::report::config_for;
@@ -20,6 +21,21 @@ const CALIBRATION_HOURS: f64 = 24.0;
 const GSD_M: f64 = 20.0;
 /// Check points per pair, spread over the hold-out.
 const CHECK_POINTS: usize = 300;
+
+// Thresholds, each within about 2× of the value measured (printed beside it when run).
+/// The inverse geolocation (`project`) of a traced true point finds its line time, s…
+const PROJECT_LINE_TIME_S: f64 = 0.01 * 2.9e-3;
+/// …and its detector sample, px.
+const PROJECT_SAMPLE_PX: f64 = 0.01;
+/// Uncompensated non-reference m_xy over the reference mode's (lower bound).
+const INITIAL_OVER_REFERENCE: f64 = 2.0;
+/// The issue's criterion: compensated within 10 % of the reference mode.
+const COMPENSATED_OVER_REFERENCE: f64 = 1.10;
+/// A served ss23 point against the traced truth, m.
+const SERVED_VS_TRUTH_M: f64 = 10.0 * GSD_M;
+/// Table 2-like scenes: uncompensated RMS, px, and over the reference (lower bounds).
+const SCENE_INITIAL_PX: f64 = 2.0;
+const SCENE_INITIAL_OVER_REFERENCE: f64 = 3.0;
 
 /// `m_xy` (initial, compensated) in pixels per pair.
 type Rms = std::collections::HashMap<Pair, (f64, f64)>;
@@ -68,9 +84,10 @@ impl Served {
 
     /// A check point: the true ground position of `sample` at `t` (height `height_m`).
     fn check_point(&self, e: &EpochTruth, sample: f64, height_m: f64) -> serde_json::Value {
-        let camera = camera_of(&self.simulator);
-        let line = true_line(&self.simulator, e.t, e.q_j2000_from_body);
-        let ground = geolocate(&line, &camera, sample, height_m, LightModel::default()).unwrap();
+        let ground = self
+            .simulator
+            .true_ground_point(e.t, sample, height_m, &optics_of(&self.simulator))
+            .unwrap();
         json!({
             "t": e.t.to_string(),
             "sample": sample,
@@ -113,9 +130,11 @@ async fn chain() -> Rms {
     let (simulator, app, start) = (simulator, app, *start);
     let holdout = chain.holdout();
     let camera = camera_of(simulator);
+    let optics = optics_of(simulator);
     let light = LightModel::default();
 
     let mut stats = Rms::new();
+    let (mut worst_dt, mut worst_sample) = (0.0f64, 0.0f64);
     for pair in Pair::ALL {
         let (a, b) = pair.sensors();
         let epochs: Vec<&EpochTruth> = holdout
@@ -137,8 +156,9 @@ async fn chain() -> Rms {
                 true_attitude(simulator, e.t).angle_to(&e.q_j2000_from_body) < 1e-9,
                 "the realised-frame truth"
             );
-            let line = true_line(simulator, e.t, e.q_j2000_from_body);
-            let ground = geolocate(&line, &camera, sample, height_m, light).unwrap();
+            let ground = simulator
+                .true_ground_point(e.t, sample, height_m, &optics)
+                .unwrap();
             // (a) The inverse direction finds the same pixel: time and sample to 0.01 px
             // (a line lasts GSD / ground speed ≈ 3 ms).
             let (dt, s) = project(&ground, &camera, light, |dt| {
@@ -146,9 +166,11 @@ async fn chain() -> Rms {
                 Ok(true_line(simulator, t, true_attitude(simulator, t)))
             })
             .unwrap();
-            assert!(dt.abs() < 0.01 * 2.9e-3, "{pair} {}: dt {dt} s", e.t);
+            worst_dt = worst_dt.max(dt.abs());
+            worst_sample = worst_sample.max((s - sample).abs());
+            assert!(dt.abs() < PROJECT_LINE_TIME_S, "{pair} {}: dt {dt} s", e.t);
             assert!(
-                (s - sample).abs() < 0.01,
+                (s - sample).abs() < PROJECT_SAMPLE_PX,
                 "{pair} {}: sample {s} vs {sample}",
                 e.t
             );
@@ -176,6 +198,10 @@ async fn chain() -> Rms {
         let m_xy = |which: &str| body[which]["m_xy"].as_f64().unwrap();
         stats.insert(pair, (m_xy("initial"), m_xy("compensated")));
     }
+    eprintln!(
+        "project vs traced truth: worst line time {worst_dt:.3e} s (threshold {PROJECT_LINE_TIME_S:.1e} s), \
+         worst sample {worst_sample:.3e} px (threshold {PROJECT_SAMPLE_PX:.1e} px)"
+    );
     let (reference_initial, reference) = stats[&Pair::Ss23];
     assert!(
         (reference_initial - reference).abs() < 1e-9,
@@ -185,12 +211,12 @@ async fn chain() -> Rms {
         let (initial, compensated) = stats[&pair];
         eprintln!(
             "{pair}: m_xy {initial:.3} px → {compensated:.3} px (ss23 {reference:.3} px): \
-             initial {:.2}×, compensated {:.3}× the reference",
+             initial {:.2}× (threshold ≥ {INITIAL_OVER_REFERENCE}×), compensated {:.3}× the reference",
             initial / reference,
             compensated / reference
         );
         assert!(
-            initial >= 2.0 * reference,
+            initial >= INITIAL_OVER_REFERENCE * reference,
             "{pair}: initial {initial:.3} px vs reference {reference:.3} px"
         );
         assert!(
@@ -222,14 +248,7 @@ async fn chain() -> Rms {
     }
     assert!((points[1]["height_m"].as_f64().unwrap() - 1500.0).abs() < 1e-3);
     // The service's ss23 point is within a few pixels of the true one.
-    let truth_point = geolocate(
-        &true_line(simulator, e.t, e.q_j2000_from_body),
-        &camera,
-        0.0,
-        0.0,
-        light,
-    )
-    .unwrap();
+    let truth_point = simulator.true_ground_point(e.t, 0.0, 0.0, &optics).unwrap();
     let served = Geodetic {
         lat_deg: points[0]["lat_deg"].as_f64().unwrap(),
         lon_deg: points[0]["lon_deg"].as_f64().unwrap(),
@@ -238,8 +257,8 @@ async fn chain() -> Rms {
     let miss_m = (alfe::domain::geolocation::ecef_from_geodetic(&served)
         - alfe::domain::geolocation::ecef_from_geodetic(&truth_point))
     .norm();
-    eprintln!("ss23 /v1/geolocate vs truth: {miss_m:.2} m");
-    assert!(miss_m < 10.0 * GSD_M, "{miss_m} m");
+    eprintln!("ss23 /v1/geolocate vs truth: {miss_m:.2} m (threshold {SERVED_VS_TRUTH_M} m)");
+    assert!(miss_m < SERVED_VS_TRUTH_M, "{miss_m} m");
 
     for (point, field) in [
         (json!({"t": e.t.to_string(), "sample": 99999.0}), "sample"),
@@ -294,8 +313,12 @@ async fn compensated_accuracy_is_within_ten_percent_of_the_reference() {
     let reference = stats[&Pair::Ss23].1;
     for pair in Pair::NON_REFERENCE {
         let compensated = stats[&pair].1;
+        eprintln!(
+            "{pair}: compensated {:.4}× the reference (threshold {COMPENSATED_OVER_REFERENCE}×)",
+            compensated / reference
+        );
         assert!(
-            compensated <= 1.10 * reference,
+            compensated <= COMPENSATED_OVER_REFERENCE * reference,
             "{pair}: compensated {compensated:.3} px vs reference {reference:.3} px"
         );
     }
@@ -386,20 +409,23 @@ async fn table_2_like_images_show_the_papers_pattern() {
         );
         eprintln!(
             "{pair}: RMS over {} scenes {initial:.2} px → {compensated:.2} px; \
-             reference mode {reference:.2} px ({:.3}×)",
+             reference mode {reference:.2} px ({:.3}×, threshold {COMPENSATED_OVER_REFERENCE}×); \
+             initial {:.2}× the reference (threshold ≥ {SCENE_INITIAL_OVER_REFERENCE}×, \
+             and ≥ {SCENE_INITIAL_PX} px)",
             centres.len(),
-            compensated / reference
+            compensated / reference,
+            initial / reference
         );
         assert!(
-            initial >= 2.0,
+            initial >= SCENE_INITIAL_PX,
             "{pair}: only {initial:.2} px off before compensation"
         );
         assert!(
-            initial >= 3.0 * reference,
+            initial >= SCENE_INITIAL_OVER_REFERENCE * reference,
             "{pair}: {initial:.2} vs {reference:.2} px"
         );
         assert!(
-            compensated <= 1.10 * reference,
+            compensated <= COMPENSATED_OVER_REFERENCE * reference,
             "{pair}: compensated {compensated:.2} px vs reference {reference:.2} px"
         );
     }

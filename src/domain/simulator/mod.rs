@@ -23,6 +23,8 @@
 //! run's start, through a warm-up of 8τ whose residual memory is e⁻⁸ ≈ 3e-4 of a swing.
 
 mod events;
+mod ground;
+mod lfe_truth;
 mod orbit;
 mod thermal;
 
@@ -35,6 +37,7 @@ use crate::domain::rotation::{ARCSEC, boresight};
 use crate::domain::{Error, Instant, OrbitSample, PerSensor, Sensor, StarSample};
 
 pub use events::{BlindWindow, Gap};
+pub use ground::{LightEffects, PushBroomOptics};
 pub use orbit::{
     CircularOrbit, EARTH_RADIUS_M, EARTH_ROTATION_RAD_S, J2, MU_EARTH_M3_S2, OrbitPoint, is_sunlit,
     mean_sun_right_ascension_rad, sun_direction_j2000,
@@ -99,6 +102,10 @@ pub struct SimulatorConfig {
     pub roll_sigma_arcsec: PerSensor<f64>,
     /// Multiplies the thermo-elastic error (1: the profile; 0: none).
     pub thermal_scale: f64,
+    /// Multiplies each sensor-frame axis (X, Y, Z) of each sensor's thermal error, on top
+    /// of `thermal_scale` (all 1: the profile). Zeros but one put the whole error on one
+    /// axis of one sensor, to see where the LFE lands.
+    pub thermal_axis_scale: PerSensor<[f64; 3]>,
     /// Multiplies the attitude wander (1: 15–45″ per axis; 0: none).
     pub wander_scale: f64,
 }
@@ -128,6 +135,7 @@ impl Default for SimulatorConfig {
                 ss3: 12.0,
             },
             thermal_scale: 1.0,
+            thermal_axis_scale: PerSensor::from_fn(|_| [1.0; 3]),
             wander_scale: 1.0,
         }
     }
@@ -196,6 +204,14 @@ impl SimulatorConfig {
                 check(
                     finite_in(v, 0.0, 3600.0),
                     format!("{name}.{s} {v} must lie in [0, 3600]"),
+                )?;
+            }
+        }
+        for s in Sensor::ALL {
+            for (axis, v) in ["x", "y", "z"].iter().zip(self.thermal_axis_scale.get(s)) {
+                check(
+                    finite_in(*v, 0.0, 100.0),
+                    format!("thermal_axis_scale.{s}.{axis} {v} must lie in [0, 100]"),
                 )?;
             }
         }
@@ -367,7 +383,8 @@ impl Simulator {
             config.inclination_deg.to_radians(),
             config.ltdn_hours,
         );
-        let thermal = thermal::ThermalModel::random(&mut rng, &orbit, config.thermal_scale);
+        let mut thermal = thermal::ThermalModel::random(&mut rng, &orbit, config.thermal_scale);
+        thermal.scale_axes(&Sensor::ALL.map(|s| *config.thermal_axis_scale.get(s)));
 
         let t_ground = triad(
             &boresight_of(&q_ground_body_from_sensor.ss2),

@@ -119,6 +119,15 @@ impl ThermalModel {
         model
     }
 
+    /// Multiply each sensor's (index 0, 1, 2) thermal error per sensor-frame axis.
+    pub fn scale_axes(&mut self, factors: &[[f64; 3]; 3]) {
+        for (sensor_axes, sensor_factors) in self.axes.iter_mut().zip(factors) {
+            for (axis, factor) in sensor_axes.iter_mut().zip(sensor_factors) {
+                axis.scale(*factor);
+            }
+        }
+    }
+
     /// Coefficients of the right shape and roughly the right size.
     fn random_shape(rng: &mut ChaCha8Rng) -> Self {
         let mut axes = [[AxisThermal::default(); 3]; 3];

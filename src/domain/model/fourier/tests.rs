@@ -396,3 +396,175 @@ fn design_condition_numbers_are_as_documented() {
     assert!((1e8..1e9).contains(&condition(FourierBasis::HalfRange, 12)));
     assert!((condition(FourierBasis::FullPeriod, 8) - 2f64.sqrt()).abs() < 0.01);
 }
+
+/// Eq 8's basis `[1, cos θ, sin θ, cos 2θ, sin 2θ, cos 3θ, sin 3θ]` at u = 100° with
+/// K = 20 (W = 18°): u lies in segment 5 (start 90°), x = 10°. Half range, ω = π/W:
+/// θ = 10·180/18 = 100°; full period, ω = 2π/W: θ = 200°. The values are written out
+/// from trigonometric identities, not computed by the implementation.
+const U_DEG: f64 = 100.0;
+const HAND_BASIS: [(FourierBasis, [f64; 7]); 2] = [
+    (
+        FourierBasis::HalfRange,
+        [
+            1.0,
+            -0.173_648_177_666_930_3, // cos 100° = −sin 10°
+            0.984_807_753_012_208,    // sin 100° = cos 10°
+            -0.939_692_620_785_908_4, // cos 200° = −cos 20°
+            -0.342_020_143_325_668_7, // sin 200° = −sin 20°
+            0.5,                      // cos 300° = cos 60°
+            -0.866_025_403_784_438_6, // sin 300° = −√3/2
+        ],
+    ),
+    (
+        FourierBasis::FullPeriod,
+        [
+            1.0,
+            -0.939_692_620_785_908_4, // cos 200° = −cos 20°
+            -0.342_020_143_325_668_7, // sin 200° = −sin 20°
+            0.766_044_443_118_978,    // cos 400° = cos 40°
+            0.642_787_609_686_539_3,  // sin 400° = sin 40°
+            -0.5,                     // cos 600° = cos 240°
+            -0.866_025_403_784_438_6, // sin 600° = −√3/2
+        ],
+    ),
+];
+
+#[test]
+fn design_row_matches_hand_computed_basis() {
+    let config = FourierConfig {
+        segments: 20,
+        harmonics: 3,
+        ..FourierConfig::default()
+    };
+    for (basis, expected) in HAND_BASIS {
+        let width = config.segment_width_deg();
+        let mut row = [0.0; 7];
+        fill_design_row(&mut row, basis.omega_rad_per_deg(width) * (U_DEG - 90.0), 3);
+        let worst = row
+            .iter()
+            .zip(expected)
+            .map(|(got, want)| (got - want).abs())
+            .fold(0.0, f64::max);
+        // Rounding of the recurrence: a few ulp.
+        eprintln!("{basis:?}: worst |design row − hand value| {worst:.1e} (bound 1e-15)");
+        assert!(worst < 1e-15, "{basis:?}: {row:?} vs {expected:?}");
+    }
+}
+
+/// `eval` picks segment 5 and its offset x = 10°: with one basis function switched on at
+/// a time (yaw 1, roll 2, pitch −3 times it) the model returns the hand value. Every
+/// other segment is a constant 1000″, so a wrong segment cannot pass unnoticed.
+#[test]
+fn eval_matches_hand_computed_basis_per_angle() {
+    // u = 100° + 360° k is reduced first, which costs a few ulp of 460° in x.
+    const EVAL_BOUND: f64 = 1e-12;
+    for (basis, expected) in HAND_BASIS {
+        let mut worst = 0.0f64;
+        let config = FourierConfig {
+            segments: 20,
+            harmonics: 3,
+            basis,
+        };
+        for (i, want) in expected.iter().enumerate() {
+            let segments = (0..20)
+                .map(|k| {
+                    let mut coefficients = vec![YawRollPitch::default(); 7];
+                    if k == 5 {
+                        coefficients[i] = YawRollPitch {
+                            yaw: 1.0,
+                            roll: 2.0,
+                            pitch: -3.0,
+                        };
+                    } else {
+                        coefficients[0] = YawRollPitch::from_array([1000.0; 3]);
+                    }
+                    FourierSegment {
+                        start_deg: k as f64 * 18.0,
+                        samples: 100,
+                        occupied_sub_bins: 16,
+                        status: SegmentStatus::Fitted,
+                        shape: SegmentShape::Fourier { coefficients },
+                    }
+                })
+                .collect();
+            let model = PiecewiseFourier {
+                config,
+                segments,
+                fit_residuals: PerAngle::default(),
+            };
+            model.validate().unwrap();
+            for u in [U_DEG, U_DEG + 360.0, U_DEG - 720.0] {
+                let v = model.eval(u);
+                let error = (v.yaw - want)
+                    .abs()
+                    .max((v.roll - 2.0 * want).abs())
+                    .max((v.pitch + 3.0 * want).abs());
+                worst = worst.max(error);
+                assert!(
+                    error < EVAL_BOUND,
+                    "{basis:?} basis {i} at u = {u}: {v:?}, want {want}"
+                );
+            }
+        }
+        eprintln!("{basis:?}: worst |eval − hand value| {worst:.1e} (bound {EVAL_BOUND:.0e})");
+    }
+}
+
+/// Data from the definition itself, `c₀ + a₁·cos(ω(u − start)) + b₂·sin(2ω(u − start))`
+/// with ω written out (π/18 or π/9 per degree) and `f64::cos`/`sin`, not the
+/// implementation's basis: the fit recovers the literal coefficients.
+#[test]
+fn fit_recovers_coefficients_of_the_written_out_series() {
+    const FIT_BOUND: f64 = 1e-7;
+    for (basis, omega) in [
+        (FourierBasis::HalfRange, PI / 18.0),
+        (FourierBasis::FullPeriod, PI / 9.0),
+    ] {
+        let config = FourierConfig {
+            segments: 20,
+            harmonics: 3,
+            basis,
+        };
+        let u = uniform_grid(7_200);
+        let values: Vec<YawRollPitch> = u
+            .iter()
+            .map(|&u| {
+                let x = u - (u / 18.0).floor() * 18.0;
+                YawRollPitch {
+                    yaw: 2.5 + 4.0 * (omega * x).cos(),
+                    roll: -1.0 + 3.0 * (2.0 * omega * x).sin(),
+                    pitch: 0.75 * (3.0 * omega * x).cos(),
+                }
+            })
+            .collect();
+        let model = PiecewiseFourier::fit(&u, &values, &config).unwrap();
+        let mut worst = 0.0f64;
+        let expected = |c: usize| -> [f64; 3] {
+            match c {
+                0 => [2.5, -1.0, 0.0],
+                1 => [4.0, 0.0, 0.0],
+                4 => [0.0, 3.0, 0.0],
+                5 => [0.0, 0.0, 0.75],
+                _ => [0.0; 3],
+            }
+        };
+        for segment in model.segments() {
+            let SegmentShape::Fourier { coefficients } = &segment.shape else {
+                panic!("{basis:?}: segment not fitted");
+            };
+            for (c, got) in coefficients.iter().enumerate() {
+                let got = got.to_array();
+                for angle in 0..3 {
+                    worst = worst.max((got[angle] - expected(c)[angle]).abs());
+                    assert!(
+                        (got[angle] - expected(c)[angle]).abs() < FIT_BOUND,
+                        "{basis:?} segment {} coefficient {c} angle {angle}: {}",
+                        segment.start_deg,
+                        got[angle]
+                    );
+                }
+            }
+        }
+        eprintln!("{basis:?}: worst coefficient error {worst:.1e}″ (bound {FIT_BOUND:.0e}″)");
+    }
+}
