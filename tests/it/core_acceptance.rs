@@ -22,8 +22,10 @@ use alfe::report::{OfflineReport, config_for, report_from_samples};
 // measured worst case is in each comment).
 /// Installation axis error vs truth + mean thermal offset, arcsec (measured ≤ 0.014″).
 const INSTALLATION_AXIS_ARCSEC: f64 = 0.03;
-/// RMS of (chosen model − true LFE) per angle, arcsec (measured ≤ 0.033″).
-const MODEL_VS_TRUE_LFE_ARCSEC: f64 = 0.07;
+/// RMS of (model − true LFE) per angle, arcsec: spline (measured ≤ 0.033″) and piecewise
+/// Fourier (measured ≤ 0.047″).
+const SPLINE_VS_TRUE_LFE_ARCSEC: f64 = 0.07;
+const FOURIER_VS_TRUE_LFE_ARCSEC: f64 = 0.1;
 /// Compensated non-reference attitude error over the reference mode's: per sample and
 /// low-frequency (upper bounds; measured ≤ 1.111× and ≤ 1.015×), and the uncompensated
 /// one (lower bound; measured ≥ 3.48×).
@@ -80,25 +82,34 @@ fn installation_is_within_a_few_hundredths_of_an_arcsec_per_axis_of_truth_plus_m
     }
 }
 
+/// Both model families (the spline compensation uses by default, and the paper's
+/// piecewise Fourier) against the simulator's own true LFE (`Simulator::true_lfe`).
 #[test]
-fn the_chosen_model_reproduces_the_simulators_true_lfe_per_angle() {
-    let report = two_days();
-    let truth = report.truth.as_ref().unwrap();
-    let family = CalibrationParams::default().family;
-    let errors = match family {
-        alfe::domain::calibration::ModelFamily::PiecewiseFourier => &truth.fourier_vs_true_lfe,
-        alfe::domain::calibration::ModelFamily::PeriodicSpline => &truth.spline_vs_true_lfe,
-    };
-    for pair in Pair::NON_REFERENCE {
-        let e = errors.get(pair).unwrap();
-        for (angle, v) in [("yaw", e.yaw), ("roll", e.roll), ("pitch", e.pitch)] {
-            eprintln!(
-                "{pair} {angle}: chosen model − true LFE RMS {v:.3}″ (threshold {MODEL_VS_TRUE_LFE_ARCSEC}″)"
-            );
-            assert!(
-                v <= MODEL_VS_TRUE_LFE_ARCSEC,
-                "{pair} {angle}: model − true LFE RMS {v:.3}″"
-            );
+fn both_models_reproduce_the_simulators_true_lfe_per_angle() {
+    let truth = two_days().truth.as_ref().unwrap();
+    for (family, errors, threshold) in [
+        (
+            "spline",
+            &truth.spline_vs_true_lfe,
+            SPLINE_VS_TRUE_LFE_ARCSEC,
+        ),
+        (
+            "Fourier",
+            &truth.fourier_vs_true_lfe,
+            FOURIER_VS_TRUE_LFE_ARCSEC,
+        ),
+    ] {
+        for pair in Pair::NON_REFERENCE {
+            let e = errors.get(pair).unwrap();
+            for (angle, v) in [("yaw", e.yaw), ("roll", e.roll), ("pitch", e.pitch)] {
+                eprintln!(
+                    "{pair} {angle}: {family} − true LFE RMS {v:.3}″ (threshold {threshold}″)"
+                );
+                assert!(
+                    v <= threshold,
+                    "{pair} {angle}: {family} − true LFE RMS {v:.3}″"
+                );
+            }
         }
     }
 }

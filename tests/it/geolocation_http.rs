@@ -22,18 +22,23 @@ const GSD_M: f64 = 20.0;
 /// Check points per pair, spread over the hold-out.
 const CHECK_POINTS: usize = 300;
 
-// Thresholds, each within about 2× of the value measured (printed beside it when run).
-/// The inverse geolocation (`project`) of a traced true point finds its line time, s…
-const PROJECT_LINE_TIME_S: f64 = 0.01 * 2.9e-3;
-/// …and its detector sample, px.
-const PROJECT_SAMPLE_PX: f64 = 0.01;
-/// Uncompensated non-reference m_xy over the reference mode's (lower bound).
-const INITIAL_OVER_REFERENCE: f64 = 2.0;
-/// The criterion: compensated within 10 % of the reference mode.
+// Thresholds, each within about 2× of the value measured (printed beside it when run;
+// the measured worst case is in each comment).
+/// The inverse geolocation (`project`) of a traced true point finds its line time, s
+/// (measured 9.5e-11 s; its Newton stops on a 1e-9 s step)…
+const PROJECT_LINE_TIME_S: f64 = 2e-10;
+/// …and its detector sample, px (measured 2.3e-8 px).
+const PROJECT_SAMPLE_PX: f64 = 5e-8;
+/// Uncompensated non-reference m_xy over the reference mode's (lower bound; measured
+/// ≥ 4.66×).
+const INITIAL_OVER_REFERENCE: f64 = 2.5;
+/// The criterion: compensated within 10 % of the reference mode (measured ≤ 1.060×
+/// on the 300 points, ≤ 0.997× on the scenes).
 const COMPENSATED_OVER_REFERENCE: f64 = 1.10;
-/// A served ss23 point against the traced truth, m.
-const SERVED_VS_TRUTH_M: f64 = 10.0 * GSD_M;
-/// Table 2-like scenes: uncompensated RMS, px, and over the reference (lower bounds).
+/// A served ss23 point against the traced truth, m (measured 5.48 m).
+const SERVED_VS_TRUTH_M: f64 = 11.0;
+/// Table 2-like scenes: uncompensated RMS, px, and over the reference (lower bounds;
+/// measured ≥ 3.33 px and ≥ 3.83×).
 const SCENE_INITIAL_PX: f64 = 2.0;
 const SCENE_INITIAL_OVER_REFERENCE: f64 = 3.0;
 
@@ -159,7 +164,7 @@ async fn chain() -> Rms {
             let ground = simulator
                 .true_ground_point(e.t, sample, height_m, &optics)
                 .unwrap();
-            // (a) The inverse direction finds the same pixel: time and sample to 0.01 px
+            // (a) The inverse direction finds the same pixel as the independent trace
             // (a line lasts GSD / ground speed ≈ 3 ms).
             let (dt, s) = project(&ground, &camera, light, |dt| {
                 let t = e.t.plus_seconds(dt);
