@@ -35,6 +35,11 @@ const INITIAL_OVER_REFERENCE: f64 = 2.5;
 /// The issue's criterion: compensated within 10 % of the reference mode (measured ≤ 1.060×
 /// on the 300 points, ≤ 0.997× on the scenes).
 const COMPENSATED_OVER_REFERENCE: f64 = 1.10;
+/// The reference mode's own m_xy against the traced truth, px: an absolute bound that a
+/// geolocation error shared by every mode (which the ratios above cancel) cannot pass
+/// (measured 0.167 px on the 300 points, 0.87 px RMS over the thermally tripled scenes).
+const REFERENCE_M_XY_PX: f64 = 0.35;
+const SCENE_REFERENCE_PX: f64 = 1.75;
 /// A served ss23 point against the traced truth, m (measured 5.48 m).
 const SERVED_VS_TRUTH_M: f64 = 11.0;
 /// Table 2-like scenes: uncompensated RMS, px, and over the reference (lower bounds;
@@ -208,6 +213,11 @@ async fn chain() -> Rms {
          worst sample {worst_sample:.3e} px (threshold {PROJECT_SAMPLE_PX:.1e} px)"
     );
     let (reference_initial, reference) = stats[&Pair::Ss23];
+    eprintln!("ss23: m_xy {reference:.3} px (threshold {REFERENCE_M_XY_PX} px)");
+    assert!(
+        reference <= REFERENCE_M_XY_PX,
+        "ss23 vs the traced truth: {reference:.3} px"
+    );
     assert!(
         (reference_initial - reference).abs() < 1e-9,
         "ss23 is not compensated: {reference_initial} vs {reference}"
@@ -407,6 +417,11 @@ async fn table_2_like_images_show_the_papers_pattern() {
         (v.iter().map(|x| pick(x).powi(2)).sum::<f64>() / v.len() as f64).sqrt()
     };
     let reference = rms(&per_pair[&Pair::Ss23], |x| x.1);
+    eprintln!("ss23: RMS over the scenes {reference:.2} px (threshold {SCENE_REFERENCE_PX} px)");
+    assert!(
+        reference <= SCENE_REFERENCE_PX,
+        "ss23 scenes vs the traced truth: {reference:.2} px"
+    );
     for pair in Pair::NON_REFERENCE {
         let (initial, compensated) = (
             rms(&per_pair[&pair], |x| x.0),

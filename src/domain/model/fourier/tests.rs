@@ -445,9 +445,9 @@ fn design_row_matches_hand_computed_basis() {
             .zip(expected)
             .map(|(got, want)| (got - want).abs())
             .fold(0.0, f64::max);
-        // Rounding of the recurrence: a few ulp.
-        eprintln!("{basis:?}: worst |design row − hand value| {worst:.1e} (bound 1e-15)");
-        assert!(worst < 1e-15, "{basis:?}: {row:?} vs {expected:?}");
+        // Rounding of the recurrence: measured ≤ 2.2e-16 (one ulp of 1), bound about 2×.
+        eprintln!("{basis:?}: worst |design row − hand value| {worst:.1e} (bound 5e-16)");
+        assert!(worst < 5e-16, "{basis:?}: {row:?} vs {expected:?}");
     }
 }
 
@@ -456,8 +456,8 @@ fn design_row_matches_hand_computed_basis() {
 /// other segment is a constant 1000″, so a wrong segment cannot pass unnoticed.
 #[test]
 fn eval_matches_hand_computed_basis_per_angle() {
-    // u = 100° + 360° k is reduced first, which costs a few ulp of 460° in x.
-    const EVAL_BOUND: f64 = 1e-12;
+    // Measured ≤ 6.7e-16 (u = 100° + 360°·k is wrapped first, exactly); bound about 2×.
+    const EVAL_BOUND: f64 = 1.5e-15;
     for (basis, expected) in HAND_BASIS {
         let mut worst = 0.0f64;
         let config = FourierConfig {
@@ -506,7 +506,7 @@ fn eval_matches_hand_computed_basis_per_angle() {
                 );
             }
         }
-        eprintln!("{basis:?}: worst |eval − hand value| {worst:.1e} (bound {EVAL_BOUND:.0e})");
+        eprintln!("{basis:?}: worst |eval − hand value| {worst:.1e} (bound {EVAL_BOUND:.1e})");
     }
 }
 
@@ -515,7 +515,8 @@ fn eval_matches_hand_computed_basis_per_angle() {
 /// implementation's basis: the fit recovers the literal coefficients.
 #[test]
 fn fit_recovers_coefficients_of_the_written_out_series() {
-    const FIT_BOUND: f64 = 1e-7;
+    // Measured ≤ 1.6e-14″ (QR of a 360-row segment); bound about 2×.
+    const FIT_BOUND: f64 = 4e-14;
     for (basis, omega) in [
         (FourierBasis::HalfRange, PI / 18.0),
         (FourierBasis::FullPeriod, PI / 9.0),
@@ -553,18 +554,17 @@ fn fit_recovers_coefficients_of_the_written_out_series() {
                 panic!("{basis:?}: segment not fitted");
             };
             for (c, got) in coefficients.iter().enumerate() {
-                let got = got.to_array();
-                for angle in 0..3 {
-                    worst = worst.max((got[angle] - expected(c)[angle]).abs());
+                for (angle, (got, want)) in got.to_array().into_iter().zip(expected(c)).enumerate()
+                {
+                    worst = worst.max((got - want).abs());
                     assert!(
-                        (got[angle] - expected(c)[angle]).abs() < FIT_BOUND,
-                        "{basis:?} segment {} coefficient {c} angle {angle}: {}",
-                        segment.start_deg,
-                        got[angle]
+                        (got - want).abs() < FIT_BOUND,
+                        "{basis:?} segment {} coefficient {c} angle {angle}: {got}",
+                        segment.start_deg
                     );
                 }
             }
         }
-        eprintln!("{basis:?}: worst coefficient error {worst:.1e}″ (bound {FIT_BOUND:.0e}″)");
+        eprintln!("{basis:?}: worst coefficient error {worst:.1e}″ (bound {FIT_BOUND:.1e}″)");
     }
 }
