@@ -1,0 +1,115 @@
+#!/usr/bin/env bash
+# Every figure of README.md, BENCHMARKS.md and RELIABILITY.md, from one run at one commit:
+#
+#   scripts/figures.sh
+#
+# In order, each step's raw output under OUT (target/figures), and RUN.md there saying
+# what ran, when, at which commit, on what machine, and how long each step took:
+#   1. accuracy.txt     `cargo test --release --test it core_acceptance geolocation_http
+#                        -- --nocapture --test-threads 1` (the accuracy tables: each measured
+#                        value is printed beside its threshold);
+#   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs
+#                        (each figure beside its in-run baseline);
+#   3. bench-http/      scripts/bench_http.sh (ingest, batch compensation by curl and by the
+#                        project's client, wrk at 1/16/64 connections against a trivial axum
+#                        handler, geolocation; both backends);
+#   4. scale-run/       scripts/scale_run.py (DAYS days into PostgreSQL over HTTP);
+#   5. faults.txt       `cargo test --release --test faults -- --nocapture` (RELIABILITY 1–5);
+#   6. schemathesis-*/  scripts/schemathesis.sh on each backend.
+# Steps can be left out with SKIP="scale faults …" (names: accuracy criterion http scale
+# faults schemathesis); a left-out step is named in RUN.md, so no table can claim it.
+# Nothing else of ours should run meanwhile: the machine has 2 cores.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+OUT=${OUT:-$ROOT/target/figures}
+SKIP=" ${SKIP:-} "
+mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)
+RUN=$OUT/RUN.md
+
+log() { printf '== %s\n' "$*" >&2; }
+skipped() { [[ $SKIP == *" $1 "* ]]; }
+
+commit=$(git rev-parse HEAD)
+dirty=$(git status --porcelain --untracked-files=no | wc -l)
+{
+  echo "# scripts/figures.sh run"
+  echo
+  echo "- commit: \`$commit\`$([[ $dirty == 0 ]] || echo " (with $dirty files changed, not committed)")"
+  echo "- started: $(date -u +%Y-%m-%dT%H:%M:%SZ)"
+  echo "- machine: $(nproc) cores, $(awk '/MemTotal/ {printf "%.0f GiB", $2/1048576}' /proc/meminfo), $(uname -sr)"
+  echo "- rustc: $(rustc --version); PostgreSQL: $(psql --version | awk '{print $3}')"
+  echo
+  echo "| step | seconds | output |"
+  echo "|---|---|---|"
+} >"$RUN"
+
+step() {
+  local name=$1 output=$2
+  shift 2
+  if skipped "$name"; then
+    echo "| $name | skipped | — |" >>"$RUN"
+    return
+  fi
+  log "$name → $output"
+  local start=$SECONDS
+  "$@"
+  echo "| $name | $((SECONDS - start)) | \`$output\` |" >>"$RUN"
+}
+
+export ALFE_TEST_POSTGRES_URL=${ALFE_TEST_POSTGRES_URL:-postgres://postgres@127.0.0.1:5432/test}
+
+accuracy() {
+  cargo test --release --locked --test it core_acceptance geolocation_http -- \
+    --nocapture --test-threads 1 >"$OUT/accuracy.txt" 2>&1 ||
+    { tail -n 40 "$OUT/accuracy.txt" >&2; return 1; }
+}
+
+criterion() {
+  cargo bench --locked --bench core -- --warm-up-time 2 --measurement-time 8 \
+    >"$OUT/criterion-core.txt" 2>&1
+  cargo bench --locked --bench model -- --warm-up-time 1 --measurement-time 3 \
+    >"$OUT/criterion-model.txt" 2>&1
+  cargo bench --locked --bench geolocation -- --warm-up-time 1 --measurement-time 5 \
+    >"$OUT/criterion-geolocation.txt" 2>&1
+  cargo bench --locked --bench frames -- --warm-up-time 1 --measurement-time 3 \
+    >"$OUT/criterion-frames.txt" 2>&1
+}
+
+http() {
+  OUT=$OUT/bench-http scripts/bench_http.sh >"$OUT/bench-http.txt" 2>&1 ||
+    { tail -n 40 "$OUT/bench-http.txt" >&2; return 1; }
+}
+
+scale() {
+  OUT=$OUT/scale-run SKIP_BUILD=1 python3 scripts/scale_run.py >"$OUT/scale-run.txt" 2>&1 ||
+    { tail -n 40 "$OUT/scale-run.txt" >&2; return 1; }
+}
+
+faults() {
+  cargo test --release --locked --test faults -- --nocapture >"$OUT/faults.txt" 2>&1 ||
+    { tail -n 40 "$OUT/faults.txt" >&2; return 1; }
+}
+
+schemathesis() {
+  local backend
+  for backend in sqlite postgres; do
+    BACKEND=$backend OUT=$OUT/schemathesis-$backend ALFE=$ROOT/target/release/alfe \
+      scripts/schemathesis.sh >"$OUT/schemathesis-$backend.txt" 2>&1 ||
+      { tail -n 40 "$OUT/schemathesis-$backend.txt" >&2; return 1; }
+  done
+}
+
+log "release build"
+cargo build --release --locked --bin alfe --example baseline_server
+step accuracy accuracy.txt accuracy
+step criterion "criterion-*.txt" criterion
+step http bench-http/summary.md http
+step scale scale-run/summary.md scale
+step faults faults.txt faults
+step schemathesis "schemathesis-*.txt" schemathesis
+echo >>"$RUN"
+echo "- finished: $(date -u +%Y-%m-%dT%H:%M:%SZ)" >>"$RUN"
+log "done: $RUN"
+cat "$RUN"
