@@ -97,6 +97,8 @@ pub struct StarBatchDto {
     /// Names the batch for idempotent replays (1 to 200 characters).
     #[schema(min_length = 1, max_length = 200, example = "ss-2022-01-02T03")]
     pub batch_id: String,
+    /// At least one sample (an empty batch is refused, 422 `empty_batch`).
+    #[schema(min_items = 1)]
     pub samples: Vec<StarSampleDto>,
 }
 
@@ -148,6 +150,8 @@ pub struct OrbitBatchDto {
     /// `J2000` (or `WGS84`).
     #[schema(example = "J2000")]
     pub frame: String,
+    /// At least one sample (an empty batch is refused, 422 `empty_batch`).
+    #[schema(min_items = 1)]
     pub samples: Vec<OrbitSampleDto>,
 }
 

@@ -5,7 +5,11 @@
 //!    acknowledged batch is there in full after a restart, and no batch is there in part.
 //! 2. PostgreSQL stopped under a running service (a private cluster, so the shared server
 //!    is untouched): `/readyz` and ingest answer 503 with `Retry-After`, the process stays
-//!    up, and it recovers by itself when the database is back.
+//!    up, and it recovers by itself when the database is back. `/readyz` answers its 503
+//!    within 2.5 s, and no 503 names the database's internals. And PostgreSQL stopped
+//!    (`-m immediate`, then `-m fast`) while the service is inside a 100 000-sample ingest
+//!    transaction: no 200, nothing of the batch stored, and the batch stored whole when sent
+//!    again.
 //! 3. `kill -9` of the service while its worker runs a recalibration: after a restart the
 //!    job is reclaimed once its lease expires and succeeds exactly once.
 //! 4. Two service instances on one PostgreSQL database: every job runs exactly once, and
@@ -13,7 +17,9 @@
 //! 5. Secrets in logs: at `RUST_LOG=trace`, with tokens right, wrong and misplaced, the
 //!    service's log holds no token and no database password.
 //!
-//! RELIABILITY.md records what these tests observed.
+//! RELIABILITY.md records what these tests observed. A test whose tools are missing (the
+//! PostgreSQL server binaries for a private cluster) prints `SKIPPED …`, and fails instead
+//! under `ALFE_REQUIRE_FAULT_TOOLS=1`, which `scripts/test.sh` sets.
 
 mod common;
 
@@ -624,6 +630,45 @@ fn pg_bin_dir() -> Option<PathBuf> {
     dirs.pop().map(|(_, bin)| bin)
 }
 
+/// `ALFE_REQUIRE_FAULT_TOOLS=1` (set by `scripts/test.sh`): a fault test whose tools are
+/// missing fails instead of skipping.
+fn fault_tools_required() -> bool {
+    std::env::var("ALFE_REQUIRE_FAULT_TOOLS").is_ok_and(|v| v == "1")
+}
+
+/// What a private PostgreSQL cluster needs: the server binaries and, when the tests run as
+/// root (PostgreSQL refuses to run as root), `runuser` and a `postgres` OS user to run them
+/// as. `None` means skip, after a `SKIPPED test: why` line; a failure instead under
+/// `ALFE_REQUIRE_FAULT_TOOLS=1`.
+fn private_cluster_tools(test: &str) -> Option<PathBuf> {
+    let missing = match pg_bin_dir() {
+        None => "no PostgreSQL binaries (initdb, pg_ctl) under /usr/lib/postgresql/*/bin; set \
+                 ALFE_TEST_PG_BIN to their directory"
+            .to_owned(),
+        Some(bin) if !running_as_root() => return Some(bin),
+        Some(bin) => {
+            let runs_as_postgres = Command::new("runuser")
+                .args(["-u", "postgres", "--", "true"])
+                .stdin(Stdio::null())
+                .output()
+                .map(|o| o.status.success());
+            match runs_as_postgres {
+                Ok(true) => return Some(bin),
+                Ok(false) => "running as root, and `runuser -u postgres -- true` fails (no \
+                              `postgres` OS user to run the cluster as)"
+                    .to_owned(),
+                Err(e) => format!("running as root, and `runuser` cannot run: {e}"),
+            }
+        }
+    };
+    assert!(
+        !fault_tools_required(),
+        "{test}: {missing}, and ALFE_REQUIRE_FAULT_TOOLS=1"
+    );
+    eprintln!("SKIPPED {test}: {missing}");
+    None
+}
+
 fn running_as_root() -> bool {
     Command::new("id")
         .arg("-u")
@@ -768,58 +813,164 @@ impl Drop for PrivateCluster {
     }
 }
 
-/// `GET /readyz` and a star ingest both answer 503 + `Retry-After` + the CONTRACT error
-/// body; the seconds each took.
-async fn assert_unavailable(
-    client: &reqwest::Client,
-    service: &Service,
-    body: &[u8],
-) -> (f64, f64) {
-    let mut took = Vec::new();
-    for (what, request) in [
-        ("readyz", client.get(service.url("/readyz"))),
-        (
-            "ingest",
-            client
-                .post(service.url("/v1/telemetry/star-sensors"))
-                .header("content-type", "application/json")
-                .body(body.to_vec()),
-        ),
-    ] {
-        let asked = WallClock::now();
-        let response = request.send().await.unwrap();
-        took.push(asked.elapsed().as_secs_f64());
+/// `/readyz` with the database down answers within this: it gives the database 2 s
+/// (`READY_TIMEOUT` in `src/http/ops.rs`), and a readiness probe needs its 503 promptly.
+const READYZ_DOWN_BOUND_S: f64 = 2.5;
+/// Ingest with the database down waits for the pool's 10 s `acquire_timeout`
+/// (`PgStore::connect`) before its 503; this bound leaves it 25 % on a loaded machine.
+const INGEST_DOWN_BOUND_S: f64 = 12.5;
+/// `/readyz` answers 200 again within this of `pg_ctl start` returning: 7–40 ms measured
+/// (RELIABILITY.md §2), polling every 5 ms.
+const READYZ_RECOVERY_BOUND_S: f64 = 0.1;
+
+/// Pieces of text that would show a 503's client the database behind it: the driver, the
+/// server, the pool, the socket or the server's shutdown message. That detail is for the
+/// service log.
+const DATABASE_INTERNALS: [&str; 17] = [
+    "sqlx",
+    "postgres",
+    "pg_",
+    "connection",
+    "pool",
+    "refused",
+    "socket",
+    "tcp",
+    "os error",
+    "io error",
+    "sqlstate",
+    "127.0.0.1",
+    "timed out",
+    "terminating",
+    "administrator",
+    "shutdown",
+    "error returned from database",
+];
+
+/// An HTTP answer, read whole: status, `Retry-After` and body.
+#[derive(Debug)]
+struct Answer {
+    status: StatusCode,
+    retry_after: Option<String>,
+    text: String,
+}
+
+impl Answer {
+    async fn read(response: reqwest::Response) -> Result<Self, reqwest::Error> {
         let status = response.status();
         let retry_after = response
             .headers()
             .get("retry-after")
-            .map(|v| v.to_str().unwrap().to_owned());
-        let answer: Value = response.json().await.unwrap_or(Value::Null);
-        assert_eq!(
+            .map(|v| v.to_str().unwrap_or("(not text)").to_owned());
+        let text = response.text().await?;
+        Ok(Self {
             status,
-            StatusCode::SERVICE_UNAVAILABLE,
-            "{what} with the database down: {answer}"
-        );
-        let retry_after = retry_after.unwrap_or_else(|| panic!("{what}: no Retry-After"));
-        assert!(
-            retry_after.parse::<u32>().is_ok_and(|s| s > 0),
-            "{what}: Retry-After {retry_after:?}"
-        );
-        assert_error_shape(&answer);
-        assert_eq!(answer["error"]["code"], "unavailable", "{what}: {answer}");
+            retry_after,
+            text,
+        })
     }
-    (took[0], took[1])
+}
+
+/// `response` is a 503 as the service promises it: a positive integer `Retry-After`, the
+/// CONTRACT error body with code `unavailable`, and none of [`DATABASE_INTERNALS`] (nor the
+/// cluster's `port`) anywhere in the body. Its message.
+async fn assert_503(what: &str, response: reqwest::Response, port: u16) -> String {
+    assert_503_answer(what, &Answer::read(response).await.unwrap(), port)
+}
+
+/// [`assert_503`] of an answer already read.
+fn assert_503_answer(what: &str, answer: &Answer, port: u16) -> String {
+    let Answer {
+        status,
+        retry_after,
+        text,
+    } = answer;
+    assert_eq!(*status, StatusCode::SERVICE_UNAVAILABLE, "{what}: {text}");
+    let retry_after = retry_after
+        .as_deref()
+        .unwrap_or_else(|| panic!("{what}: no Retry-After"));
+    assert!(
+        retry_after.parse::<u32>().is_ok_and(|s| s > 0),
+        "{what}: Retry-After {retry_after:?}"
+    );
+    let answer: Value =
+        serde_json::from_str(text).unwrap_or_else(|e| panic!("{what}: {e}: {text}"));
+    assert_error_shape(&answer);
+    assert_eq!(answer["error"]["code"], "unavailable", "{what}: {answer}");
+    let lower = text.to_ascii_lowercase();
+    for internal in DATABASE_INTERNALS {
+        assert!(
+            !lower.contains(internal),
+            "{what}: the 503 body shows {internal:?}: {text}"
+        );
+    }
+    assert!(
+        !lower.contains(&port.to_string()),
+        "{what}: the 503 body shows the database port {port}: {text}"
+    );
+    answer["error"]["message"].as_str().unwrap().to_owned()
+}
+
+/// `GET /readyz` `calls` times with the database down: each a 503 as [`assert_503`] checks,
+/// within [`READYZ_DOWN_BOUND_S`]. The seconds each took, and the message.
+async fn readyz_while_down(
+    client: &reqwest::Client,
+    service: &Service,
+    port: u16,
+    calls: usize,
+) -> (Vec<f64>, String) {
+    let mut took = Vec::new();
+    let mut message = String::new();
+    for k in 0..calls {
+        let asked = WallClock::now();
+        let response = client.get(service.url("/readyz")).send().await.unwrap();
+        let seconds = asked.elapsed().as_secs_f64();
+        message = assert_503(&format!("/readyz call {k}"), response, port).await;
+        assert!(
+            seconds <= READYZ_DOWN_BOUND_S,
+            "/readyz call {k} took {seconds:.2} s with the database down (bound \
+             {READYZ_DOWN_BOUND_S} s)"
+        );
+        took.push(seconds);
+    }
+    (took, message)
+}
+
+/// After `pg_ctl start`: poll `/readyz` every 5 ms until 200, within
+/// [`READYZ_RECOVERY_BOUND_S`]; the seconds it took.
+async fn readyz_recovers(client: &reqwest::Client, service: &Service) -> f64 {
+    let back = WallClock::now();
+    loop {
+        let (status, _) = get(client, &service.url("/readyz")).await;
+        let seconds = back.elapsed().as_secs_f64();
+        if status == StatusCode::OK {
+            assert!(
+                seconds <= READYZ_RECOVERY_BOUND_S,
+                "/readyz took {seconds:.2} s to answer 200 after PostgreSQL restarted (bound \
+                 {READYZ_RECOVERY_BOUND_S} s)"
+            );
+            return seconds;
+        }
+        assert!(
+            seconds < 30.0,
+            "/readyz still {status} 30 s after PostgreSQL restarted:\n{}",
+            service.log_text()
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+fn seconds_list(took: &[f64]) -> String {
+    took.iter()
+        .map(|s| format!("{s:.2}"))
+        .collect::<Vec<_>>()
+        .join(" / ")
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_stopped_mid_run() {
     let _serial = serial().await;
     let clock = WallClock::now();
-    let Some(bin) = pg_bin_dir() else {
-        eprintln!(
-            "SKIPPED postgres_stopped_mid_run: no PostgreSQL binaries (initdb, pg_ctl) under \
-             /usr/lib/postgresql/*/bin; set ALFE_TEST_PG_BIN to their directory to run it"
-        );
+    let Some(bin) = private_cluster_tools("postgres_stopped_mid_run") else {
         return;
     };
     let cluster = PrivateCluster::init(bin);
@@ -851,7 +1002,16 @@ async fn postgres_stopped_mid_run() {
 
     // The database goes away.
     cluster.stop("fast");
-    let (readyz_s, ingest_s) = assert_unavailable(&client, &service, &batch(1)).await;
+    let (readyz_s, readyz_message) =
+        readyz_while_down(&client, &service, cluster.port, READYZ_CALLS).await;
+    let asked = WallClock::now();
+    let response = ingest(batch(1)).await.unwrap();
+    let ingest_s = asked.elapsed().as_secs_f64();
+    let ingest_message = assert_503("ingest", response, cluster.port).await;
+    assert!(
+        ingest_s <= INGEST_DOWN_BOUND_S,
+        "ingest took {ingest_s:.2} s to answer 503 (bound {INGEST_DOWN_BOUND_S} s)"
+    );
     assert!(
         service.alive(),
         "the service exited:\n{}",
@@ -862,20 +1022,7 @@ async fn postgres_stopped_mid_run() {
 
     // The database comes back on the same port; the service recovers without a restart.
     cluster.start();
-    let back = WallClock::now();
-    loop {
-        let (status, _) = get(&client, &service.url("/readyz")).await;
-        if status == StatusCode::OK {
-            break;
-        }
-        assert!(
-            back.elapsed() < Duration::from_secs(30),
-            "/readyz still {status} 30 s after PostgreSQL restarted:\n{}",
-            service.log_text()
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    let recovered_s = back.elapsed().as_secs_f64();
+    let recovered_s = readyz_recovers(&client, &service).await;
     let response = ingest(batch(1)).await.unwrap();
     assert_eq!(response.status(), StatusCode::OK);
     let answer: Value = response.json().await.unwrap();
@@ -886,9 +1033,236 @@ async fn postgres_stopped_mid_run() {
     );
     assert!(service.alive());
     eprintln!(
-        "FAULT postgres_stopped_mid_run: with PostgreSQL down /readyz answered 503 in {readyz_s:.2} s, \
-         ingest 503 in {ingest_s:.2} s; /readyz 200 again {recovered_s:.2} s after PostgreSQL \
-         restarted, ingest then stored {INGEST_BATCH}; test {:.1} s",
+        "FAULT postgres_stopped_mid_run: with PostgreSQL down {READYZ_CALLS} /readyz calls \
+         answered 503 in {} s (bound {READYZ_DOWN_BOUND_S} s; {readyz_message:?}), ingest 503 \
+         in {ingest_s:.2} s ({ingest_message:?}), both with Retry-After; /readyz 200 again \
+         {recovered_s:.3} s after PostgreSQL restarted (bound {READYZ_RECOVERY_BOUND_S} s), \
+         ingest then stored {INGEST_BATCH}; test {:.1} s",
+        seconds_list(&readyz_s),
+        clock.elapsed().as_secs_f64()
+    );
+    drop(service);
+    drop(cluster);
+}
+
+/// `/readyz` calls timed during each outage.
+const READYZ_CALLS: usize = 5;
+
+/// The batch stopped mid-transaction: the route's largest (`max_batch_samples`), so that its
+/// transaction lasts long enough to be caught.
+const BIG_BATCH: usize = 100_000;
+
+/// What the stopped batch's POST came to.
+#[derive(Debug)]
+enum BigAnswer {
+    Answered(Answer),
+    Lost(String),
+}
+
+/// The batch's transaction as `pg_stat_activity` showed it: backend pid, state, the
+/// statement's start, the transaction's age (s) and whether it has written (an xid).
+type Activity = (i32, String, String, f64, bool);
+
+/// Watch `pg_stat_activity` of `cluster` until a client backend is running the star
+/// `COPY`, then stop the cluster with `pg_ctl stop -m mode` right away. What was seen, how
+/// many polls it took, and the seconds from seeing it to `pg_ctl` returning.
+async fn stop_during_copy(
+    cluster: &PrivateCluster,
+    mode: &str,
+    post: &tokio::task::JoinHandle<(BigAnswer, f64)>,
+) -> (Activity, usize, f64) {
+    let mut monitor = sqlx::PgConnection::connect(&cluster.url()).await.unwrap();
+    let started = WallClock::now();
+    let mut polls = 0;
+    let seen = loop {
+        polls += 1;
+        let rows: Vec<Activity> = sqlx::query_as(
+            "SELECT pid, state, left(query, 40), \
+               extract(epoch FROM clock_timestamp() - xact_start)::float8, \
+               backend_xid IS NOT NULL \
+             FROM pg_stat_activity \
+             WHERE backend_type = 'client backend' AND pid <> pg_backend_pid() \
+               AND state = 'active' AND query LIKE 'COPY star_samples%'",
+        )
+        .fetch_all(&mut monitor)
+        .await
+        .unwrap();
+        if let Some(row) = rows.into_iter().next() {
+            break row;
+        }
+        assert!(
+            !post.is_finished(),
+            "the batch was answered before its COPY was seen ({polls} polls)"
+        );
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "no COPY of the batch within 60 s"
+        );
+    };
+    let seen_at = WallClock::now();
+    cluster.stop(mode);
+    let stop_s = seen_at.elapsed().as_secs_f64();
+    drop(monitor);
+    (seen, polls, stop_s)
+}
+
+/// How many of `samples` are stored (by their key, `(sensor, t)`; the sensor code as the
+/// schema stores it, 1 to 3), and how many batch rows are named `batch_id`.
+async fn stored_of(url: &str, samples: &[alfe::domain::StarSample], batch_id: &str) -> (i64, i64) {
+    let sensors: Vec<i16> = samples
+        .iter()
+        .map(|s| s.sensor.index() as i16 + 1)
+        .collect();
+    let times: Vec<i64> = samples.iter().map(|s| s.t.tai_nanos()).collect();
+    let mut db = sqlx::PgConnection::connect(url).await.unwrap();
+    let (stored,): (i64,) = sqlx::query_as(
+        "SELECT count(*) FROM UNNEST($1::smallint[], $2::bigint[]) AS k(sensor, t) \
+         JOIN star_samples s ON s.sensor = k.sensor AND s.t = k.t",
+    )
+    .bind(&sensors)
+    .bind(&times)
+    .fetch_one(&mut db)
+    .await
+    .unwrap();
+    let (batches,): (i64,) = sqlx::query_as("SELECT count(*) FROM batches WHERE batch_id = $1")
+        .bind(batch_id)
+        .fetch_one(&mut db)
+        .await
+        .unwrap();
+    let _ = db.close().await;
+    (stored, batches)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_stopped_inside_an_ingest_transaction() {
+    let _serial = serial().await;
+    let clock = WallClock::now();
+    let Some(bin) = private_cluster_tools("postgres_stopped_inside_an_ingest_transaction") else {
+        return;
+    };
+    let cluster = PrivateCluster::init(bin);
+    cluster.start();
+    let dir = TempDir::new("alfe_faults_pgtx");
+    let config = service_config(&cluster.url(), 600.0);
+    assert!(config.server.max_batch_samples >= BIG_BATCH);
+    let mut service = Service::start(&config, &dir.0, "pgtx").await;
+    let client = client();
+    let samples = &span().star_samples;
+    let ingest_url = service.url("/v1/telemetry/star-sensors");
+    // A small batch first: the pool is connected and the day's partition exists.
+    let response = client
+        .post(&ingest_url)
+        .header("content-type", "application/json")
+        .body(star_body("pgtx-warm", &samples[..INGEST_BATCH]))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status(), StatusCode::OK);
+
+    let mut report = Vec::new();
+    for (round, mode) in ["immediate", "fast"].into_iter().enumerate() {
+        let chunk =
+            &samples[INGEST_BATCH + round * BIG_BATCH..INGEST_BATCH + (round + 1) * BIG_BATCH];
+        let batch_id = format!("pgtx-{mode}");
+        let body = star_body(&batch_id, chunk);
+        assert_eq!(stored_of(&cluster.url(), chunk, &batch_id).await, (0, 0));
+
+        let post = {
+            let (client, url, body) = (client.clone(), ingest_url.clone(), body.clone());
+            tokio::spawn(async move {
+                let sent = WallClock::now();
+                let answer = match client
+                    .post(&url)
+                    .header("content-type", "application/json")
+                    .body(body)
+                    .send()
+                    .await
+                {
+                    Ok(response) => match Answer::read(response).await {
+                        Ok(answer) => BigAnswer::Answered(answer),
+                        Err(e) => BigAnswer::Lost(format!("reading the answer: {e}")),
+                    },
+                    Err(e) => BigAnswer::Lost(error_chain(&e)),
+                };
+                (answer, sent.elapsed().as_secs_f64())
+            })
+        };
+        let (seen, polls, stop_s) = stop_during_copy(&cluster, mode, &post).await;
+        let (answer, answered_s) = post.await.unwrap();
+        let outcome = match &answer {
+            BigAnswer::Answered(answer) => {
+                assert_ne!(
+                    answer.status,
+                    StatusCode::OK,
+                    "{mode}: the batch was acknowledged though PostgreSQL stopped inside its \
+                     transaction: {}",
+                    answer.text
+                );
+                let message =
+                    assert_503_answer(&format!("{mode}: the stopped batch"), answer, cluster.port);
+                format!("{} {message:?}", answer.status)
+            }
+            BigAnswer::Lost(why) => format!("connection lost ({why})"),
+        };
+        assert!(
+            service.alive(),
+            "{mode}: the service exited:\n{}",
+            service.log_text()
+        );
+        let (readyz_s, _) = readyz_while_down(&client, &service, cluster.port, 1).await;
+
+        cluster.start();
+        let recovered_s = readyz_recovers(&client, &service).await;
+        // All or nothing: no sample of the batch, and no batch row, survived the stop.
+        let (stored, rows) = stored_of(&cluster.url(), chunk, &batch_id).await;
+        assert_eq!(
+            (stored, rows),
+            (0, 0),
+            "{mode}: after the stop, {stored} of the batch's samples and {rows} batch rows are stored"
+        );
+        // Sent again, the batch is stored in full.
+        let resent = WallClock::now();
+        let response = client
+            .post(&ingest_url)
+            .header("content-type", "application/json")
+            .body(body)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(
+            response.status(),
+            StatusCode::OK,
+            "{mode}: the re-sent batch"
+        );
+        let answer: Value = response.json().await.unwrap();
+        let resent_s = resent.elapsed().as_secs_f64();
+        assert_eq!(
+            (
+                answer["replayed"].as_bool(),
+                answer["accepted"].as_u64(),
+                answer["duplicates"].as_u64()
+            ),
+            (Some(false), Some(BIG_BATCH as u64), Some(0)),
+            "{mode}: {answer}"
+        );
+        assert_eq!(
+            stored_of(&cluster.url(), chunk, &batch_id).await,
+            (BIG_BATCH as i64, 1)
+        );
+        let (pid, state, statement, xact_age_s, wrote) = seen;
+        report.push(format!(
+            "-m {mode}: after {polls} polls saw backend {pid} {state} {statement:?} in a \
+             transaction {xact_age_s:.3} s old (xid assigned: {wrote}); pg_ctl stop returned \
+             {stop_s:.3} s later; the POST ended {answered_s:.2} s after it was sent: \
+             {outcome}; /readyz 503 in {} s; /readyz 200 {recovered_s:.3} s after restart; 0 of \
+             the batch stored, re-sent: accepted {BIG_BATCH} in {resent_s:.2} s",
+            seconds_list(&readyz_s)
+        ));
+    }
+    eprintln!(
+        "FAULT postgres_stopped_inside_an_ingest_transaction: {BIG_BATCH}-sample batches; {}; \
+         test {:.1} s",
+        report.join("; "),
         clock.elapsed().as_secs_f64()
     );
     drop(service);
