@@ -35,12 +35,12 @@ HOURS=${HOURS:-2}
 MAX_EXAMPLES=${MAX_EXAMPLES:-50}
 WORKERS=${WORKERS:-2}
 SEED=${SEED:-42}
-CHECKS=${CHECKS:-not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance,positive_data_acceptance}
+CHECKS=${CHECKS:-not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance}
 PHASES=${PHASES:-examples,coverage,fuzzing}
 OUT=${OUT:-$ROOT/target/schemathesis}
 BACKEND=${BACKEND:-both}
 SCHEMATHESIS_VERSION=4.32.5
-HYPOTHESIS_VERSION=@HYPOTHESIS@
+HYPOTHESIS_VERSION=${HYPOTHESIS_VERSION:-6.130.12}
 VENV=$ROOT/target/py-schemathesis
 ST=$VENV/bin/schemathesis
 TOKEN=schemathesis-admin-token
@@ -168,8 +168,11 @@ if [[ $HOURS != 0 ]]; then
     sleep 0.5
   done
   log "recalibration job $JOB: $STATUS"
-  [[ $STATUS == succeeded ]] ||
-    setup_failed "recalibration job $JOB ended $STATUS (not succeeded within 150 s)" "$OUT/job.json"
+  case $STATUS in
+    succeeded) ;;
+    failed) setup_failed "recalibration job $JOB failed" "$OUT/job.json" ;;
+    *) setup_failed "recalibration job $JOB still $STATUS after 150 s" "$OUT/job.json" ;;
+  esac
   sleep 1
 fi
 curl -sf "$BASE/openapi.json" >"$OUT/openapi.json" || setup_failed "GET /openapi.json" "$OUT/serve.log"

@@ -86,7 +86,10 @@ pub struct StarSampleDto {
     #[schema(example = "ss1")]
     pub sensor: String,
     /// RFC 3339 UTC with `Z`.
-    #[schema(example = "2022-01-02T03:46:10.25Z")]
+    #[schema(
+        example = "2022-01-02T03:46:10.25Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub t: String,
     pub q_j2000_from_sensor: QuaternionDto,
     pub valid: bool,
@@ -104,6 +107,10 @@ pub struct StarBatchDto {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OrbitSampleDto {
+    /// RFC 3339 UTC with `Z`.
+    #[schema(
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub t: String,
     #[serde(deserialize_with = "three_numbers")]
     #[schema(min_items = 3, max_items = 3)]

@@ -59,9 +59,15 @@ async fn load_eop(State(app): State<App>, body: String) -> ApiResult<Json<EopLoa
 #[derive(Debug, Clone, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct RecalibrationRequestDto {
-    #[schema(example = "2022-01-01T00:00:00Z")]
+    #[schema(
+        example = "2022-01-01T00:00:00Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub start: String,
-    #[schema(example = "2022-01-02T00:00:00Z")]
+    #[schema(
+        example = "2022-01-02T00:00:00Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub end: String,
     /// K; the configured value when absent.
     #[schema(minimum = 1, maximum = 360)]

@@ -47,7 +47,7 @@ pub struct SensorQuaternionsDto {
 pub struct CompensationItemDto {
     #[schema(value_type = Option<String>, example = "ss12")]
     pub pair: Option<Parsed<Pair>>,
-    #[schema(value_type = Option<String>, example = "2022-01-02T03:46:10.25Z")]
+    #[schema(value_type = Option<String>, example = "2022-01-02T03:46:10.25Z", pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$")]
     pub t: Option<Parsed<Instant>>,
     /// Argument of latitude, degrees in [0, 360).
     pub arg_lat_deg: Option<f64>,
@@ -69,7 +69,7 @@ pub struct CompensationRequestDto {
     pub items: Option<Vec<CompensationItemDto>>,
     #[schema(value_type = Option<String>, example = "ss12")]
     pub pair: Option<Parsed<Pair>>,
-    #[schema(value_type = Option<String>, example = "2022-01-02T03:46:10.25Z")]
+    #[schema(value_type = Option<String>, example = "2022-01-02T03:46:10.25Z", pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$")]
     pub t: Option<Parsed<Instant>>,
     pub arg_lat_deg: Option<f64>,
     pub lat_deg: Option<f64>,

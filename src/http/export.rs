@@ -44,10 +44,18 @@ pub struct ExportQuery {
     #[param(required = true, example = "ss12")]
     pub pair: Option<String>,
     /// First epoch, RFC 3339 UTC; always included.
-    #[param(required = true, example = "2022-01-02T03:00:00Z")]
+    #[param(
+        required = true,
+        example = "2022-01-02T03:00:00Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub start: Option<String>,
     /// Last epoch, RFC 3339 UTC; included when a whole number of steps from `start`.
-    #[param(required = true, example = "2022-01-02T03:10:00Z")]
+    #[param(
+        required = true,
+        example = "2022-01-02T03:10:00Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub end: Option<String>,
     /// Seconds between epochs, > 0 (rounded to the nanosecond).
     // Kept as text, so a bad value gets this route's own 422 rather than the extractor's 400.

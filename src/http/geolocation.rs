@@ -32,7 +32,10 @@ const HEIGHT_RANGE_M: std::ops::Range<f64> = -11_000.0..100_000.0;
 #[serde(deny_unknown_fields)]
 pub struct GeolocatePointDto {
     /// The line time.
-    #[schema(example = "2022-01-02T03:46:10.25Z")]
+    #[schema(
+        example = "2022-01-02T03:46:10.25Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub t: String,
     /// Detector sample, 0 to `samples − 1` (fractions allowed).
     #[schema(example = 1499.5)]
@@ -81,7 +84,10 @@ pub struct GeolocateResponseDto {
 #[derive(Debug, Clone, Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CheckPointDto {
-    #[schema(example = "2022-01-02T03:46:10.25Z")]
+    #[schema(
+        example = "2022-01-02T03:46:10.25Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
     pub t: String,
     pub sample: f64,
     pub ref_lat_deg: f64,
