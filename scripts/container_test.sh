@@ -22,6 +22,7 @@
 #      file lives in the volume, not in the container.
 #
 # Knobs (environment): OUT (target/container), IMAGE (localhost/alfe:test), PORT (a free one).
+# podman.log in OUT keeps podman's own complaints (no systemd here for health-check timers).
 # The container runtime is runc: this sandbox's cgroups (v1, hybrid) are not ones crun takes,
 # and it forbids setrlimit, so the default ulimits are dropped (containers.conf in OUT).
 set -euo pipefail
@@ -109,7 +110,7 @@ run_container() {
   # Host networking: this sandbox has no container network; ALFE_LISTEN picks the port.
   podman run -d --name "$NAME" --network=host \
     -e ALFE_LISTEN=127.0.0.1:$PORT -e ALFE_ADMIN_TOKEN=$TOKEN \
-    -v "$VOLUME:/data" "$IMAGE" >/dev/null
+    -v "$VOLUME:/data" "$IMAGE" >/dev/null 2>>"$OUT/podman.log"
   for _ in $(seq 1 100); do
     curl -sf -o /dev/null "$BASE/healthz" && return 0
     sleep 0.2
@@ -125,7 +126,7 @@ log "podman run $IMAGE on $BASE"
 run_container
 [[ $(curl -s -o /dev/null -w '%{http_code}' "$BASE/readyz") == 200 ]] || fail "/readyz"
 log "1. /healthz and /readyz: 200"
-podman healthcheck run "$NAME" || fail "the image's HEALTHCHECK"
+podman healthcheck run "$NAME" 2>>"$OUT/podman.log" || fail "the image's HEALTHCHECK"
 log "2. HEALTHCHECK (alfe healthcheck): healthy"
 uid=$(podman top "$NAME" huser | tail -n 1 | tr -d ' ')
 [[ $uid == 10001 ]] || fail "the service runs as uid $uid, not 10001"

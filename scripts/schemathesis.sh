@@ -14,7 +14,8 @@
 #    them, so read routes and compensation meet real data and a model version; a set-up step
 #    that fails (simulation, ingest, a recalibration job that fails or does not finish) fails
 #    the run;
-# 4. runs `schemathesis run http://127.0.0.1:PORT/openapi.json` with the admin token on every
+# 4. runs `schemathesis run http://127.0.0.1:PORT/openapi.json` (config: scripts/schemathesis.toml)
+#    with the admin token on every
 #    request and the checks: no 5xx, documented status codes, documented content types, bodies
 #    matching the response schemas, and schema-valid requests accepted;
 # 5. fails when schemathesis does or when the server logged a panic or a 5xx;
@@ -35,7 +36,7 @@ HOURS=${HOURS:-2}
 MAX_EXAMPLES=${MAX_EXAMPLES:-50}
 WORKERS=${WORKERS:-2}
 SEED=${SEED:-42}
-CHECKS=${CHECKS:-not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance}
+CHECKS=${CHECKS:-not_a_server_error,status_code_conformance,content_type_conformance,response_schema_conformance,positive_data_acceptance}
 PHASES=${PHASES:-examples,coverage,fuzzing}
 OUT=${OUT:-$ROOT/target/schemathesis}
 BACKEND=${BACKEND:-both}
@@ -179,7 +180,7 @@ curl -sf "$BASE/openapi.json" >"$OUT/openapi.json" || setup_failed "GET /openapi
 
 log "schemathesis run $BASE/openapi.json"
 set +e
-"$ST" run "$BASE/openapi.json" \
+"$ST" --config-file "$ROOT/scripts/schemathesis.toml" run "$BASE/openapi.json" \
   --checks "$CHECKS" \
   --phases "$PHASES" \
   --max-examples "$MAX_EXAMPLES" \

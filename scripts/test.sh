@@ -84,7 +84,7 @@ ensure_postgres
 if [[ -z ${ALFE_TEST_POSTGRES_URL:-} ]]; then ensure_test_database; fi
 ensure_test_tools
 # Tests that need a browser or the Python parsers fail, rather than skip, under this command.
-export ALFE_REQUIRE_BROWSER=1 ALFE_REQUIRE_CCSDS_CHECK=1
+export ALFE_REQUIRE_BROWSER=1 ALFE_REQUIRE_CCSDS_CHECK=1 ALFE_REQUIRE_FAULT_TOOLS=1
 
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
