@@ -5,16 +5,17 @@
 #
 # In order, each step's raw output under OUT (target/figures), and RUN.md there saying
 # what ran, when, at which commit, on what machine, and how long each step took:
-#   1. accuracy.txt     `cargo test --release --test it core_acceptance geolocation_http
-#                        -- --nocapture --test-threads 1` (the accuracy tables: each measured
-#                        value is printed beside its threshold);
+#   1. accuracy.txt     `cargo test --test it -- core_acceptance geolocation_http --nocapture
+#                        --test-threads 1` (the accuracy tables: each measured value is printed
+#                        beside its threshold; accuracy does not depend on the profile);
 #   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs
 #                        (each figure beside its in-run baseline);
 #   3. bench-http/      scripts/bench_http.sh (ingest, batch compensation by curl and by the
 #                        project's client, wrk at 1/16/64 connections against a trivial axum
 #                        handler, geolocation; both backends);
 #   4. scale-run/       scripts/scale_run.py (DAYS days into PostgreSQL over HTTP);
-#   5. faults.txt       `cargo test --release --test faults -- --nocapture` (RELIABILITY 1–5);
+#   5. faults.txt       `cargo test --test faults -- --nocapture` (RELIABILITY 1–5; the test
+#                        profile's alfe binary, as the test command runs it);
 #   6. schemathesis-*/  scripts/schemathesis.sh on each backend.
 # Steps can be left out with SKIP="scale faults …" (names: accuracy criterion http scale
 # faults schemathesis); a left-out step is named in RUN.md, so no table can claim it.
@@ -61,7 +62,7 @@ step() {
 export ALFE_TEST_POSTGRES_URL=${ALFE_TEST_POSTGRES_URL:-postgres://postgres@127.0.0.1:5432/test}
 
 accuracy() {
-  cargo test --release --locked --test it core_acceptance geolocation_http -- \
+  cargo test --locked --test it -- core_acceptance geolocation_http \
     --nocapture --test-threads 1 >"$OUT/accuracy.txt" 2>&1 ||
     { tail -n 40 "$OUT/accuracy.txt" >&2; return 1; }
 }
@@ -88,7 +89,7 @@ scale() {
 }
 
 faults() {
-  cargo test --release --locked --test faults -- --nocapture >"$OUT/faults.txt" 2>&1 ||
+  cargo test --locked --test faults -- --nocapture >"$OUT/faults.txt" 2>&1 ||
     { tail -n 40 "$OUT/faults.txt" >&2; return 1; }
 }
 
