@@ -16,7 +16,9 @@ PG_PORT=${ALFE_PG_PORT:-5432}
 # that the tests' TCP logins pass Debian's default `scram-sha-256` rule for 127.0.0.1 as well
 # as a `trust` one.
 PG_TEST_ROLE=alfe_test
-PG_TEST_PASSWORD=alfe_test
+# Not a secret (a test database), but distinct from every name, so the fault test that looks
+# for the password in the service's logs cannot mistake the role or database name for it.
+PG_TEST_PASSWORD=alfe-test-pw-5b2c
 
 ensure_postgres() {
   if ! command -v pg_ctlcluster >/dev/null 2>&1; then

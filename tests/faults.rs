@@ -1609,14 +1609,29 @@ fn with_password(url: &str, password: &str) -> Option<String> {
     (!user.contains(':')).then(|| format!("{scheme}://{user}:{password}@{host}"))
 }
 
+/// The password of `url`'s user, if it has one.
+fn password_of(url: &str) -> Option<String> {
+    let (_, rest) = url.split_once("://")?;
+    let (user, _) = rest.split_once('@')?;
+    let (_, password) = user.split_once(':')?;
+    Some(password.to_owned())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn no_token_or_password_reaches_the_logs() {
     let _serial = serial().await;
     let database = Database::fresh(Backend::Postgres).await;
-    // Trust authentication ignores the password, so the service runs with one in its URL.
-    let db_password = unique_name("dbpass");
-    let url = with_password(&database.url(), &db_password)
-        .expect("ALFE_TEST_POSTGRES_URL names a user and no password");
+    // The URL's own password is the secret to look for; without one (trust authentication,
+    // which ignores a password) the service runs with a made-up one in its URL.
+    let (url, db_password) = match password_of(&database.url()) {
+        Some(password) => (database.url(), password),
+        None => {
+            let password = unique_name("dbpass");
+            let url = with_password(&database.url(), &password)
+                .expect("ALFE_TEST_POSTGRES_URL names a user");
+            (url, password)
+        }
+    };
     let admin_token = unique_name("admintok");
     let read_token = unique_name("readtok");
     let wrong_token = unique_name("wrongtok");
