@@ -57,14 +57,17 @@ impl Instant {
         self.0 as f64 * 1e-9
     }
 
-    /// Elapsed SI seconds from `earlier` to `self`.
+    /// Elapsed SI seconds from `earlier` to `self`. In 128 bits: two representable instants
+    /// can be further apart than 64 bits of nanoseconds hold (a request may name both ends
+    /// of the span).
     pub fn seconds_since(self, earlier: Instant) -> f64 {
-        (self.0 - earlier.0) as f64 * 1e-9
+        (i128::from(self.0) - i128::from(earlier.0)) as f64 * 1e-9
     }
 
-    /// `self` shifted by `seconds` (rounded to the nanosecond).
+    /// `self` shifted by `seconds` (rounded to the nanosecond), saturating at the ends of
+    /// the representable span rather than wrapping.
     pub fn plus_seconds(self, seconds: f64) -> Self {
-        Self(self.0 + (seconds * 1e9).round() as i64)
+        Self(self.0.saturating_add((seconds * 1e9).round() as i64))
     }
 
     /// From calendar UTC fields; `second` may be 60 on a leap-second day.
@@ -218,7 +221,7 @@ impl Instant {
     pub fn days_since_j2000_tt(self) -> f64 {
         // J2000.0 TT = 2000-01-01T11:59:27.816 TAI; 1900-01-01 → 2000-01-01 is 36 524 days.
         const J2000_TAI_NANOS: i64 = (36_524 * 86_400 + 43_167) * 1_000_000_000 + 816_000_000;
-        (self.0 - J2000_TAI_NANOS) as f64 / 86_400e9
+        (i128::from(self.0) - i128::from(J2000_TAI_NANOS)) as f64 / 86_400e9
     }
 }
 
@@ -486,6 +489,19 @@ mod tests {
     fn parses_contract_example() {
         let t: Instant = "2022-01-02T03:46:10.234Z".parse().unwrap();
         assert_eq!(t.to_string(), "2022-01-02T03:46:10.234Z");
+    }
+
+    #[test]
+    fn instants_centuries_apart_neither_overflow_nor_wrap() {
+        // Found by schemathesis: a recalibration from 1610 to 2022 panicked in debug builds.
+        let early: Instant = "1610-01-01T00:00:00Z".parse().unwrap();
+        let late: Instant = "2191-01-01T00:00:00Z".parse().unwrap();
+        // 212 206 calendar days (Python's datetime), plus at most TAI − UTC's 37 s.
+        let beyond_days = late.seconds_since(early) - 212_206.0 * 86_400.0;
+        assert!((0.0..=37.0).contains(&beyond_days), "{beyond_days}");
+        assert!(early.seconds_since(late) < 0.0);
+        assert_eq!(late.plus_seconds(1e12), Instant::from_tai_nanos(i64::MAX));
+        assert_eq!(early.plus_seconds(-1e12), Instant::from_tai_nanos(i64::MIN));
     }
 
     #[test]
