@@ -6,6 +6,7 @@
 pub mod attitude;
 pub mod calibration;
 pub mod compensation;
+pub mod control_points;
 pub mod eop;
 pub mod evaluation;
 pub mod frames;
