@@ -15,7 +15,8 @@ use crate::domain::rotation::YawRollPitch;
 use crate::domain::versions::{VersionChoice, VersionPolicy, choose_version};
 use crate::domain::{Error, Instant, Pair, PerModelPair};
 use crate::storage::{
-    InstallationId, InstallationVersion, ModelId, ModelVersion, Store, StoreError,
+    AbsoluteId, AbsoluteVersion, InstallationId, InstallationVersion, ModelId, ModelVersion,
+    Store, StoreError,
 };
 
 /// An installation version with its pair geometries precomputed.
@@ -35,6 +36,9 @@ pub struct CatalogSnapshot {
     installations: Vec<Arc<InstallationEntry>>,
     installation_epochs: Vec<Instant>,
     installations_by_id: HashMap<InstallationId, Arc<InstallationEntry>>,
+    /// Absolute-correction versions, ascending by epoch.
+    absolute: Vec<Arc<AbsoluteVersion>>,
+    absolute_epochs: Vec<Instant>,
     pub model_count: usize,
 }
 
@@ -51,6 +55,16 @@ pub struct Compensated<'s> {
     pub installation_version: &'s InstallationId,
     /// When two versions were blended: each one's id and weight.
     pub blend: Option<[(&'s ModelId, f64); 2]>,
+    /// The absolute correction on top, when a version covers `t`'s orbit position.
+    pub absolute: Option<AbsoluteApplied<'s>>,
+}
+
+/// `R_j2000_from_body_absolute = R_j2000_from_body · R_ABS(u)` and what it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AbsoluteApplied<'s> {
+    pub r_j2000_from_body: Rotation3<f64>,
+    pub angles_arcsec: YawRollPitch,
+    pub version: &'s AbsoluteId,
 }
 
 /// Why an item could not be compensated.
@@ -118,10 +132,56 @@ impl CatalogSnapshot {
             })
     }
 
+    /// The absolute versions (CONTRACT "Ground control points") this snapshot serves too.
+    pub fn with_absolute(mut self, mut versions: Vec<AbsoluteVersion>) -> Self {
+        versions.sort_by_key(|v| v.epoch);
+        self.absolute_epochs = versions.iter().map(|v| v.epoch).collect();
+        self.absolute = versions.into_iter().map(Arc::new).collect();
+        self
+    }
+
+    /// The absolute correction of `r_j2000_from_body` at `t` and u: the version whose epoch
+    /// is nearest `t`, when its coverage holds u (none applies elsewhere, by design).
+    fn absolute_at(
+        &self,
+        t: Instant,
+        arg_lat_deg: f64,
+        r_j2000_from_body: &Rotation3<f64>,
+    ) -> Option<AbsoluteApplied<'_>> {
+        let Some(VersionChoice::One(i)) =
+            choose_version(&self.absolute_epochs, t, VersionPolicy::Nearest)
+        else {
+            return None;
+        };
+        let version = &self.absolute[i];
+        let angles_arcsec = version.correction.at(arg_lat_deg)?;
+        Some(AbsoluteApplied {
+            r_j2000_from_body: r_j2000_from_body * angles_arcsec.to_rotation(),
+            angles_arcsec,
+            version: &version.id,
+        })
+    }
+
+    /// Eq (14) for one item, then the absolute correction when one covers it.
+    pub fn compensate(
+        &self,
+        pair: Pair,
+        t: Instant,
+        q_first: &UnitQuaternion<f64>,
+        q_second: &UnitQuaternion<f64>,
+        arg_lat_deg: f64,
+        policy: VersionPolicy,
+    ) -> Result<Compensated<'_>, CompensationError> {
+        let mut compensated =
+            self.compensate_relative(pair, t, q_first, q_second, arg_lat_deg, policy)?;
+        compensated.absolute = self.absolute_at(t, arg_lat_deg, &compensated.r_j2000_from_body);
+        Ok(compensated)
+    }
+
     /// Eq (14) for one item: the pair's initial attitude from its two sensors'
     /// quaternions with the chosen version's installation, corrected by the chosen
     /// model at `arg_lat_deg`. ss23 passes through (nearest installation version).
-    pub fn compensate(
+    fn compensate_relative(
         &self,
         pair: Pair,
         t: Instant,
@@ -145,6 +205,7 @@ impl CatalogSnapshot {
                 model_version: None,
                 installation_version: &entry.version.id,
                 blend: None,
+                absolute: None,
             });
         };
         let single = |i: usize| -> Result<Compensated<'_>, CompensationError> {
@@ -159,6 +220,7 @@ impl CatalogSnapshot {
                 model_version: Some(&model.id),
                 installation_version: &entry.version.id,
                 blend: None,
+                absolute: None,
             })
         };
         match choose_version(epochs, t, policy).ok_or(CompensationError::NoModel(pair))? {
@@ -190,6 +252,7 @@ impl CatalogSnapshot {
                     model_version: nearer.model_version,
                     installation_version: nearer.installation_version,
                     blend: Some([(&models[earlier].id, 1.0 - w), (&models[later].id, w)]),
+                    absolute: None,
                 })
             }
         }
@@ -237,8 +300,10 @@ impl Catalog {
             return Ok(false);
         }
         let (models, installations) = (store.models(None).await?, store.installations().await?);
+        let absolute = store.absolute_versions().await?;
         let snapshot = CatalogSnapshot::build(models, installations, self.solver)
-            .map_err(|e| StoreError::Corrupt(format!("stored installation: {e}")))?;
+            .map_err(|e| StoreError::Corrupt(format!("stored installation: {e}")))?
+            .with_absolute(absolute);
         *self.snapshot.write().unwrap_or_else(|e| e.into_inner()) = Arc::new(snapshot);
         *self.stamp.write().unwrap_or_else(|e| e.into_inner()) = Some(stamp);
         Ok(true)

@@ -8,6 +8,7 @@ use std::fmt;
 use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 
+use crate::domain::absolute::AbsoluteConfig;
 use crate::domain::attitude::PairSolver;
 use crate::domain::calibration::{CalibrationParams, ModelFamily};
 use crate::domain::installation::Installations;
@@ -27,6 +28,7 @@ pub struct Config {
     pub compensation: CompensationConfig,
     pub geolocation: GeolocationConfig,
     pub jobs: JobsConfig,
+    pub absolute: AbsoluteSection,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -91,6 +93,28 @@ pub struct JobsConfig {
     pub poll_interval_s: f64,
     /// Queue a recalibration for each complete UTC day of telemetry not yet calibrated.
     pub schedule_daily: bool,
+}
+
+/// The absolute correction from ground control points (CONTRACT "Ground control points").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AbsoluteSection {
+    /// A job fits on the control points with `t` in `[end − window_days, end)`.
+    pub window_days: f64,
+    /// Fewer usable points than this and the job fits none (`absolute_skipped` says so).
+    pub min_points: usize,
+    /// The fit's own settings (`[absolute.fit]`, see `domain::absolute`).
+    pub fit: AbsoluteConfig,
+}
+
+impl Default for AbsoluteSection {
+    fn default() -> Self {
+        Self {
+            window_days: 3.0,
+            min_points: 200,
+            fit: AbsoluteConfig::default(),
+        }
+    }
 }
 
 impl Default for CompensationConfig {
@@ -416,6 +440,14 @@ impl Config {
                 "lease_s, poll_interval_s and max_attempts must be positive",
             ));
         }
+        let a = &self.absolute;
+        if !(positive(a.window_days) && a.window_days <= 31.0 && a.min_points > 0) {
+            return Err(invalid(
+                "absolute",
+                "window_days must be in (0, 31] and min_points positive",
+            ));
+        }
+        a.fit.validate().map_err(|e| invalid("absolute.fit", e))?;
         if self.server.listen.parse::<std::net::SocketAddr>().is_err() {
             return Err(invalid(
                 "server.listen",

@@ -238,6 +238,33 @@ pub fn geolocate(
     Ok(geodetic_from_ecef(&hit))
 }
 
+/// The unit direction, in J2000, in which the camera of `line` sees the Earth-fixed point
+/// `g_itrs`: the light path from the ground at emission time (light time) to the camera,
+/// turned by the camera's motion (first-order aberration, `n + V/c`) — the reverse of
+/// [`geolocate`]'s ray.
+pub fn apparent_direction_j2000(
+    g_itrs: &Vector3<f64>,
+    line: &LineGeometry,
+    light: LightModel,
+) -> Vector3<f64> {
+    let r_j2000_from_wgs84 = line.r_wgs84_from_j2000.inverse();
+    let mut g = r_j2000_from_wgs84 * g_itrs;
+    if light.light_time {
+        for _ in 0..2 {
+            let dt = (g - line.position_j2000_m).norm() / SPEED_OF_LIGHT_MPS;
+            let spin = Rotation3::from_axis_angle(&Vector3::z_axis(), -EARTH_ROTATION_RAD_S * dt);
+            // The ground point at emission, t − Δt, in the inertial frame.
+            g = r_j2000_from_wgs84 * (spin * g_itrs);
+        }
+    }
+    let n = (g - line.position_j2000_m).normalize();
+    if light.aberration {
+        (n + line.velocity_j2000_mps / SPEED_OF_LIGHT_MPS).normalize()
+    } else {
+        n
+    }
+}
+
 /// Where a ground point is imaged: the line time and detector sample at which the
 /// camera sees `ground` (the inverse of [`geolocate`], solved independently: the
 /// forward light path from the ground to the camera, then Newton on the line time until
@@ -252,21 +279,7 @@ pub fn project(
     let g_itrs = ecef_from_geodetic(ground);
     let look_camera_at = |t: f64| -> Result<Vector3<f64>, Error> {
         let line = line_at(t)?;
-        let r_j2000_from_wgs84 = line.r_wgs84_from_j2000.inverse();
-        let mut g = r_j2000_from_wgs84 * g_itrs;
-        if light.light_time {
-            for _ in 0..2 {
-                let dt = (g - line.position_j2000_m).norm() / SPEED_OF_LIGHT_MPS;
-                let spin =
-                    Rotation3::from_axis_angle(&Vector3::z_axis(), -EARTH_ROTATION_RAD_S * dt);
-                // The ground point at emission, t − Δt, in the inertial frame.
-                g = r_j2000_from_wgs84 * (spin * g_itrs);
-            }
-        }
-        let mut n = (g - line.position_j2000_m).normalize();
-        if light.aberration {
-            n = (n + line.velocity_j2000_mps / SPEED_OF_LIGHT_MPS).normalize();
-        }
+        let n = apparent_direction_j2000(&g_itrs, &line, light);
         Ok((line.r_j2000_from_body * camera.r_body_from_camera).inverse() * n)
     };
     let mut t = 0.0;

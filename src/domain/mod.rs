@@ -3,6 +3,7 @@
 //! Nothing in here does IO, spawns tasks or touches a database; the service
 //! layers call into it with validated values and get plain data back.
 
+pub mod absolute;
 pub mod attitude;
 pub mod calibration;
 pub mod compensation;

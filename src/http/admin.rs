@@ -13,7 +13,7 @@ use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::Instant;
 use crate::service::{calibration, telemetry, versions};
-use crate::storage::{InstallationId, Job, JobId, JobRequest, JobStatus, ModelId};
+use crate::storage::{AbsoluteId, InstallationId, Job, JobId, JobRequest, JobStatus, ModelId};
 
 pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new()
@@ -75,6 +75,8 @@ pub struct RecalibrationRequestDto {
     /// J; the configured value when absent.
     #[schema(maximum = 64)]
     pub harmonics: Option<u32>,
+    /// Also fit an absolute correction from the window's control points (default true).
+    pub absolute: Option<bool>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
@@ -87,6 +89,13 @@ pub struct JobDto {
     pub installation_version: Option<InstallationId>,
     #[schema(value_type = Vec<String>)]
     pub model_versions: Vec<ModelId>,
+    /// The absolute version a succeeded job fitted; null when none was (see
+    /// `absolute_skipped`) or the job has not succeeded.
+    #[schema(value_type = Option<String>)]
+    pub absolute_version: Option<AbsoluteId>,
+    /// Why a succeeded job fitted no absolute version.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub absolute_skipped: Option<String>,
     pub error: Option<String>,
     #[schema(value_type = String)]
     pub start: Instant,
@@ -108,6 +117,8 @@ impl From<Job> for JobDto {
             status: job.status,
             installation_version: job.installation_id,
             model_versions: job.model_ids,
+            absolute_version: job.absolute_version,
+            absolute_skipped: job.absolute_skipped,
             error: job.error,
             start: job.request.start,
             end: job.request.end,
@@ -126,7 +137,7 @@ fn parse_request(app: &App, dto: &RecalibrationRequestDto) -> ApiResult<JobReque
             .map_err(|e| ApiError::unprocessable("invalid_time", format!("{field}: {e}")))
     };
     let (start, end) = (time("start", &dto.start)?, time("end", &dto.end)?);
-    calibration::job_request(app, start, end, dto.segments, dto.harmonics).map_err(|e| {
+    calibration::job_request(app, start, end, dto.segments, dto.harmonics, dto.absolute).map_err(|e| {
         let code = match e {
             calibration::RequestError::Window => "invalid_window",
             calibration::RequestError::Model => "invalid_model",

@@ -5,6 +5,7 @@
 use std::time::Instant as WallInstant;
 
 use crate::app::App;
+use crate::service::absolute::{self, AbsoluteOutcome};
 use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
 use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
@@ -56,6 +57,7 @@ pub fn job_request(
     end: Instant,
     segments: Option<u32>,
     harmonics: Option<u32>,
+    absolute: Option<bool>,
 ) -> Result<JobRequest, RequestError> {
     let span_days = end.seconds_since(start) / 86_400.0;
     if !(span_days > 0.0 && span_days <= MAX_WINDOW_DAYS) {
@@ -72,6 +74,7 @@ pub fn job_request(
         end,
         segments,
         harmonics,
+        absolute: absolute.unwrap_or(true),
     })
 }
 
@@ -106,6 +109,8 @@ pub enum CalibrationError {
     },
     #[error("the calibration task failed: {0}")]
     Task(String),
+    #[error(transparent)]
+    Absolute(#[from] absolute::AbsoluteError),
 }
 
 /// Load a job's window and calibrate it on a blocking thread.
@@ -117,7 +122,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     let ground = app.settings().ground_installations;
     let params = job_params(app, &request);
     let job_id = job.id;
-    tokio::task::spawn_blocking(move || {
+    let calibration = tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
         let calibration = calibrate(&star, &orbit, &ground, &params).map_err(|source| {
             CalibrationError::Core {
@@ -138,7 +143,39 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
         Ok(new_calibration(&calibration, &params))
     })
     .await
-    .map_err(|e| CalibrationError::Task(e.to_string()))?
+    .map_err(|e| CalibrationError::Task(e.to_string()))??;
+    with_absolute(app, &request, calibration).await
+}
+
+/// The job's absolute correction added to its calibration (or why there is none).
+async fn with_absolute(
+    app: &App,
+    request: &JobRequest,
+    mut calibration: NewCalibration,
+) -> Result<NewCalibration, CalibrationError> {
+    if !request.absolute {
+        calibration.absolute_skipped = Some("not asked for (\"absolute\": false)".into());
+        return Ok(calibration);
+    }
+    let fitting = WallInstant::now();
+    match absolute::fit_for_job(app, request.end, &calibration).await? {
+        AbsoluteOutcome::Fitted(fitted) => {
+            tracing::info!(
+                points = fitted.summary.points,
+                outliers = fitted.summary.outliers,
+                unusable = fitted.summary.unusable,
+                m_xy_px = fitted.summary.residual_px.m_xy,
+                fit_s = fitting.elapsed().as_secs_f64(),
+                "absolute correction computed"
+            );
+            calibration.absolute = Some(*fitted);
+        }
+        AbsoluteOutcome::Skipped(reason) => {
+            tracing::info!(%reason, "no absolute correction");
+            calibration.absolute_skipped = Some(reason);
+        }
+    }
+    Ok(calibration)
 }
 
 /// What to store for a calibration.
@@ -175,6 +212,8 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
     NewCalibration {
         installation,
         models,
+        absolute: None,
+        absolute_skipped: None,
     }
 }
 
@@ -213,6 +252,7 @@ pub async fn schedule_daily(app: &App, lookback_days: i64) -> Result<Vec<Job>, S
             end,
             segments: app.config().calibration.segments as u32,
             harmonics: app.config().calibration.harmonics as u32,
+            absolute: true,
         };
         let (job, created) = enqueue(app, &request).await?;
         if created {

@@ -284,6 +284,12 @@ impl Prepared {
         &self.items
     }
 
+    /// The same items and telemetry, resolved with `snapshot`'s versions instead of the
+    /// catalog's (a recalibration job's own, before they are stored).
+    pub fn with_snapshot(self, snapshot: Arc<CatalogSnapshot>) -> Self {
+        Self { snapshot, ..self }
+    }
+
     pub fn context(&self) -> &Context {
         &self.context
     }

@@ -11,6 +11,7 @@
 use std::sync::Arc;
 
 use crate::app::{AccuracyRecord, App};
+use crate::catalog::CatalogSnapshot;
 use crate::domain::eop::EopTable;
 use crate::domain::frames::{self, EarthOrientation};
 use crate::domain::geolocation::{
@@ -79,6 +80,40 @@ pub struct Geolocated {
     pub eop_applied: bool,
 }
 
+/// The compensated line geometry of `pair` and u at each of `times`, with the versions of
+/// `snapshot` instead of the catalog's (a recalibration job's own, before they are
+/// stored); for a time without telemetry or orbit, why.
+pub async fn compensated_lines(
+    app: &App,
+    pair: Pair,
+    times: Vec<Instant>,
+    snapshot: Arc<CatalogSnapshot>,
+) -> Result<Vec<Result<(LineGeometry, f64), String>>, GeolocationError> {
+    let targets = times
+        .into_iter()
+        .map(|t| Target {
+            t,
+            sample: 0.0,
+            height_m: 0.0,
+        })
+        .collect();
+    let mut job = Job::load(app, pair, targets).await?;
+    job.prepared = job.prepared.with_snapshot(snapshot);
+    job.run(|job| {
+        let mut lines = job.lines();
+        Ok(job
+            .targets
+            .iter()
+            .map(|target| match lines.at(target.t) {
+                Ok(line) => Ok((line.compensated, line.arg_lat_deg)),
+                Err(Refused::NoModel(reason)) => Err(reason),
+                Err(Refused::Point(failure)) => Err(failure.to_string()),
+            })
+            .collect())
+    })
+    .await
+}
+
 /// Eq (16–17) over the check points, before and after compensation.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Accuracy {
@@ -129,6 +164,7 @@ pub async fn accuracy(
 struct Line {
     initial: LineGeometry,
     compensated: LineGeometry,
+    arg_lat_deg: f64,
 }
 
 /// Finds the line geometry of a pair at any stored time, remembering the last one: the
@@ -170,7 +206,7 @@ impl Lines<'_> {
             position: Position::FromOrbit,
             quaternions: Some((smoothed(a)?, smoothed(b)?)),
         };
-        let compensated = prepared
+        let resolved = prepared
             .resolve(&item)
             .map_err(|failure| match failure {
                 ItemFailure::NoModel(message) => Refused::NoModel(message),
@@ -180,8 +216,8 @@ impl Lines<'_> {
                     PointFailure::Time(format!("outside the ingested telemetry: {reason}")).into()
                 }
                 ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
-            })?
-            .compensated;
+            })?;
+        let (compensated, arg_lat_deg) = (resolved.compensated, resolved.arg_lat_deg);
         let base = LineGeometry {
             r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
                 t,
@@ -200,6 +236,7 @@ impl Lines<'_> {
                 r_j2000_from_body: compensated.r_j2000_from_body,
                 ..base
             },
+            arg_lat_deg,
         };
         self.last = Some((t, line));
         Ok(line)

@@ -3,6 +3,7 @@
 //! leaves out and choosing versions; its failures are typed enums. Only `http` turns
 //! them into field names and status codes, and `jobs` and the dashboard call here too.
 
+pub mod absolute;
 pub mod calibration;
 pub mod compensation;
 pub mod dashboard;

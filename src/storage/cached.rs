@@ -29,6 +29,7 @@ use async_trait::async_trait;
 use tokio::sync::OnceCell;
 
 use super::{
+    AbsoluteDetail, AbsoluteId, AbsoluteVersion,
     Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration, Store,
     StoreError, TelemetryStore, VersionStore,
@@ -392,6 +393,17 @@ impl VersionStore for CachedStore {
         id: InstallationId,
     ) -> Result<Option<InstallationVersion>, StoreError> {
         self.inner.installation(id).await
+    }
+
+    async fn absolute_versions(&self) -> Result<Vec<AbsoluteVersion>, StoreError> {
+        self.inner.absolute_versions().await
+    }
+
+    async fn absolute_version(
+        &self,
+        id: AbsoluteId,
+    ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError> {
+        self.inner.absolute_version(id).await
     }
 }
 

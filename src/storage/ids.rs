@@ -34,6 +34,12 @@ macro_rules! id_type {
         #[sqlx(transparent)]
         pub struct $name(i64);
 
+        impl $name {
+            /// The id of a version not stored yet (a job's own, while it runs): stored
+            /// rows are keyed from 1, so it names none of them.
+            pub const PROVISIONAL: Self = Self(0);
+        }
+
         impl fmt::Display for $name {
             fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
                 self.0.fmt(f)
@@ -76,6 +82,10 @@ id_type!(
 id_type!(
     /// The id of a recalibration job.
     JobId
+);
+id_type!(
+    /// The id of a stored absolute-correction version.
+    AbsoluteId
 );
 
 #[cfg(test)]

@@ -16,6 +16,7 @@ use crate::domain::installation::Installations;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
+mod absolute;
 mod batch;
 mod cached;
 mod ids;
@@ -24,9 +25,12 @@ mod shared;
 mod sql;
 mod sqlite;
 
+pub use absolute::{
+    AbsoluteDetail, AbsoluteSummary, AbsoluteVersion, ImageSummary, NewAbsolute, PointResidual,
+};
 pub use batch::{Batch, BatchContent, BatchDigest};
 pub use cached::CachedStore;
-pub use ids::{InstallationId, InvalidId, JobId, ModelId};
+pub use ids::{AbsoluteId, InstallationId, InvalidId, JobId, ModelId};
 pub use postgres::PgStore;
 pub use sqlite::SqliteStore;
 
@@ -162,11 +166,14 @@ impl From<ModelVersion> for NewModel {
     }
 }
 
-/// A calibration to store: one installation version and both pairs' models.
+/// A calibration to store: one installation version, both pairs' models and, when the
+/// job fitted one, an absolute correction (else why not).
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewCalibration {
     pub installation: NewInstallation,
     pub models: Vec<NewModel>,
+    pub absolute: Option<NewAbsolute>,
+    pub absolute_skipped: Option<String>,
 }
 
 /// Ids the store assigned to a saved calibration (`model_ids` in the order of `models`).
@@ -174,6 +181,7 @@ pub struct NewCalibration {
 pub struct SavedCalibration {
     pub installation_id: InstallationId,
     pub model_ids: Vec<ModelId>,
+    pub absolute_id: Option<AbsoluteId>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -203,6 +211,8 @@ pub struct JobRequest {
     pub end: Instant,
     pub segments: u32,
     pub harmonics: u32,
+    /// Also fit an absolute correction from the control points (CONTRACT, default true).
+    pub absolute: bool,
 }
 
 /// A recalibration job as stored.
@@ -217,6 +227,9 @@ pub struct Job {
     pub lease_until: Option<Instant>,
     pub installation_id: Option<InstallationId>,
     pub model_ids: Vec<ModelId>,
+    pub absolute_version: Option<AbsoluteId>,
+    /// Why a succeeded job fitted no absolute correction.
+    pub absolute_skipped: Option<String>,
     pub error: Option<String>,
     pub created_at: Instant,
     pub updated_at: Instant,
@@ -302,6 +315,13 @@ pub trait VersionStore: Send + Sync + std::fmt::Debug + 'static {
         &self,
         id: InstallationId,
     ) -> Result<Option<InstallationVersion>, StoreError>;
+    /// Absolute-correction versions, newest epoch first.
+    async fn absolute_versions(&self) -> Result<Vec<AbsoluteVersion>, StoreError>;
+    /// One absolute version with its per-point and per-image residuals.
+    async fn absolute_version(
+        &self,
+        id: AbsoluteId,
+    ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError>;
 }
 
 /// The recalibration queue.

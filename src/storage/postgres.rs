@@ -32,6 +32,7 @@ use super::shared::{
 };
 use super::sql::{self, Dialect};
 use super::{
+    AbsoluteDetail, AbsoluteId, AbsoluteVersion,
     Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
     StoreError, TelemetryStore, VersionStore, now,
@@ -746,7 +747,10 @@ impl Dialect for Postgres {
         installation_id, created_at";
     const JOB_COLUMNS: &'static str = "id, window_start, window_end, segments, harmonics, \
         status, attempts, worker, lease_until, installation_id, model_ids::text AS model_ids, \
-        error, created_at, updated_at";
+        absolute, absolute_version, absolute_skipped, error, created_at, updated_at";
+    const ABSOLUTE_COLUMNS: &'static str = "id, epoch, window_start, window_end, \
+        summary::text AS summary, correction::text AS correction, installation_id, created_at";
+    const ABSOLUTE_DETAIL: &'static str = "detail::text";
     const AS_JSON: &'static str = "::json";
     const LOCK_ROW: &'static str = " FOR UPDATE";
     // A job another replica is claiming right now is passed over, not waited for; the row is
@@ -956,6 +960,18 @@ impl VersionStore for PgStore {
         id: InstallationId,
     ) -> Result<Option<InstallationVersion>, StoreError> {
         sql::installation(&self.pool, id).await
+    }
+
+    async fn absolute_versions(&self) -> Result<Vec<AbsoluteVersion>, StoreError> {
+        sql::absolute_versions(&self.pool).await
+    }
+
+    async fn absolute_version(
+        &self,
+        id: AbsoluteId,
+    ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError> {
+        let mut conn = self.pool.acquire().await.map_err(map_err)?;
+        sql::absolute_version::<Postgres>(&mut conn, id).await
     }
 }
 

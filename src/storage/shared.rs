@@ -10,9 +10,10 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::{
-    DailyCoverage, InstallationId, InstallationVersion, Job, JobId, JobRequest, JobStatus, ModelId,
-    ModelVersion, NewInstallation, NewModel, StoreError,
+    AbsoluteId, AbsoluteVersion, DailyCoverage, InstallationId, InstallationVersion, Job, JobId,
+    JobRequest, JobStatus, ModelId, ModelVersion, NewInstallation, NewModel, StoreError,
 };
+use crate::domain::absolute::AbsoluteCorrection;
 use crate::domain::calibration::ModelFamily;
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
@@ -452,6 +453,9 @@ pub(super) struct JobRow {
     lease_until: Option<i64>,
     installation_id: Option<InstallationId>,
     model_ids: String,
+    absolute: bool,
+    absolute_version: Option<AbsoluteId>,
+    absolute_skipped: Option<String>,
     error: Option<String>,
     created_at: i64,
     updated_at: i64,
@@ -478,6 +482,7 @@ impl JobRow {
                 end: Instant::from_tai_nanos(self.window_end),
                 segments: unsigned(self.segments, "segments")?,
                 harmonics: unsigned(self.harmonics, "harmonics")?,
+                absolute: self.absolute,
             },
             status,
             attempts: unsigned(self.attempts, "attempts")?,
@@ -485,9 +490,43 @@ impl JobRow {
             lease_until: self.lease_until.map(Instant::from_tai_nanos),
             installation_id: self.installation_id,
             model_ids: from_json(&self.model_ids, "job model ids")?,
+            absolute_version: self.absolute_version,
+            absolute_skipped: self.absolute_skipped,
             error: self.error,
             created_at: Instant::from_tai_nanos(self.created_at),
             updated_at: Instant::from_tai_nanos(self.updated_at),
+        })
+    }
+}
+
+/// The stored row of an absolute version (JSON columns as text).
+#[derive(Debug, sqlx::FromRow)]
+pub(super) struct AbsoluteRow {
+    id: AbsoluteId,
+    epoch: i64,
+    window_start: i64,
+    window_end: i64,
+    summary: String,
+    correction: String,
+    installation_id: InstallationId,
+    created_at: i64,
+}
+
+impl AbsoluteRow {
+    pub fn into_version(self) -> Result<AbsoluteVersion, StoreError> {
+        let correction: AbsoluteCorrection = from_json(&self.correction, "absolute correction")?;
+        correction
+            .validate()
+            .map_err(|e| StoreError::Corrupt(format!("absolute version {}: {e}", self.id)))?;
+        Ok(AbsoluteVersion {
+            id: self.id,
+            epoch: Instant::from_tai_nanos(self.epoch),
+            window_start: Instant::from_tai_nanos(self.window_start),
+            window_end: Instant::from_tai_nanos(self.window_end),
+            summary: from_json(&self.summary, "absolute summary")?,
+            correction,
+            installation_id: self.installation_id,
+            created_at: Instant::from_tai_nanos(self.created_at),
         })
     }
 }

@@ -12,12 +12,12 @@
 use sqlx::{Database, Decode, Encode, Executor, FromRow, IntoArguments, Type};
 
 use super::shared::{
-    InstallationRow, JobRow, ModelJson, ModelRow, exhausted_message, installation_numbers,
-    nanos_after, to_json,
+    AbsoluteRow, InstallationRow, JobRow, ModelJson, ModelRow, exhausted_message, from_json,
+    installation_numbers, nanos_after, to_json,
 };
 use super::{
-    InstallationId, InstallationVersion, Job, JobId, JobRequest, ModelId, ModelVersion,
-    NewCalibration, SavedCalibration, StoreError, now,
+    AbsoluteDetail, AbsoluteId, AbsoluteVersion, InstallationId, InstallationVersion, Job, JobId,
+    JobRequest, ModelId, ModelVersion, NewCalibration, SavedCalibration, StoreError, now,
 };
 use crate::domain::eop::EopSample;
 use crate::domain::{Instant, OrbitSample};
@@ -28,6 +28,10 @@ pub(super) trait Dialect: Database<Arguments: IntoArguments<Self>> {
     const MODEL_COLUMNS: &'static str;
     /// The job columns as [`JobRow`] reads them (`model_ids` as text).
     const JOB_COLUMNS: &'static str;
+    /// The absolute-version columns as [`AbsoluteRow`] reads them (JSON as text).
+    const ABSOLUTE_COLUMNS: &'static str;
+    /// The `detail` column as text.
+    const ABSOLUTE_DETAIL: &'static str;
     /// Appended to a text parameter stored in a JSON column.
     const AS_JSON: &'static str;
     /// Appended to the read of the job row a completion is about to update.
@@ -169,6 +173,9 @@ where
     for<'q> String: Encode<'q, D> + Type<D>,
     for<'q> InstallationId: Encode<'q, D> + Type<D>,
     for<'r> InstallationId: Decode<'r, D> + Type<D>,
+    for<'q> Option<AbsoluteId>: Encode<'q, D> + Type<D>,
+    for<'q> Option<&'q str>: Encode<'q, D> + Type<D>,
+    for<'r> AbsoluteId: Decode<'r, D> + Type<D>,
     for<'r> ModelId: Decode<'r, D> + Type<D>,
     usize: sqlx::ColumnIndex<D::Row>,
 {
@@ -223,10 +230,84 @@ where
             .map_err(D::map_err)?;
         model_ids.push(id);
     }
+    let absolute_id = match &calibration.absolute {
+        None => None,
+        Some(absolute) => Some(
+            sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+                "INSERT INTO absolute_versions (epoch, window_start, window_end, summary, \
+                 correction, detail, installation_id, created_at) \
+                 VALUES ($1, $2, $3, $4{json}, $5{json}, $6{json}, $7, $8) RETURNING id"
+            )))
+            .bind(absolute.epoch.tai_nanos())
+            .bind(absolute.window_start.tai_nanos())
+            .bind(absolute.window_end.tai_nanos())
+            .bind(to_json(&absolute.summary, "absolute summary")?)
+            .bind(to_json(&absolute.correction, "absolute correction")?)
+            .bind(to_json(&absolute.detail, "absolute detail")?)
+            .bind(installation_id)
+            .bind(created_at)
+            .fetch_one(&mut *tx)
+            .await
+            .map_err(D::map_err)?,
+        ),
+    };
     Ok(SavedCalibration {
         installation_id,
         model_ids,
+        absolute_id,
     })
+}
+
+pub(super) async fn absolute_versions<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+) -> Result<Vec<AbsoluteVersion>, StoreError>
+where
+    for<'r> AbsoluteRow: FromRow<'r, D::Row>,
+{
+    let rows: Vec<AbsoluteRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {} FROM absolute_versions ORDER BY epoch DESC, created_at DESC, id DESC",
+        D::ABSOLUTE_COLUMNS
+    )))
+    .fetch_all(db)
+    .await
+    .map_err(D::map_err)?;
+    rows.into_iter().map(AbsoluteRow::into_version).collect()
+}
+
+pub(super) async fn absolute_version<D: Dialect>(
+    conn: &mut D::Connection,
+    id: AbsoluteId,
+) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError>
+where
+    for<'c> &'c mut D::Connection: Executor<'c, Database = D>,
+    for<'q> AbsoluteId: Encode<'q, D> + Type<D>,
+    for<'r> AbsoluteRow: FromRow<'r, D::Row>,
+    for<'r> String: Decode<'r, D> + Type<D>,
+    usize: sqlx::ColumnIndex<D::Row>,
+{
+    let row: Option<AbsoluteRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {} FROM absolute_versions WHERE id = $1",
+        D::ABSOLUTE_COLUMNS
+    )))
+    .bind(id)
+    .fetch_optional(&mut *conn)
+    .await
+    .map_err(D::map_err)?;
+    let Some(row) = row else {
+        return Ok(None);
+    };
+    let detail: String = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+        "SELECT {} FROM absolute_versions WHERE id = $1",
+        D::ABSOLUTE_DETAIL
+    )))
+    .bind(id)
+    .fetch_one(&mut *conn)
+    .await
+    .map_err(D::map_err)?;
+    Ok(Some((
+        row.into_version()?,
+        from_json(&detail, "absolute detail")?,
+    )))
 }
 
 /// Insert a job for `request` unless an identical one is pending, whose row is then read.
@@ -241,13 +322,15 @@ pub(super) async fn enqueue_job<D: Dialect>(
 where
     for<'c> &'c mut D::Connection: Executor<'c, Database = D>,
     for<'q> i64: Encode<'q, D> + Type<D>,
+    for<'q> bool: Encode<'q, D> + Type<D>,
     for<'r> JobRow: FromRow<'r, D::Row>,
 {
     let at = now().tai_nanos();
     let inserted: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "INSERT INTO recalibration_jobs (window_start, window_end, segments, harmonics, \
-         status, created_at, updated_at) VALUES ($1, $2, $3, $4, 'queued', $5, $5) \
-         ON CONFLICT (window_start, window_end, segments, harmonics) \
+         absolute, status, created_at, updated_at) \
+         VALUES ($1, $2, $3, $4, $5, 'queued', $6, $6) \
+         ON CONFLICT (window_start, window_end, segments, harmonics, absolute) \
          WHERE status IN ('queued', 'running') DO NOTHING RETURNING {}",
         D::JOB_COLUMNS
     )))
@@ -255,6 +338,7 @@ where
     .bind(request.end.tai_nanos())
     .bind(i64::from(request.segments))
     .bind(i64::from(request.harmonics))
+    .bind(request.absolute)
     .bind(at)
     .fetch_optional(&mut *conn)
     .await
@@ -264,7 +348,7 @@ where
     }
     let pending: Option<JobRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
         "SELECT {} FROM recalibration_jobs WHERE window_start = $1 \
-         AND window_end = $2 AND segments = $3 AND harmonics = $4 \
+         AND window_end = $2 AND segments = $3 AND harmonics = $4 AND absolute = $5 \
          AND status IN ('queued', 'running')",
         D::JOB_COLUMNS
     )))
@@ -272,6 +356,7 @@ where
     .bind(request.end.tai_nanos())
     .bind(i64::from(request.segments))
     .bind(i64::from(request.harmonics))
+    .bind(request.absolute)
     .fetch_optional(&mut *conn)
     .await
     .map_err(D::map_err)?;
@@ -384,6 +469,9 @@ where
     for<'q> JobId: Encode<'q, D> + Type<D>,
     for<'q> InstallationId: Encode<'q, D> + Type<D>,
     for<'r> InstallationId: Decode<'r, D> + Type<D>,
+    for<'q> Option<AbsoluteId>: Encode<'q, D> + Type<D>,
+    for<'q> Option<&'q str>: Encode<'q, D> + Type<D>,
+    for<'r> AbsoluteId: Decode<'r, D> + Type<D>,
     for<'r> ModelId: Decode<'r, D> + Type<D>,
     for<'r> JobId: Decode<'r, D> + Type<D>,
     usize: sqlx::ColumnIndex<D::Row>,
@@ -406,12 +494,14 @@ where
     let saved = insert_calibration::<D>(&mut *tx, calibration).await?;
     sqlx::query(sqlx::AssertSqlSafe(format!(
         "UPDATE recalibration_jobs SET status = 'succeeded', installation_id = $1, \
-         model_ids = $2{}, lease_until = NULL, error = NULL, updated_at = $3 \
-         WHERE id = $4",
+         model_ids = $2{}, absolute_version = $3, absolute_skipped = $4, lease_until = NULL, \
+         error = NULL, updated_at = $5 WHERE id = $6",
         D::AS_JSON
     )))
     .bind(saved.installation_id)
     .bind(to_json(&saved.model_ids, "model ids")?)
+    .bind(saved.absolute_id)
+    .bind(calibration.absolute_skipped.as_deref())
     .bind(now().tai_nanos())
     .bind(job)
     .execute(&mut *tx)

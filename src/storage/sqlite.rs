@@ -34,6 +34,7 @@ use super::shared::{
 };
 use super::sql::{self, Dialect};
 use super::{
+    AbsoluteDetail, AbsoluteId, AbsoluteVersion,
     Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
     StoreError, TelemetryStore, VersionStore, now,
@@ -345,8 +346,11 @@ impl Dialect for Sqlite {
         harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
         installation_id, created_at";
     const JOB_COLUMNS: &'static str = "id, window_start, window_end, segments, harmonics, \
-        status, attempts, worker, lease_until, installation_id, model_ids, error, created_at, \
-        updated_at";
+        status, attempts, worker, lease_until, installation_id, model_ids, absolute, \
+        absolute_version, absolute_skipped, error, created_at, updated_at";
+    const ABSOLUTE_COLUMNS: &'static str = "id, epoch, window_start, window_end, summary, \
+        correction, installation_id, created_at";
+    const ABSOLUTE_DETAIL: &'static str = "detail";
     // JSON is stored as text, and every write holds the one write lock from `BEGIN IMMEDIATE`.
     const AS_JSON: &'static str = "";
     const LOCK_ROW: &'static str = "";
@@ -602,6 +606,18 @@ impl VersionStore for SqliteStore {
         id: InstallationId,
     ) -> Result<Option<InstallationVersion>, StoreError> {
         sql::installation(&self.reader, id).await
+    }
+
+    async fn absolute_versions(&self) -> Result<Vec<AbsoluteVersion>, StoreError> {
+        sql::absolute_versions(&self.reader).await
+    }
+
+    async fn absolute_version(
+        &self,
+        id: AbsoluteId,
+    ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError> {
+        let mut conn = self.reader.acquire().await.map_err(map_err)?;
+        sql::absolute_version::<Sqlite>(&mut conn, id).await
     }
 }
 

@@ -211,7 +211,7 @@ fn check_fit_input(u_deg: &[f64], values: &[YawRollPitch]) -> Result<(), Error> 
 }
 
 /// u wrapped into `[0, 360)` (non-finite u stays non-finite).
-fn wrap_deg(u_deg: f64) -> f64 {
+pub(crate) fn wrap_deg(u_deg: f64) -> f64 {
     if (0.0..360.0).contains(&u_deg) {
         return u_deg;
     }

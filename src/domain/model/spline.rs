@@ -233,7 +233,7 @@ impl TryFrom<StoredPeriodicSpline> for PeriodicSpline {
 
 /// The four cubic B-spline weights acting at fraction `t ∈ [0, 1]` of an interval.
 #[inline]
-fn basis_weights(t: f64) -> [f64; 4] {
+pub(crate) fn basis_weights(t: f64) -> [f64; 4] {
     let s = 1.0 - t;
     let t2 = t * t;
     let t3 = t2 * t;
@@ -258,7 +258,7 @@ fn basis_weight_slopes(t: f64) -> [f64; 4] {
 
 /// Knot interval m and fraction t of a wrapped `u ∈ [0, 360)`, for N knots.
 #[inline]
-fn locate(u: f64, knots: usize) -> (usize, f64) {
+pub(crate) fn locate(u: f64, knots: usize) -> (usize, f64) {
     let scaled = u * (knots as f64 / 360.0);
     let interval = (scaled as usize).min(knots - 1);
     (interval, (scaled - interval as f64).clamp(0.0, 1.0))
@@ -266,7 +266,7 @@ fn locate(u: f64, knots: usize) -> (usize, f64) {
 
 /// The coefficient indices `m−1, m, m+1, m+2` (mod N) acting in interval m.
 #[inline]
-fn acting_indices(interval: usize, knots: usize) -> [usize; 4] {
+pub(crate) fn acting_indices(interval: usize, knots: usize) -> [usize; 4] {
     let before = if interval == 0 {
         knots - 1
     } else {
@@ -428,7 +428,7 @@ fn combine(coefficients: &[YawRollPitch], indices: [usize; 4], weights: [f64; 4]
     YawRollPitch::from_array(sum)
 }
 
-fn eval_coefficients(coefficients: &[YawRollPitch], u_deg: f64) -> YawRollPitch {
+pub(crate) fn eval_coefficients(coefficients: &[YawRollPitch], u_deg: f64) -> YawRollPitch {
     let knots = coefficients.len();
     if knots == 0 {
         return YawRollPitch::default();

@@ -24,6 +24,7 @@
 
 mod events;
 mod ground;
+mod imaging;
 mod lfe_truth;
 mod orbit;
 mod thermal;
@@ -38,6 +39,7 @@ use crate::domain::{Error, Instant, OrbitSample, PerSensor, Sensor, StarSample};
 
 pub use events::{BlindWindow, Gap};
 pub use ground::{LightEffects, PushBroomOptics};
+pub use imaging::{ImagingPlan, SimulatedControlPoint, SimulatedImage};
 pub use orbit::{
     CircularOrbit, EARTH_RADIUS_M, EARTH_ROTATION_RAD_S, J2, MU_EARTH_M3_S2, OrbitPoint, is_sunlit,
     mean_sun_right_ascension_rad, sun_direction_j2000,
@@ -316,6 +318,8 @@ pub struct Simulator {
     noise_key: u64,
     blind_key: u64,
     gap_key: u64,
+    /// Drawn after every other static draw, so adding it changed none of them.
+    image_key: u64,
 }
 
 /// Body-frame triad of eq (2): `f1 = a`, `f2 = unit(a × b)`, `f3 = f1 × f2`, as columns.
@@ -385,6 +389,7 @@ impl Simulator {
         );
         let mut thermal = thermal::ThermalModel::random(&mut rng, &orbit, config.thermal_scale);
         thermal.scale_axes(&Sensor::ALL.map(|s| *config.thermal_axis_scale.get(s)));
+        let image_key: u64 = rng.random();
 
         let t_ground = triad(
             &boresight_of(&q_ground_body_from_sensor.ss2),
@@ -414,6 +419,7 @@ impl Simulator {
             noise_key,
             blind_key,
             gap_key,
+            image_key,
             config,
         })
     }

@@ -1,0 +1,226 @@
+//! The absolute correction inside a recalibration job (CONTRACT "Ground control points and
+//! the absolute correction"): the control points of `[end − window_days, end)`, each
+//! geolocated with the relative compensation of the job's own new versions in its own
+//! mode, fitted by `domain::absolute` on a blocking thread.
+//!
+//! Why the job's own versions: the absolute version is stored with them in one
+//! transaction and describes what is left *after* them; a point's older version would
+//! differ by the LFE's seasonal drift of a day or two, which is what the new versions
+//! have just measured.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use crate::app::App;
+use crate::catalog::CatalogSnapshot;
+use crate::domain::absolute::{self, AbsoluteFit, Observation};
+use crate::domain::control_points::ControlPoint;
+use crate::domain::geolocation::LightModel;
+use crate::domain::{Instant, Pair};
+use crate::service::geolocation::compensated_lines;
+use crate::storage::{
+    AbsoluteDetail, AbsoluteSummary, ImageSummary, InstallationId, InstallationVersion, ModelId,
+    ModelVersion, NewAbsolute, NewCalibration, PointResidual, StoreError, now,
+};
+
+/// What a job did about the absolute correction.
+#[derive(Debug, Clone, PartialEq)]
+pub enum AbsoluteOutcome {
+    Fitted(Box<NewAbsolute>),
+    /// Why none was fitted (too few points, not asked for, no arc covered).
+    Skipped(String),
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AbsoluteError {
+    #[error("loading the control points: {0}")]
+    Store(#[from] StoreError),
+    #[error("the absolute fit failed: {0}")]
+    Task(String),
+}
+
+/// The job's calibration as a catalog of its own, under provisional ids.
+fn provisional_snapshot(
+    calibration: &NewCalibration,
+    app: &App,
+) -> Result<CatalogSnapshot, crate::domain::Error> {
+    let created_at = now();
+    let installation = &calibration.installation;
+    let installation = InstallationVersion {
+        id: InstallationId::PROVISIONAL,
+        epoch: installation.epoch,
+        window_start: installation.window_start,
+        window_end: installation.window_end,
+        q_body_from_sensor: installation.q_body_from_sensor,
+        correction_arcsec: installation.correction_arcsec,
+        created_at,
+    };
+    let models = calibration
+        .models
+        .iter()
+        .map(|m| ModelVersion {
+            id: ModelId::PROVISIONAL,
+            pair: m.pair,
+            epoch: m.epoch,
+            window_start: m.window_start,
+            window_end: m.window_end,
+            segments: m.segments,
+            harmonics: m.harmonics,
+            family: m.family,
+            model: m.model.clone(),
+            residual_arcsec: m.residual_arcsec,
+            fourier: m.fourier.clone(),
+            fourier_residual_arcsec: m.fourier_residual_arcsec,
+            installation_id: InstallationId::PROVISIONAL,
+            created_at,
+        })
+        .collect();
+    CatalogSnapshot::build(
+        models,
+        vec![installation],
+        app.settings().calibration.lfe.solver,
+    )
+}
+
+/// Fit the absolute correction for a job that has computed `calibration` for a window
+/// ending at `end`.
+pub async fn fit_for_job(
+    app: &App,
+    end: Instant,
+    calibration: &NewCalibration,
+) -> Result<AbsoluteOutcome, AbsoluteError> {
+    let section = app.config().absolute.clone();
+    let start = end.plus_seconds(-section.window_days * 86_400.0);
+    let points = app.store().control_points(start, end).await?;
+    if points.len() < section.min_points {
+        return Ok(AbsoluteOutcome::Skipped(format!(
+            "{} control points in [{start}, {end}), at least {} needed",
+            points.len(),
+            section.min_points
+        )));
+    }
+    let snapshot = match provisional_snapshot(calibration, app) {
+        Ok(snapshot) => Arc::new(snapshot),
+        Err(e) => return Ok(AbsoluteOutcome::Skipped(format!("the job's versions: {e}"))),
+    };
+
+    // Each mode's points geolocated with the job's versions, in that mode.
+    let mut lines = Vec::with_capacity(points.len());
+    for pair in Pair::ALL {
+        let indices: Vec<usize> = (0..points.len()).filter(|&i| points[i].pair == pair).collect();
+        if indices.is_empty() {
+            continue;
+        }
+        let times = indices.iter().map(|&i| points[i].t).collect();
+        let found = compensated_lines(app, pair, times, Arc::clone(&snapshot))
+            .await
+            .map_err(|e| AbsoluteError::Task(e.to_string()))?;
+        lines.extend(indices.into_iter().zip(found));
+    }
+    lines.sort_by_key(|(i, _)| *i);
+
+    let mut image_index: BTreeMap<&str, usize> = BTreeMap::new();
+    let mut images: Vec<(&ControlPoint, u32)> = Vec::new();
+    let mut observations = Vec::with_capacity(points.len());
+    let mut used = Vec::with_capacity(points.len());
+    let mut unusable = 0u64;
+    for (i, line) in lines {
+        let point = &points[i];
+        let Ok((line, arg_lat_deg)) = line else {
+            unusable += 1;
+            continue;
+        };
+        let image = *image_index.entry(point.image_id.as_str()).or_insert_with(|| {
+            images.push((point, 0));
+            images.len() - 1
+        });
+        images[image].1 += 1;
+        observations.push(Observation {
+            image,
+            arg_lat_deg,
+            line,
+            sample: point.sample,
+            ground: point.ground,
+            sigma_m: point.sigma_m,
+        });
+        used.push(i);
+    }
+    if observations.len() < section.min_points {
+        return Ok(AbsoluteOutcome::Skipped(format!(
+            "{} usable control points in [{start}, {end}) ({unusable} without telemetry or orbit at their time), at least {} needed",
+            observations.len(),
+            section.min_points
+        )));
+    }
+
+    let camera = app.settings().camera;
+    let config = section.fit;
+    let image_count = images.len();
+    let fitted = tokio::task::spawn_blocking(move || {
+        absolute::fit(&observations, image_count, &camera, LightModel::default(), &config)
+            .map(|fit| (fit, observations))
+    })
+    .await
+    .map_err(|e| AbsoluteError::Task(e.to_string()))?;
+    let (fit, observations) = match fitted {
+        Ok(done) => done,
+        Err(e) => return Ok(AbsoluteOutcome::Skipped(e.to_string())),
+    };
+    let summary_images: Vec<ImageSummary> = images
+        .iter()
+        .zip(&fit.images)
+        .map(|((point, _), residual)| ImageSummary {
+            image_id: point.image_id.as_str().to_owned(),
+            pair: point.pair,
+            points: residual.points as u32,
+            outliers: residual.outliers as u32,
+            offset_m: residual.offset_m,
+            m_xy_px: residual.m_xy_px,
+        })
+        .collect();
+    Ok(AbsoluteOutcome::Fitted(Box::new(new_absolute(
+        start,
+        end,
+        &fit,
+        &observations,
+        summary_images,
+        unusable,
+    ))))
+}
+
+fn new_absolute(
+    start: Instant,
+    end: Instant,
+    fit: &AbsoluteFit,
+    observations: &[Observation],
+    images: Vec<ImageSummary>,
+    unusable: u64,
+) -> NewAbsolute {
+    let points = observations
+        .iter()
+        .zip(&fit.residual_px)
+        .zip(&fit.outlier)
+        .map(|((o, &(x_px, y_px)), &outlier)| PointResidual {
+            arg_lat_deg: o.arg_lat_deg,
+            image: o.image as u32,
+            x_px,
+            y_px,
+            outlier,
+        })
+        .collect();
+    NewAbsolute {
+        epoch: Instant::from_tai_nanos(start.tai_nanos() + (end.tai_nanos() - start.tai_nanos()) / 2),
+        window_start: start,
+        window_end: end,
+        summary: AbsoluteSummary {
+            points: observations.len() as u64,
+            outliers: fit.outlier.iter().filter(|o| **o).count() as u64,
+            unusable,
+            images: images.len() as u64,
+            residual_px: fit.residual,
+            image_offset_sigma_m: fit.image_offset_sigma_m,
+        },
+        correction: fit.correction.clone(),
+        detail: AbsoluteDetail { points, images },
+    }
+}
