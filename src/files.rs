@@ -24,6 +24,8 @@ pub const BATCH_SIZE: usize = 10_000;
 
 pub const STAR_PREFIX: &str = "star-sensors-";
 pub const ORBIT_PREFIX: &str = "orbit-";
+/// `control-points-NNNNN.json`: bodies of `POST /v1/control-points`.
+pub const CONTROL_POINTS_PREFIX: &str = "control-points-";
 
 pub fn write_json(path: &Path, value: &impl Serialize) -> anyhow::Result<()> {
     let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;

@@ -11,8 +11,10 @@ use std::str::FromStr;
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Deserializer, Serialize};
 
+use crate::domain::control_points::{ControlPoint, DEFAULT_SIGMA_M, ImageId};
+use crate::domain::geolocation::Geodetic;
 use crate::domain::rotation::checked_unit_quaternion;
-use crate::domain::{Error, Instant, OrbitSample, Sensor, StarSample};
+use crate::domain::{Error, Instant, OrbitSample, Pair, Sensor, StarSample};
 
 /// A JSON string parsed into `T` as it is read, its error kept for the item's indexed 422
 /// rather than failing the whole document. A valid value allocates nothing, which matters
@@ -41,6 +43,71 @@ where
             }
         }
         deserializer.deserialize_str(StrVisitor(PhantomData))
+    }
+}
+
+/// A field of a batch item read as any JSON value, so that a missing, `null` or mistyped
+/// value (a string where a number belongs) is that item's indexed 422 rather than the
+/// whole document's. Declare the field `#[serde(default)]` so that absence is `Missing`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum Loose<T> {
+    #[default]
+    Missing,
+    Null,
+    Given(T),
+    /// Why the value given is not a `T`.
+    Wrong(String),
+}
+
+impl<'de, T: serde::de::DeserializeOwned> Deserialize<'de> for Loose<T> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let value = serde_json::Value::deserialize(deserializer)?;
+        if value.is_null() {
+            return Ok(Loose::Null);
+        }
+        Ok(match T::deserialize(value) {
+            Ok(v) => Loose::Given(v),
+            Err(e) => Loose::Wrong(e.to_string()),
+        })
+    }
+}
+
+impl<T: Serialize> Serialize for Loose<T> {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Loose::Given(v) => v.serialize(serializer),
+            _ => serializer.serialize_none(),
+        }
+    }
+}
+
+impl<T> Loose<T> {
+    /// The value, or why there is none.
+    pub fn required(self) -> Result<T, String> {
+        match self {
+            Loose::Given(v) => Ok(v),
+            Loose::Missing => Err("missing".into()),
+            Loose::Null => Err("must not be null".into()),
+            Loose::Wrong(reason) => Err(reason),
+        }
+    }
+
+    /// The value, `default` when absent or `null`, or why the value given is wrong.
+    pub fn or(self, default: T) -> Result<T, String> {
+        match self {
+            Loose::Missing | Loose::Null => Ok(default),
+            other => other.required(),
+        }
+    }
+
+    pub fn is_missing(&self) -> bool {
+        matches!(self, Loose::Missing)
+    }
+}
+
+impl<T> From<T> for Loose<T> {
+    fn from(value: T) -> Self {
+        Loose::Given(value)
     }
 }
 
@@ -160,6 +227,137 @@ pub struct OrbitBatchDto {
     /// At least one sample (an empty batch is refused, 422 `empty_batch`).
     #[schema(min_items = 1)]
     pub samples: Vec<OrbitSampleDto>,
+}
+
+/// One ground control point (CONTRACT "Ground control points"). Every field is read
+/// loosely: a bad one is named with the point's index in the 422.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ControlPointDto {
+    /// The image the point was measured in (1 to 200 bytes, no control characters).
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = String, min_length = 1, example = "GF5B_AHSI_20220103_0412")]
+    pub image_id: Loose<String>,
+    /// The attitude mode the image was taken in: `ss12`, `ss13` or `ss23`.
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = String, example = "ss23")]
+    pub pair: Loose<String>,
+    /// Line time of the pixel, RFC 3339 UTC with `Z`.
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(
+        value_type = String,
+        example = "2022-01-03T04:12:30.5Z",
+        pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
+    )]
+    pub t: Loose<String>,
+    /// Detector sample (fractional).
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = f64, example = 1499.5)]
+    pub sample: Loose<f64>,
+    /// Geodetic latitude the pixel should have, degrees in [-90, 90].
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = f64, minimum = -90, maximum = 90, example = 39.9)]
+    pub lat_deg: Loose<f64>,
+    /// Longitude, degrees in [-180, 360].
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = f64, minimum = -180, maximum = 360, example = 116.4)]
+    pub lon_deg: Loose<f64>,
+    /// Height above the WGS84 ellipsoid, metres in [-1000, 9000].
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = f64, minimum = -1000, maximum = 9000, example = 50.0)]
+    pub height_m: Loose<f64>,
+    /// Ground accuracy of the match, metres (> 0; 10 when absent or null).
+    #[serde(default, skip_serializing_if = "Loose::is_missing")]
+    #[schema(value_type = Option<f64>, exclusive_minimum = 0, example = 10.0)]
+    pub sigma_m: Loose<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ControlPointBatchDto {
+    /// Names the batch for idempotent replays (1 to 200 characters).
+    #[schema(min_length = 1, max_length = 200, example = "gcp-2022-01-03-a")]
+    pub batch_id: String,
+    /// At least one point (an empty batch is refused, 422 `empty_batch`).
+    #[schema(min_items = 1)]
+    pub points: Vec<ControlPointDto>,
+}
+
+impl From<&ControlPoint> for ControlPointDto {
+    fn from(p: &ControlPoint) -> Self {
+        Self {
+            image_id: p.image_id.as_str().to_owned().into(),
+            pair: p.pair.as_str().to_owned().into(),
+            t: p.t.to_string().into(),
+            sample: p.sample.into(),
+            lat_deg: p.ground.lat_deg.into(),
+            lon_deg: p.ground.lon_deg.into(),
+            height_m: p.ground.height_m.into(),
+            sigma_m: p.sigma_m.into(),
+        }
+    }
+}
+
+/// Every point of a control-point batch, or every reason to refuse one (each bad field of
+/// each bad point).
+pub fn parse_control_points(
+    points: &[ControlPointDto],
+) -> Result<Vec<ControlPoint>, Vec<SampleError>> {
+    let mut errors = Vec::new();
+    let mut out = Vec::with_capacity(points.len());
+    for (index, dto) in points.iter().enumerate() {
+        let before = errors.len();
+        let image_id = dto
+            .image_id
+            .clone()
+            .required()
+            .and_then(|id| ImageId::try_from(id).map_err(|e| e.to_string()))
+            .map_err(|e| errors.push(refuse(index, "image_id", e)));
+        let pair = dto
+            .pair
+            .clone()
+            .required()
+            .and_then(|p| p.parse::<Pair>().map_err(|e| e.to_string()))
+            .map_err(|e| errors.push(refuse(index, "pair", e)));
+        let t = dto
+            .t
+            .clone()
+            .required()
+            .and_then(|t| t.parse::<Instant>().map_err(|e| e.to_string()))
+            .map_err(|e| errors.push(refuse(index, "t", e)));
+        let mut take = |field: &str, value: Result<f64, String>| {
+            value.map_err(|e| errors.push(refuse(index, field, e))).ok()
+        };
+        let sample = take("sample", dto.sample.clone().required());
+        let lat_deg = take("lat_deg", dto.lat_deg.clone().required());
+        let lon_deg = take("lon_deg", dto.lon_deg.clone().required());
+        let height_m = take("height_m", dto.height_m.clone().required());
+        let sigma_m = take("sigma_m", dto.sigma_m.clone().or(DEFAULT_SIGMA_M));
+        // The numbers given are checked even when others are missing (a valid stand-in
+        // takes a missing one's place), so that every bad field is named at once.
+        let sample = sample.unwrap_or(0.0);
+        let ground = Geodetic {
+            lat_deg: lat_deg.unwrap_or(0.0),
+            lon_deg: lon_deg.unwrap_or(0.0),
+            height_m: height_m.unwrap_or(0.0),
+        };
+        let sigma_m = sigma_m.unwrap_or(DEFAULT_SIGMA_M);
+        for (field, e) in ControlPoint::invalid_numbers(sample, &ground, sigma_m) {
+            errors.push(refuse(index, field, e));
+        }
+        if errors.len() > before {
+            continue;
+        }
+        if let (Ok(image_id), Ok(pair), Ok(t)) = (image_id, pair, t) {
+            match ControlPoint::new(image_id, pair, t, sample, ground, sigma_m) {
+                Ok(point) => out.push(point),
+                Err(e) => errors.push(refuse(index, "point", e)),
+            }
+        }
+    }
+    if errors.is_empty() {
+        Ok(out)
+    } else {
+        Err(errors)
+    }
 }
 
 fn refuse(index: usize, field: &str, reason: impl ToString) -> SampleError {

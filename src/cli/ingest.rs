@@ -1,8 +1,8 @@
 //! `alfe ingest`: batch files into a running service.
 //!
-//! JSON batch files (the bodies of `POST /v1/telemetry/star-sensors` and
-//! `/v1/telemetry/orbit`, as `alfe simulate` writes them) and CCSDS OEM files (`.oem`,
-//! sent as `application/ccsds-oem`). Each batch is stored all or nothing under its
+//! JSON batch files (the bodies of `POST /v1/telemetry/star-sensors`,
+//! `/v1/telemetry/orbit` and `/v1/control-points`, as `alfe simulate` writes them) and
+//! CCSDS OEM files (`.oem`, sent as `application/ccsds-oem`). Each batch is stored all or nothing under its
 //! `batch_id` (an OEM's is the hash of its bytes), so re-running an interrupted ingest is
 //! harmless: batches already stored answer `"replayed": true` and are counted as replays.
 
@@ -19,7 +19,7 @@ use serde::de::IgnoredAny;
 
 use super::client::Client;
 use crate::ccsds::{OEM_MEDIA_TYPE, Oem};
-use crate::files::{ORBIT_PREFIX, STAR_PREFIX};
+use crate::files::{CONTROL_POINTS_PREFIX, ORBIT_PREFIX, STAR_PREFIX};
 use crate::http::telemetry::IngestResponse;
 
 /// What a file holds, hence where it goes.
@@ -28,6 +28,7 @@ pub enum BatchKind {
     Star,
     Orbit,
     Oem,
+    ControlPoints,
 }
 
 impl BatchKind {
@@ -35,12 +36,13 @@ impl BatchKind {
         match self {
             Self::Star => "/v1/telemetry/star-sensors",
             Self::Orbit | Self::Oem => "/v1/telemetry/orbit",
+            Self::ControlPoints => "/v1/control-points",
         }
     }
 
     fn content_type(self) -> &'static str {
         match self {
-            Self::Star | Self::Orbit => "application/json",
+            Self::Star | Self::Orbit | Self::ControlPoints => "application/json",
             Self::Oem => OEM_MEDIA_TYPE,
         }
     }
@@ -64,12 +66,15 @@ fn is_batch_name(path: &Path) -> bool {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
     is_oem(path)
         || (name.ends_with(".json")
-            && (name.starts_with(STAR_PREFIX) || name.starts_with(ORBIT_PREFIX)))
+            && (name.starts_with(STAR_PREFIX)
+                || name.starts_with(ORBIT_PREFIX)
+                || name.starts_with(CONTROL_POINTS_PREFIX)))
 }
 
 /// The files to send: each path as given, and each directory's batch files
-/// (`star-sensors-*.json`, `orbit-*.json`, `*.oem`; other files such as `alfe.toml` are
-/// left alone). Orbit files come first, then star-sensor files, each in name order.
+/// (`star-sensors-*.json`, `orbit-*.json`, `*.oem`, `control-points-*.json`; other files
+/// such as `alfe.toml` are left alone). Orbit files come first, then star-sensor files,
+/// then control-point files, each in name order.
 pub fn discover(paths: &[PathBuf]) -> anyhow::Result<Vec<BatchFile>> {
     let mut found = Vec::new();
     for path in paths {
@@ -82,7 +87,8 @@ pub fn discover(paths: &[PathBuf]) -> anyhow::Result<Vec<BatchFile>> {
                 .collect();
             if entries.is_empty() {
                 bail!(
-                    "{} holds no batch files (star-sensors-*.json, orbit-*.json or *.oem)",
+                    "{} holds no batch files (star-sensors-*.json, orbit-*.json, *.oem or \
+                     control-points-*.json)",
                     path.display()
                 );
             }
@@ -94,7 +100,11 @@ pub fn discover(paths: &[PathBuf]) -> anyhow::Result<Vec<BatchFile>> {
     }
     let rank = |p: &PathBuf| {
         let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        u8::from(name.starts_with(STAR_PREFIX))
+        if name.starts_with(CONTROL_POINTS_PREFIX) {
+            2
+        } else {
+            u8::from(name.starts_with(STAR_PREFIX))
+        }
     };
     found.sort_by_key(rank);
     found.dedup();
@@ -157,13 +167,15 @@ impl fmt::Display for IngestSummary {
     }
 }
 
-/// Enough of a JSON batch to route it and count its samples.
+/// Enough of a JSON batch to route it and count its samples: telemetry batches hold
+/// `samples`, control-point batches `points`.
 #[derive(Debug, Deserialize)]
 struct Probe {
     #[expect(dead_code, reason = "required: a file without it is not a batch")]
     batch_id: String,
     frame: Option<IgnoredAny>,
-    samples: Vec<IgnoredAny>,
+    samples: Option<Vec<IgnoredAny>>,
+    points: Option<Vec<IgnoredAny>>,
 }
 
 /// Read a file and find its kind and sample count.
@@ -174,16 +186,17 @@ fn load(file: &BatchFile) -> anyhow::Result<(BatchKind, u64, bytes::Bytes)> {
         let oem = Oem::parse(text).context("parsing the OEM")?;
         return Ok((BatchKind::Oem, oem.states().count() as u64, body.into()));
     }
-    let probe: Probe = serde_json::from_slice(&body).context(
-        "not a telemetry batch (CONTRACT: {\"batch_id\", \"samples\": [..]}, \
-         with \"frame\" for orbit)",
-    )?;
-    let kind = if probe.frame.is_some() {
-        BatchKind::Orbit
-    } else {
-        BatchKind::Star
+    const NOT_A_BATCH: &str = "not a telemetry batch (CONTRACT: {\"batch_id\", \"samples\": \
+         [..]}, with \"frame\" for orbit) nor a control-point batch ({\"batch_id\", \
+         \"points\": [..]})";
+    let probe: Probe = serde_json::from_slice(&body).context(NOT_A_BATCH)?;
+    let (kind, count) = match (probe.samples, probe.points) {
+        (Some(samples), None) if probe.frame.is_some() => (BatchKind::Orbit, samples.len()),
+        (Some(samples), None) => (BatchKind::Star, samples.len()),
+        (None, Some(points)) if probe.frame.is_none() => (BatchKind::ControlPoints, points.len()),
+        _ => bail!(NOT_A_BATCH),
     };
-    Ok((kind, probe.samples.len() as u64, body.into()))
+    Ok((kind, count as u64, body.into()))
 }
 
 /// The outcome of one file.
@@ -308,6 +321,8 @@ mod tests {
             "star-sensors-00002.json",
             "star-sensors-00001.json",
             "orbit-00001.json",
+            "control-points-00002.json",
+            "control-points-00001.json",
             "alfe.toml",
             "simulation.json",
             "pass.oem",
@@ -325,7 +340,9 @@ mod tests {
                 "orbit-00001.json",
                 "pass.oem",
                 "star-sensors-00001.json",
-                "star-sensors-00002.json"
+                "star-sensors-00002.json",
+                "control-points-00001.json",
+                "control-points-00002.json"
             ]
         );
         assert!(files[1].oem && !files[0].oem);

@@ -71,40 +71,11 @@ impl ControlPoint {
         ground: Geodetic,
         sigma_m: f64,
     ) -> Result<Self, Error> {
-        let finite = |value: f64, what: &'static str| {
-            if value.is_finite() {
-                Ok(())
-            } else {
-                Err(Error::NonFinite(what))
-            }
-        };
-        finite(sample, "sample")?;
-        finite(ground.lat_deg, "lat_deg")?;
-        finite(ground.lon_deg, "lon_deg")?;
-        finite(ground.height_m, "height_m")?;
-        finite(sigma_m, "sigma_m")?;
-        if !(-90.0..=90.0).contains(&ground.lat_deg) {
-            return Err(Error::OutOfRange(format!(
-                "lat_deg {} is outside [-90, 90]",
-                ground.lat_deg
-            )));
-        }
-        if !(-180.0..=360.0).contains(&ground.lon_deg) {
-            return Err(Error::OutOfRange(format!(
-                "lon_deg {} is outside [-180, 360]",
-                ground.lon_deg
-            )));
-        }
-        if !HEIGHT_RANGE_M.contains(&ground.height_m) {
-            return Err(Error::OutOfRange(format!(
-                "height_m {} is outside [{}, {}]",
-                ground.height_m,
-                HEIGHT_RANGE_M.start(),
-                HEIGHT_RANGE_M.end()
-            )));
-        }
-        if sigma_m <= 0.0 {
-            return Err(Error::OutOfRange(format!("sigma_m {sigma_m} must be > 0")));
+        if let Some((_, error)) = Self::invalid_numbers(sample, &ground, sigma_m)
+            .into_iter()
+            .next()
+        {
+            return Err(error);
         }
         Ok(Self {
             image_id,
@@ -114,6 +85,49 @@ impl ControlPoint {
             ground,
             sigma_m,
         })
+    }
+
+    /// Every number [`ControlPoint::new`] would refuse, with its field's name, in the
+    /// order `sample`, `lat_deg`, `lon_deg`, `height_m`, `sigma_m` (so that a batch's
+    /// refusal can name each bad field, not only the first).
+    pub fn invalid_numbers(
+        sample: f64,
+        ground: &Geodetic,
+        sigma_m: f64,
+    ) -> Vec<(&'static str, Error)> {
+        let within = |value: f64, field: &'static str, range: std::ops::RangeInclusive<f64>| {
+            if !value.is_finite() {
+                Err(Error::NonFinite(field))
+            } else if !range.contains(&value) {
+                Err(Error::OutOfRange(format!(
+                    "{field} {value} is outside [{}, {}]",
+                    range.start(),
+                    range.end()
+                )))
+            } else {
+                Ok(())
+            }
+        };
+        let sigma = if !sigma_m.is_finite() {
+            Err(Error::NonFinite("sigma_m"))
+        } else if sigma_m <= 0.0 {
+            Err(Error::OutOfRange(format!("sigma_m {sigma_m} must be > 0")))
+        } else {
+            Ok(())
+        };
+        [
+            ("sample", within(sample, "sample", f64::MIN..=f64::MAX)),
+            ("lat_deg", within(ground.lat_deg, "lat_deg", -90.0..=90.0)),
+            ("lon_deg", within(ground.lon_deg, "lon_deg", -180.0..=360.0)),
+            (
+                "height_m",
+                within(ground.height_m, "height_m", HEIGHT_RANGE_M),
+            ),
+            ("sigma_m", sigma),
+        ]
+        .into_iter()
+        .filter_map(|(field, checked)| checked.err().map(|e| (field, e)))
+        .collect()
     }
 }
 
@@ -140,7 +154,10 @@ mod tests {
     fn a_sound_point_is_kept_as_given() {
         let p = point(40.0, 5.0).unwrap();
         assert_eq!(p.image_id.as_str(), "img-1");
-        assert_eq!((p.sample, p.sigma_m, p.ground.lat_deg), (1500.25, 5.0, 40.0));
+        assert_eq!(
+            (p.sample, p.sigma_m, p.ground.lat_deg),
+            (1500.25, 5.0, 40.0)
+        );
     }
 
     #[test]
@@ -148,8 +165,14 @@ mod tests {
         assert!(matches!(point(90.5, 5.0), Err(Error::OutOfRange(_))));
         assert!(matches!(point(40.0, 0.0), Err(Error::OutOfRange(_))));
         assert!(matches!(point(40.0, -1.0), Err(Error::OutOfRange(_))));
-        assert!(matches!(point(f64::NAN, 5.0), Err(Error::NonFinite("lat_deg"))));
-        assert!(matches!(point(40.0, f64::INFINITY), Err(Error::NonFinite("sigma_m"))));
+        assert!(matches!(
+            point(f64::NAN, 5.0),
+            Err(Error::NonFinite("lat_deg"))
+        ));
+        assert!(matches!(
+            point(40.0, f64::INFINITY),
+            Err(Error::NonFinite("sigma_m"))
+        ));
     }
 
     #[test]
@@ -158,5 +181,25 @@ mod tests {
         assert!(ImageId::try_from("a\u{0}b".to_string()).is_err());
         assert!(ImageId::try_from("x".repeat(MAX_IMAGE_ID_BYTES + 1)).is_err());
         assert!(ImageId::try_from("GF5B_AHSI_20220103_0412".to_string()).is_ok());
+    }
+
+    #[test]
+    fn every_bad_number_is_named() {
+        let ground = Geodetic {
+            lat_deg: 91.0,
+            lon_deg: f64::NAN,
+            height_m: 50.0,
+        };
+        let fields: Vec<&str> = ControlPoint::invalid_numbers(1.0, &ground, 0.0)
+            .into_iter()
+            .map(|(field, _)| field)
+            .collect();
+        assert_eq!(fields, ["lat_deg", "lon_deg", "sigma_m"]);
+        let ok = Geodetic {
+            lat_deg: -90.0,
+            lon_deg: 360.0,
+            height_m: -1_000.0,
+        };
+        assert!(ControlPoint::invalid_numbers(0.0, &ok, 1e-3).is_empty());
     }
 }

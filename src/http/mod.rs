@@ -19,6 +19,7 @@ pub mod admin;
 pub mod attitude;
 pub mod auth;
 pub mod body;
+pub mod control_points;
 pub mod error;
 pub mod export;
 pub mod extract;
@@ -59,6 +60,7 @@ impl utoipa::Modify for BearerScheme {
 pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
     let v1_read = OpenApiRouter::new()
         .merge(attitude::router())
+        .merge(control_points::router())
         .merge(export::router())
         .merge(geolocation::router())
         .merge(models::router())

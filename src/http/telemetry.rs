@@ -46,7 +46,9 @@ pub fn router() -> OpenApiRouter<App> {
         .routes(routes!(ingest_orbit))
 }
 
-fn check_batch(app: &App, batch_id: &str, samples: usize) -> ApiResult<()> {
+/// The checks of a batch before its items: its id, and its size against
+/// `max_batch_samples` (`item` names what it holds, singular).
+pub(super) fn check_batch(app: &App, batch_id: &str, samples: usize, item: &str) -> ApiResult<()> {
     if batch_id.is_empty() || batch_id.len() > MAX_BATCH_ID_LEN {
         return Err(ApiError::unprocessable(
             "invalid_batch_id",
@@ -63,30 +65,35 @@ fn check_batch(app: &App, batch_id: &str, samples: usize) -> ApiResult<()> {
     let max = app.config().server.max_batch_samples;
     if samples > max {
         return Err(ApiError::too_large(format!(
-            "a batch holds at most {max} samples, this one has {samples}; split it"
+            "a batch holds at most {max} {item}s, this one has {samples}; split it"
         )));
     }
     if samples == 0 {
         return Err(ApiError::unprocessable(
             "empty_batch",
-            "a batch needs at least one sample",
+            format!("a batch needs at least one {item}"),
         ));
     }
     Ok(())
 }
 
 fn refused(errors: Vec<SampleError>) -> ApiError {
+    refused_items(errors, "samples")
+}
+
+/// 422 `invalid_samples`: every bad item's index, field and reason.
+pub(super) fn refused_items(errors: Vec<SampleError>, items: &str) -> ApiError {
     ApiError::unprocessable(
         "invalid_samples",
         format!(
-            "{} invalid samples: nothing of this batch was stored",
+            "{} invalid {items}: nothing of this batch was stored",
             errors.len()
         ),
     )
     .with_details(errors)
 }
 
-fn answer(batch_id: String, outcome: IngestOutcome) -> Json<IngestResponse> {
+pub(super) fn answer(batch_id: String, outcome: IngestOutcome) -> Json<IngestResponse> {
     Json(IngestResponse {
         batch_id,
         accepted: outcome.accepted,
@@ -118,7 +125,7 @@ async fn ingest_star_sensors(
     State(app): State<App>,
     ApiJson(batch): ApiJson<StarBatchDto>,
 ) -> ApiResult<Json<IngestResponse>> {
-    check_batch(&app, &batch.batch_id, batch.samples.len())?;
+    check_batch(&app, &batch.batch_id, batch.samples.len(), "sample")?;
     let samples = parse_star_samples(&batch.samples).map_err(refused)?;
     let outcome = telemetry::ingest_star(&app, &batch.batch_id, &samples).await?;
     Ok(answer(batch.batch_id, outcome))
@@ -156,7 +163,7 @@ async fn ingest_orbit(
     State(app): State<App>,
     ApiJson(batch): ApiJson<OrbitBatchDto>,
 ) -> ApiResult<Json<IngestResponse>> {
-    check_batch(&app, &batch.batch_id, batch.samples.len())?;
+    check_batch(&app, &batch.batch_id, batch.samples.len(), "sample")?;
     let frame = match batch.frame.as_str() {
         "J2000" => OrbitFrame::J2000,
         "WGS84" => OrbitFrame::Wgs84,

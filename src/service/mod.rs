@@ -5,6 +5,7 @@
 
 pub mod calibration;
 pub mod compensation;
+pub mod control_points;
 pub mod dashboard;
 pub mod export;
 pub mod geolocation;

@@ -10,6 +10,7 @@
 use sha2::{Digest as _, Sha256};
 
 use super::{IngestOutcome, StoreError};
+use crate::domain::control_points::ControlPoint;
 use crate::domain::{OrbitSample, StarSample};
 
 /// SHA-256 of a batch's samples, in the order sent, after parsing: the same samples
@@ -43,6 +44,26 @@ impl BatchContent for OrbitSample {
         hasher.update(self.t.tai_nanos().to_le_bytes());
         for c in self.position_m.iter().chain(self.velocity_mps.iter()) {
             hasher.update(canonical(*c));
+        }
+    }
+}
+
+impl BatchContent for ControlPoint {
+    const TAG: &'static [u8] = b"alfe control point v1";
+    fn digest_into(&self, hasher: &mut Sha256) {
+        let id = self.image_id.as_str().as_bytes();
+        hasher.update((id.len() as u64).to_le_bytes());
+        hasher.update(id);
+        hasher.update(self.pair.as_str().as_bytes());
+        hasher.update(self.t.tai_nanos().to_le_bytes());
+        for c in [
+            self.sample,
+            self.ground.lat_deg,
+            self.ground.lon_deg,
+            self.ground.height_m,
+            self.sigma_m,
+        ] {
+            hasher.update(canonical(c));
         }
     }
 }

@@ -29,10 +29,11 @@ use async_trait::async_trait;
 use tokio::sync::OnceCell;
 
 use super::{
-    Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
-    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration, Store,
-    StoreError, TelemetryStore, VersionStore,
+    Batch, ControlPointStore, DailyControlPoints, DailyCoverage, EopStore, IngestOutcome,
+    InstallationId, InstallationVersion, Job, JobId, JobRequest, JobStore, ModelId, ModelVersion,
+    NewCalibration, Ping, SavedCalibration, Store, StoreError, TelemetryStore, VersionStore,
 };
+use crate::domain::control_points::ControlPoint;
 use crate::domain::eop::EopSample;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
 
@@ -368,6 +369,32 @@ impl TelemetryStore for CachedStore {
 }
 
 // Everything but telemetry passes straight through.
+
+#[async_trait]
+impl ControlPointStore for CachedStore {
+    async fn ingest_control_point_batch(
+        &self,
+        batch: Batch<'_, ControlPoint>,
+    ) -> Result<IngestOutcome, StoreError> {
+        self.inner.ingest_control_point_batch(batch).await
+    }
+
+    async fn control_points(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<ControlPoint>, StoreError> {
+        self.inner.control_points(start, end).await
+    }
+
+    async fn control_point_summary(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<DailyControlPoints>, StoreError> {
+        self.inner.control_point_summary(start, end).await
+    }
+}
 
 #[async_trait]
 impl VersionStore for CachedStore {

@@ -11,6 +11,7 @@ use async_trait::async_trait;
 use serde::{Deserialize, Serialize};
 
 use crate::domain::calibration::ModelFamily;
+use crate::domain::control_points::ControlPoint;
 use crate::domain::eop::EopSample;
 use crate::domain::installation::Installations;
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
@@ -232,6 +233,18 @@ pub struct DailyCoverage {
     pub valid: u64,
 }
 
+/// Control points stored per UTC day and pair (`GET /v1/control-points/summary`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DailyControlPoints {
+    /// Start of the UTC day.
+    pub day: Instant,
+    /// The attitude mode the images were taken in.
+    pub pair: Pair,
+    pub points: u64,
+    /// Distinct images among those points.
+    pub images: u64,
+}
+
 // The storage contract, in focused parts. Every method is atomic: a failure leaves nothing
 // half-written. `tests/storage_contract.rs` states it once for every backend.
 
@@ -283,6 +296,35 @@ pub trait TelemetryStore: Send + Sync + std::fmt::Debug + 'static {
     /// A value that changes whenever a telemetry batch is stored: cheap enough to poll,
     /// so a replica's telemetry cache notices another's batches.
     async fn telemetry_stamp(&self) -> Result<String, StoreError>;
+}
+
+/// Ground control points: ingest and reads (CONTRACT "Ground control points").
+#[async_trait]
+pub trait ControlPointStore: Send + Sync + std::fmt::Debug + 'static {
+    /// Store a batch of control points all-or-nothing, with the batch-id rules of
+    /// [`TelemetryStore::ingest_star_batch`] (replay, [`StoreError::BatchConflict`]); batch
+    /// ids are their own namespace. A point whose `(image_id, t, sample)` is stored (or
+    /// repeated in the batch: the first one is kept) counts as a duplicate.
+    async fn ingest_control_point_batch(
+        &self,
+        batch: Batch<'_, ControlPoint>,
+    ) -> Result<IngestOutcome, StoreError>;
+
+    /// Points with `start <= t < end`, ordered by `(t, image_id, sample)` (image ids by
+    /// their bytes).
+    async fn control_points(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<ControlPoint>, StoreError>;
+
+    /// Points and distinct images per UTC day and pair with `start <= t < end`, by day then
+    /// pair; days without points left out.
+    async fn control_point_summary(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<DailyControlPoints>, StoreError>;
 }
 
 /// Model and installation versions. They are written only with a job
@@ -355,13 +397,21 @@ pub trait EopStore: Send + Sync + std::fmt::Debug + 'static {
 }
 
 /// The whole storage contract: what the service holds as `Arc<dyn Store>`.
-pub trait Store: Ping + TelemetryStore + VersionStore + JobStore + EopStore {}
+pub trait Store:
+    Ping + TelemetryStore + ControlPointStore + VersionStore + JobStore + EopStore
+{
+}
 
-impl<T: Ping + TelemetryStore + VersionStore + JobStore + EopStore + ?Sized> Store for T {}
+impl<T: Ping + TelemetryStore + ControlPointStore + VersionStore + JobStore + EopStore + ?Sized>
+    Store for T
+{
+}
 
 /// One `use crate::storage::prelude::*;` brings every storage trait's methods into scope.
 pub mod prelude {
-    pub use super::{EopStore, JobStore, Ping, Store, TelemetryStore, VersionStore};
+    pub use super::{
+        ControlPointStore, EopStore, JobStore, Ping, Store, TelemetryStore, VersionStore,
+    };
 }
 
 /// The wall clock as an [`Instant`].

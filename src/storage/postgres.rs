@@ -27,15 +27,16 @@ use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
 use super::batch::{REPLAYED, check_replay};
 use super::shared::{
-    self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_coverage, plan_orbit_batch,
-    plan_star_batch, sensor_code, star_sample,
+    self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_control_point_batch, plan_coverage,
+    plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
 };
 use super::sql::{self, Dialect};
 use super::{
-    Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
-    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
-    StoreError, TelemetryStore, VersionStore, now,
+    Batch, ControlPointStore, DailyControlPoints, DailyCoverage, EopStore, IngestOutcome,
+    InstallationId, InstallationVersion, Job, JobId, JobRequest, JobStore, ModelId, ModelVersion,
+    NewCalibration, Ping, SavedCalibration, StoreError, TelemetryStore, VersionStore, now,
 };
+use crate::domain::control_points::ControlPoint;
 use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
 
 static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/postgres");
@@ -913,6 +914,126 @@ impl TelemetryStore for PgStore {
         .await
         .map_err(map_err)?;
         Ok(stamp)
+    }
+}
+
+#[async_trait]
+impl ControlPointStore for PgStore {
+    async fn ingest_control_point_batch(
+        &self,
+        batch: Batch<'_, ControlPoint>,
+    ) -> Result<IngestOutcome, StoreError> {
+        let rows = plan_control_point_batch(batch.samples)?;
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        // The primary key makes a replay, even a concurrent one, write nothing.
+        let seq: Option<i32> = sqlx::query_scalar(
+            "INSERT INTO control_point_batches (batch_id, points, received_at, digest) \
+             VALUES ($1, $2, $3, $4) ON CONFLICT (batch_id) DO NOTHING RETURNING seq",
+        )
+        .bind(batch.id)
+        .bind(i32::try_from(batch.samples.len()).unwrap_or(i32::MAX))
+        .bind(now().tai_nanos())
+        .bind(&batch.digest.as_bytes()[..])
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(map_err)?;
+        let Some(seq) = seq else {
+            let stored = sql::stored_control_point_digest::<Postgres>(&mut *tx, batch.id).await?;
+            tx.rollback().await.map_err(map_err)?;
+            check_replay(&batch, stored.as_deref())?;
+            return Ok(REPLAYED);
+        };
+        let mut columns = ControlPointArrays::default();
+        for row in &rows {
+            columns.push(row);
+        }
+        // Rows go in key order, so overlapping batches wait on each other's keys in one
+        // order and cannot deadlock.
+        let accepted = sqlx::query(
+            "INSERT INTO control_points \
+               (image_id, t, sample, pair, day, lat_deg, lon_deg, height_m, sigma_m, batch) \
+             SELECT image_id, t, sample, pair, day, lat_deg, lon_deg, height_m, sigma_m, $10 \
+             FROM UNNEST($1::text[], $2::bigint[], $3::float8[], $4::text[], $5::bigint[], \
+                         $6::float8[], $7::float8[], $8::float8[], $9::float8[]) \
+               AS u(image_id, t, sample, pair, day, lat_deg, lon_deg, height_m, sigma_m) \
+             ORDER BY image_id COLLATE \"C\", t, sample \
+             ON CONFLICT DO NOTHING",
+        )
+        .bind(&columns.image_id)
+        .bind(&columns.t)
+        .bind(&columns.sample)
+        .bind(&columns.pair)
+        .bind(&columns.day)
+        .bind(&columns.lat_deg)
+        .bind(&columns.lon_deg)
+        .bind(&columns.height_m)
+        .bind(&columns.sigma_m)
+        .bind(seq)
+        .execute(&mut *tx)
+        .await
+        .map_err(map_err)?
+        .rows_affected();
+        let outcome = IngestOutcome {
+            accepted,
+            duplicates: batch.samples.len() as u64 - accepted,
+            replayed: false,
+        };
+        sqlx::query(
+            "UPDATE control_point_batches SET accepted = $1, duplicates = $2 WHERE seq = $3",
+        )
+        .bind(i32::try_from(outcome.accepted).unwrap_or(i32::MAX))
+        .bind(i32::try_from(outcome.duplicates).unwrap_or(i32::MAX))
+        .bind(seq)
+        .execute(&mut *tx)
+        .await
+        .map_err(map_err)?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(outcome)
+    }
+
+    async fn control_points(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<ControlPoint>, StoreError> {
+        sql::control_points(&self.pool, start, end).await
+    }
+
+    async fn control_point_summary(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<DailyControlPoints>, StoreError> {
+        sql::control_point_summary(&self.pool, start, end).await
+    }
+}
+
+/// Control-point rows as the column arrays `UNNEST` takes.
+#[derive(Debug, Default)]
+struct ControlPointArrays<'a> {
+    image_id: Vec<&'a str>,
+    t: Vec<i64>,
+    sample: Vec<f64>,
+    pair: Vec<&'static str>,
+    day: Vec<i64>,
+    lat_deg: Vec<f64>,
+    lon_deg: Vec<f64>,
+    height_m: Vec<f64>,
+    sigma_m: Vec<f64>,
+}
+
+impl<'a> ControlPointArrays<'a> {
+    fn push(&mut self, row: &shared::ControlPointRow<'a>) {
+        let p = row.point;
+        self.image_id.push(p.image_id.as_str());
+        self.t.push(p.t.tai_nanos());
+        self.sample.push(row.sample);
+        self.pair.push(p.pair.as_str());
+        self.day.push(row.day);
+        self.lat_deg.push(p.ground.lat_deg);
+        self.lon_deg.push(p.ground.lon_deg);
+        self.height_m.push(p.ground.height_m);
+        self.sigma_m.push(p.sigma_m);
     }
 }
 

@@ -10,10 +10,12 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 
 use super::{
-    DailyCoverage, InstallationId, InstallationVersion, Job, JobId, JobRequest, JobStatus, ModelId,
-    ModelVersion, NewInstallation, NewModel, StoreError,
+    DailyControlPoints, DailyCoverage, InstallationId, InstallationVersion, Job, JobId, JobRequest,
+    JobStatus, ModelId, ModelVersion, NewInstallation, NewModel, StoreError,
 };
 use crate::domain::calibration::ModelFamily;
+use crate::domain::control_points::{ControlPoint, ImageId};
+use crate::domain::geolocation::Geodetic;
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
 /// The stored code of a sensor: 1, 2, 3 for ss1, ss2, ss3 (the `sensor` column).
@@ -511,6 +513,95 @@ pub(super) fn map_generic(error: sqlx::Error) -> StoreError {
         }
         other => StoreError::Other(other.to_string()),
     }
+}
+
+/// A control point as stored, with the UTC day of its `t`.
+#[derive(Debug)]
+pub(super) struct ControlPointRow<'a> {
+    pub point: &'a ControlPoint,
+    /// The TAI instant of the UTC midnight starting the day of `t`.
+    pub day: i64,
+    /// `sample` with `-0.0` as `0.0`, so that the key compares as the digest does.
+    pub sample: f64,
+}
+
+/// Deduplicate a control-point batch by `(image_id, t, sample)` (the first occurrence wins)
+/// and sort it by that key, so that concurrent batches lock keys in one order (PostgreSQL
+/// keeps image ids in byte order, as `ImageId`'s `Ord` compares them).
+pub(super) fn plan_control_point_batch(
+    points: &[ControlPoint],
+) -> Result<Vec<ControlPointRow<'_>>, StoreError> {
+    let mut cache = DayCache::default();
+    let mut rows = points
+        .iter()
+        .map(|point| {
+            Ok(ControlPointRow {
+                point,
+                day: cache.day_of(point.t.tai_nanos())?.0,
+                sample: point.sample + 0.0,
+            })
+        })
+        .collect::<Result<Vec<_>, StoreError>>()?;
+    // Stable: among repeats of a key the earliest in the batch stays first.
+    rows.sort_by(|a, b| {
+        (&a.point.image_id, a.point.t)
+            .cmp(&(&b.point.image_id, b.point.t))
+            .then(a.sample.total_cmp(&b.sample))
+    });
+    rows.dedup_by(|later, first| {
+        later.point.image_id == first.point.image_id
+            && later.point.t == first.point.t
+            && later.sample == first.sample
+    });
+    Ok(rows)
+}
+
+/// The columns a control point is read back from:
+/// `(image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m)`.
+pub(super) type ControlPointColumns = (String, String, i64, f64, f64, f64, f64, f64);
+
+/// A control point from its stored columns, checked again as on ingest.
+pub(super) fn control_point(
+    (image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m): ControlPointColumns,
+) -> Result<ControlPoint, StoreError> {
+    let corrupt = |e: crate::domain::Error| StoreError::Corrupt(format!("control point: {e}"));
+    ControlPoint::new(
+        ImageId::try_from(image_id).map_err(corrupt)?,
+        pair.parse::<Pair>().map_err(corrupt)?,
+        Instant::from_tai_nanos(t),
+        sample,
+        Geodetic {
+            lat_deg,
+            lon_deg,
+            height_m,
+        },
+        sigma_m,
+    )
+    .map_err(corrupt)
+}
+
+/// Summary rows `(day, pair, points, images)` as the trait answers them.
+pub(super) fn control_point_summary_rows(
+    rows: Vec<(i64, String, i64, i64)>,
+) -> Result<Vec<DailyControlPoints>, StoreError> {
+    let count = |n: i64| {
+        u64::try_from(n).map_err(|_| StoreError::Corrupt(format!("control point count {n}")))
+    };
+    let mut out = rows
+        .into_iter()
+        .map(|(day, pair, points, images)| {
+            Ok(DailyControlPoints {
+                day: Instant::from_tai_nanos(day),
+                pair: pair
+                    .parse::<Pair>()
+                    .map_err(|e| StoreError::Corrupt(format!("control point: {e}")))?,
+                points: count(points)?,
+                images: count(images)?,
+            })
+        })
+        .collect::<Result<Vec<_>, StoreError>>()?;
+    out.sort_by_key(|d| (d.day, d.pair));
+    Ok(out)
 }
 
 /// Coverage rows `(day, sensor, samples, valid)` as the trait answers them: by day and sensor,

@@ -12,13 +12,14 @@
 use sqlx::{Database, Decode, Encode, Executor, FromRow, IntoArguments, Type};
 
 use super::shared::{
-    InstallationRow, JobRow, ModelJson, ModelRow, exhausted_message, installation_numbers,
-    nanos_after, to_json,
+    self, ControlPointColumns, InstallationRow, JobRow, ModelJson, ModelRow, exhausted_message,
+    installation_numbers, nanos_after, to_json,
 };
 use super::{
-    InstallationId, InstallationVersion, Job, JobId, JobRequest, ModelId, ModelVersion,
-    NewCalibration, SavedCalibration, StoreError, now,
+    DailyControlPoints, InstallationId, InstallationVersion, Job, JobId, JobRequest, ModelId,
+    ModelVersion, NewCalibration, SavedCalibration, StoreError, now,
 };
+use crate::domain::control_points::ControlPoint;
 use crate::domain::eop::EopSample;
 use crate::domain::{Instant, OrbitSample};
 
@@ -92,6 +93,68 @@ where
     .await
     .map_err(D::map_err)?;
     Ok(rows.into_iter().map(super::shared::orbit_sample).collect())
+}
+
+/// Control points with `start <= t < end`, by `(t, image_id, sample)`.
+pub(super) async fn control_points<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+    start: Instant,
+    end: Instant,
+) -> Result<Vec<ControlPoint>, StoreError>
+where
+    for<'q> i64: Encode<'q, D> + Type<D>,
+    for<'r> ControlPointColumns: FromRow<'r, D::Row>,
+{
+    let rows: Vec<ControlPointColumns> = sqlx::query_as(
+        "SELECT image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m \
+         FROM control_points WHERE t >= $1 AND t < $2 ORDER BY t, image_id, sample",
+    )
+    .bind(start.tai_nanos())
+    .bind(end.tai_nanos())
+    .fetch_all(db)
+    .await
+    .map_err(D::map_err)?;
+    rows.into_iter().map(shared::control_point).collect()
+}
+
+/// Control points and distinct images per UTC day and pair with `start <= t < end`.
+pub(super) async fn control_point_summary<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+    start: Instant,
+    end: Instant,
+) -> Result<Vec<DailyControlPoints>, StoreError>
+where
+    for<'q> i64: Encode<'q, D> + Type<D>,
+    for<'r> (i64, String, i64, i64): FromRow<'r, D::Row>,
+{
+    let rows: Vec<(i64, String, i64, i64)> = sqlx::query_as(
+        "SELECT day, pair, count(*), count(DISTINCT image_id) FROM control_points \
+         WHERE t >= $1 AND t < $2 GROUP BY day, pair ORDER BY day, pair",
+    )
+    .bind(start.tai_nanos())
+    .bind(end.tai_nanos())
+    .fetch_all(db)
+    .await
+    .map_err(D::map_err)?;
+    shared::control_point_summary_rows(rows)
+}
+
+/// The digest kept for a stored control-point batch id.
+pub(super) async fn stored_control_point_digest<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+    batch_id: &str,
+) -> Result<Option<Vec<u8>>, StoreError>
+where
+    for<'q> &'q str: Encode<'q, D> + Type<D>,
+    for<'r> (Option<Vec<u8>>,): FromRow<'r, D::Row>,
+{
+    let (digest,): (Option<Vec<u8>>,) =
+        sqlx::query_as("SELECT digest FROM control_point_batches WHERE batch_id = $1")
+            .bind(batch_id)
+            .fetch_one(db)
+            .await
+            .map_err(D::map_err)?;
+    Ok(digest)
 }
 
 pub(super) async fn model<'c, D: Dialect>(

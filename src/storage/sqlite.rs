@@ -29,15 +29,16 @@ use sqlx::{Sqlite, SqlitePool, Transaction};
 
 use super::batch::{REPLAYED, check_replay};
 use super::shared::{
-    self, CoverageDelta, ModelRow, chunk_sizes, gap_nanos, plan_coverage, plan_orbit_batch,
-    plan_star_batch, sensor_code, star_sample,
+    self, CoverageDelta, ModelRow, chunk_sizes, gap_nanos, plan_control_point_batch, plan_coverage,
+    plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
 };
 use super::sql::{self, Dialect};
 use super::{
-    Batch, DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
-    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
-    StoreError, TelemetryStore, VersionStore, now,
+    Batch, ControlPointStore, DailyControlPoints, DailyCoverage, EopStore, IngestOutcome,
+    InstallationId, InstallationVersion, Job, JobId, JobRequest, JobStore, ModelId, ModelVersion,
+    NewCalibration, Ping, SavedCalibration, StoreError, TelemetryStore, VersionStore, now,
 };
+use crate::domain::control_points::ControlPoint;
 use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
 
 static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/sqlite");
@@ -62,6 +63,15 @@ static ORBIT_INSERTS: LazyLock<Vec<String>> = LazyLock::new(|| {
     power_of_two_shapes(
         "INSERT INTO orbit_samples (batch, t, x, y, z, vx, vy, vz) VALUES ",
         "(?, ?, ?, ?, ?, ?, ?, ?)",
+    )
+});
+
+/// `INSERT` statements for 1, 2, 4 … 256 control points, ten parameters a row.
+static CONTROL_POINT_INSERTS: LazyLock<Vec<String>> = LazyLock::new(|| {
+    power_of_two_shapes(
+        "INSERT INTO control_points \
+         (image_id, t, sample, pair, day, lat_deg, lon_deg, height_m, sigma_m, batch) VALUES ",
+        "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
 });
 
@@ -549,6 +559,92 @@ impl TelemetryStore for SqliteStore {
                 .await
                 .map_err(map_err)?;
         Ok(stamp)
+    }
+}
+
+#[async_trait]
+impl ControlPointStore for SqliteStore {
+    async fn ingest_control_point_batch(
+        &self,
+        batch: Batch<'_, ControlPoint>,
+    ) -> Result<IngestOutcome, StoreError> {
+        let rows = plan_control_point_batch(batch.samples)?;
+        let mut tx = self.begin_write().await?;
+        let seq: Option<i64> = sqlx::query_scalar(
+            "INSERT INTO control_point_batches (batch_id, points, received_at, digest) \
+             VALUES ($1, $2, $3, $4) ON CONFLICT (batch_id) DO NOTHING RETURNING seq",
+        )
+        .bind(batch.id)
+        .bind(batch.samples.len() as i64)
+        .bind(now().tai_nanos())
+        .bind(&batch.digest.as_bytes()[..])
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(map_err)?;
+        let Some(seq) = seq else {
+            let stored = sql::stored_control_point_digest::<Sqlite>(&mut *tx, batch.id).await?;
+            tx.rollback().await.map_err(map_err)?;
+            check_replay(&batch, stored.as_deref())?;
+            return Ok(REPLAYED);
+        };
+        let mut accepted = 0;
+        let mut rest = &rows[..];
+        for size in chunk_sizes(rows.len(), MAX_ROWS) {
+            let (chunk, tail) = rest.split_at(size);
+            rest = tail;
+            let mut query = sqlx::query(shape(&CONTROL_POINT_INSERTS, size));
+            for row in chunk {
+                let p = row.point;
+                query = query
+                    .bind(p.image_id.as_str())
+                    .bind(p.t.tai_nanos())
+                    .bind(row.sample)
+                    .bind(p.pair.as_str())
+                    .bind(row.day)
+                    .bind(p.ground.lat_deg)
+                    .bind(p.ground.lon_deg)
+                    .bind(p.ground.height_m)
+                    .bind(p.sigma_m)
+                    .bind(seq);
+            }
+            accepted += query
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?
+                .rows_affected();
+        }
+        let outcome = IngestOutcome {
+            accepted,
+            duplicates: batch.samples.len() as u64 - accepted,
+            replayed: false,
+        };
+        sqlx::query(
+            "UPDATE control_point_batches SET accepted = $1, duplicates = $2 WHERE seq = $3",
+        )
+        .bind(outcome.accepted as i64)
+        .bind(outcome.duplicates as i64)
+        .bind(seq)
+        .execute(&mut *tx)
+        .await
+        .map_err(map_err)?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(outcome)
+    }
+
+    async fn control_points(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<ControlPoint>, StoreError> {
+        sql::control_points(&self.reader, start, end).await
+    }
+
+    async fn control_point_summary(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<DailyControlPoints>, StoreError> {
+        sql::control_point_summary(&self.reader, start, end).await
     }
 }
 
