@@ -6,6 +6,7 @@
 pub mod absolute;
 pub mod calibration;
 pub mod compensation;
+pub mod control_points;
 pub mod dashboard;
 pub mod export;
 pub mod geolocation;
