@@ -13,9 +13,10 @@ use anyhow::{Context, bail};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use crate::domain::control_points::ControlPoint;
 use crate::domain::{OrbitSample, StarSample};
 use crate::wire::{
-    OrbitBatchDto, OrbitSampleDto, StarBatchDto, StarSampleDto, parse_orbit_samples,
+    ControlPointBatchDto, ControlPointDto, OrbitBatchDto, OrbitSampleDto, StarBatchDto, StarSampleDto, parse_orbit_samples,
     parse_star_samples,
 };
 
@@ -66,6 +67,27 @@ pub fn write_batches(
             batch_id: format!("{tag}-{name}"),
             frame: "J2000".into(),
             samples: chunk.iter().map(OrbitSampleDto::from).collect(),
+        };
+        write_json(&dir.join(format!("{name}.json")), &batch)?;
+        files += 1;
+    }
+    Ok(files)
+}
+
+/// Write control points as numbered batch files (`control-points-NNNNN.json`, one per
+/// day's worth at most [`BATCH_SIZE`] points); batch ids are `<tag>-control-points-NNNNN`.
+pub fn write_control_point_batches(
+    dir: &Path,
+    tag: &str,
+    points: &[ControlPoint],
+) -> anyhow::Result<usize> {
+    fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut files = 0;
+    for (k, chunk) in points.chunks(BATCH_SIZE).enumerate() {
+        let name = format!("{CONTROL_POINTS_PREFIX}{:05}", k + 1);
+        let batch = ControlPointBatchDto {
+            batch_id: format!("{tag}-{name}"),
+            points: chunk.iter().map(ControlPointDto::from).collect(),
         };
         write_json(&dir.join(format!("{name}.json")), &batch)?;
         files += 1;

@@ -20,7 +20,9 @@ use crate::domain::model::{
 };
 use crate::domain::orbit::OrbitTrack;
 use crate::domain::rotation::YawRollPitch;
-use crate::domain::simulator::{EpochTruth, SimulatedSpan, Simulator, SimulatorConfig};
+use crate::domain::simulator::{
+    EpochTruth, ImagingPlan, SimulatedControlPoint, SimulatedSpan, Simulator, SimulatorConfig,
+};
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, OrbitSample, Pair, PerModelPair, Sensor, StarSample};
 use crate::files;
@@ -77,15 +79,44 @@ pub fn simulate_to_dir(
         start.tai_nanos() / 1_000_000_000
     );
     let files = files::write_batches(out, &tag, &span.star_samples, &span.orbit_samples)?;
+    let points = simulated_control_points(&simulator, start, start.plus_seconds(hours * 3600.0))?;
+    let point_files = files::write_control_point_batches(
+        out,
+        &tag,
+        &points.iter().map(|p| p.point.clone()).collect::<Vec<_>>(),
+    )?;
     std::fs::write(out.join("alfe.toml"), config_for(&simulator).to_toml())
         .context("writing alfe.toml")?;
     files::write_json(&out.join("simulation.json"), &manifest)?;
     Ok(format!(
-        "wrote {files} batch files ({} star-sensor samples, {} orbit samples), alfe.toml and simulation.json to {}",
+        "wrote {files} batch files ({} star-sensor samples, {} orbit samples), {point_files} \
+         control-point files ({} points of {} images), alfe.toml and simulation.json to {}",
         span.star_samples.len(),
         span.orbit_samples.len(),
+        points.len(),
+        points.iter().map(|p| p.point.image_id.as_str()).collect::<std::collections::HashSet<_>>().len(),
         out.display()
     ))
+}
+
+/// The control points of the simulator's images starting in `[start, end)`, with the
+/// default imaging plan (`ImagingPlan`: 6 images a descending pass, 40 points each).
+pub fn simulated_control_points(
+    simulator: &Simulator,
+    start: Instant,
+    end: Instant,
+) -> anyhow::Result<Vec<SimulatedControlPoint>> {
+    let plan = ImagingPlan::default();
+    let optics = crate::checkpoints::optics_of(simulator);
+    let mut points = Vec::new();
+    for image in simulator.images(start, end, &plan) {
+        points.extend(
+            simulator
+                .control_points(&image, &plan, &optics)
+                .with_context(|| format!("tracing the control points of {}", image.id.as_str()))?,
+        );
+    }
+    Ok(points)
 }
 
 /// Samples with `start <= t < end`.

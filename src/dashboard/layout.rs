@@ -17,16 +17,18 @@ pub enum Nav {
     Overview,
     Evolution,
     Accuracy,
+    Absolute,
 }
 
 impl Nav {
-    const ALL: [Nav; 3] = [Nav::Overview, Nav::Evolution, Nav::Accuracy];
+    const ALL: [Nav; 4] = [Nav::Overview, Nav::Evolution, Nav::Accuracy, Nav::Absolute];
 
     fn href(self) -> &'static str {
         match self {
             Nav::Overview => "/",
             Nav::Evolution => "/evolution",
             Nav::Accuracy => "/accuracy",
+            Nav::Absolute => "/absolute",
         }
     }
 
@@ -35,6 +37,7 @@ impl Nav {
             Nav::Overview => "Overview",
             Nav::Evolution => "Evolution",
             Nav::Accuracy => "Accuracy",
+            Nav::Absolute => "Absolute",
         }
     }
 }

@@ -17,6 +17,7 @@
 //! frame, [`error`] the error pages, [`svg`] the charts. The routes are GET only;
 //! `http::app` puts them behind the read token when one is configured.
 
+pub mod absolute;
 pub mod accuracy;
 pub mod error;
 pub mod evolution;
@@ -47,6 +48,8 @@ pub fn router(app: App) -> Router {
         .route("/models/{id}", get(model::model_page))
         .route("/evolution", get(evolution::evolution))
         .route("/accuracy", get(accuracy::accuracy))
+        .route("/absolute", get(absolute::absolute_index))
+        .route("/absolute/{id}", get(absolute::absolute_page))
         .with_state(Pages {
             app,
             caches: Arc::default(),

@@ -46,7 +46,7 @@
 //!
 //! Iteratively reweighted: with `q_i` the point's residual (inside its image, i.e. with
 //! the image's offset removed) over its σ, and ŝ the robust scale (the median of q over
-//! `√(2 ln 2)`, the median of a 2-D Gaussian's radius), Huber weights `min(1, k·ŝ/q)`
+//! `√(2 ln 2)`, the median of a 2-D Gaussian's radius; never below 0.1), Huber weights `min(1, k·ŝ/q)`
 //! (k = 2), and from the third pass on, points with `q > 4·ŝ` are left out (weight 0) and
 //! flagged as outliers. A 2-D Gaussian radius passes 4σ with probability e⁻⁸ ≈ 3·10⁻⁴.
 //!
@@ -66,6 +66,9 @@ use super::{Error, YawRollPitch};
 
 /// The median of the radius of a 2-D standard Gaussian, `√(2 ln 2)`.
 const RAYLEIGH_MEDIAN: f64 = 1.177_410_022_515_474_7;
+/// The robust scale never drops below this share of the points' own σ: points far better
+/// than they claim (exact simulated ones) must not turn each other into outliers.
+const MIN_ROBUST_SCALE: f64 = 0.1;
 /// Passes of reweighting before outliers are left out.
 const PASSES_BEFORE_REJECTION: usize = 2;
 
@@ -509,12 +512,12 @@ fn within_image(row: &Row, solution: &Solution) -> WithinImage {
     }
 }
 
-/// ŝ: the median radius over the 2-D Gaussian's, floored so exact data do not divide by 0.
+/// ŝ: the median radius over the 2-D Gaussian's, floored at [`MIN_ROBUST_SCALE`].
 fn robust_scale(q: &[f64]) -> f64 {
     let mut sorted = q.to_vec();
     sorted.sort_unstable_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
-    (median / RAYLEIGH_MEDIAN).max(1e-9)
+    (median / RAYLEIGH_MEDIAN).max(MIN_ROBUST_SCALE)
 }
 
 /// One weighted solve with the image effects eliminated (see the module docs).

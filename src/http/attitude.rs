@@ -26,7 +26,7 @@ use crate::domain::{Instant, Pair, PerSensor, Sensor};
 use crate::service::compensation::{
     BLOCKING_THRESHOLD, BatchError, Item, ItemFailure, Position, Prepared, Resolved,
 };
-use crate::storage::{InstallationId, ModelId};
+use crate::storage::{AbsoluteId, InstallationId, ModelId};
 use crate::wire::{Parsed, QuaternionDto, SampleError};
 
 pub fn router() -> OpenApiRouter<App> {
@@ -126,6 +126,16 @@ pub struct CompensationResultDto {
     /// With `version_policy = "interpolate"`: the two versions blended and their weights.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub blend: Option<[BlendPart; 2]>,
+    /// `q_j2000_from_body · R_ABS(u)`, when an absolute version covers `t` and u.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_j2000_from_body_absolute: Option<QuaternionDto>,
+    /// `R_ABS(u)`'s yaw/roll/pitch, arcsec, when one applies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub absolute_arcsec: Option<YawRollPitch>,
+    /// The absolute version applied; null when none covers `t` and u.
+    #[schema(value_type = Option<String>)]
+    pub absolute_version: Option<AbsoluteId>,
 }
 
 impl CompensationResultDto {
@@ -149,6 +159,12 @@ impl CompensationResultDto {
                     weight,
                 })
             }),
+            q_j2000_from_body_absolute: compensated
+                .absolute
+                .as_ref()
+                .map(|a| to_dto(&a.r_j2000_from_body)),
+            absolute_arcsec: compensated.absolute.as_ref().map(|a| a.angles_arcsec),
+            absolute_version: compensated.absolute.as_ref().map(|a| *a.version),
         }
     }
 }

@@ -245,7 +245,8 @@ fn render(
 fn csv(results: &[CompensationResultDto]) -> String {
     let mut out = String::with_capacity(64 + 300 * results.len());
     out.push_str(
-        "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version\n",
+        "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version,\
+         wa,xa,ya,za,absolute_version\n",
     );
     for r in results {
         let (q, q0, lfe) = (
@@ -258,7 +259,7 @@ fn csv(results: &[CompensationResultDto]) -> String {
             None => &"",
         };
         // `{}` of an f64 is its shortest exact decimal: the CSV reads back bit for bit.
-        writeln!(
+        write!(
             out,
             "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.t,
@@ -277,6 +278,12 @@ fn csv(results: &[CompensationResultDto]) -> String {
             r.arg_lat_deg,
             model_version
         )
+        .expect("writing to a String");
+        // The absolute attitude's columns stay empty where no absolute version applies.
+        match (r.q_j2000_from_body_absolute, r.absolute_version) {
+            (Some(qa), Some(id)) => writeln!(out, ",{},{},{},{},{id}", qa.w, qa.x, qa.y, qa.z),
+            _ => writeln!(out, ",,,,,"),
+        }
         .expect("writing to a String");
     }
     out
@@ -335,7 +342,7 @@ fn aem(satellite: &str, results: &[CompensationResultDto]) -> Aem {
     responses(
         (status = 200, description = "The compensation of every epoch, in the format `Accept` asks for (JSON by default)", content(
             (CompensationBatchDto = "application/json"),
-            (String = "text/csv", example = "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version"),
+            (String = "text/csv", example = "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version,wa,xa,ya,za,absolute_version"),
             (String = "application/ccsds-aem"),
         )),
         (status = 400, description = "Missing or malformed query parameters", body = ErrorBody),

@@ -3,6 +3,7 @@
 //! `"finals2000A"` when the stored EOP cover the request's times, else `"none"`.
 
 use axum::Json;
+use axum::http::StatusCode;
 use axum::extract::State;
 use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
@@ -14,7 +15,7 @@ use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::geolocation::{AccuracyStats, Camera, Geodetic};
 use crate::domain::{Instant, Pair};
-use crate::service::geolocation::{self, GeolocationError, PointFailure, Target};
+use crate::service::geolocation::{self, AttitudeChoice, GeolocationError, PointFailure, Target};
 use crate::wire::SampleError;
 
 pub fn router() -> OpenApiRouter<App> {
@@ -52,6 +53,9 @@ pub struct GeolocateRequestDto {
     pub points: Vec<GeolocatePointDto>,
     /// Use the compensated attitude (default) or the initial one.
     pub compensated: Option<bool>,
+    /// Geolocate with the absolute correction on top of the compensation (default false);
+    /// 409 `not_covered` naming the points no absolute version covers.
+    pub absolute: Option<bool>,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
@@ -139,6 +143,9 @@ pub struct AccuracyResponseDto {
     pub initial: AccuracyStatsDto,
     /// With the compensated attitude.
     pub compensated: AccuracyStatsDto,
+    /// With the absolute correction on top, when an absolute version covers every check point.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub absolute: Option<AccuracyStatsDto>,
 }
 
 fn parse_pair(pair: &str) -> ApiResult<Pair> {
@@ -213,6 +220,25 @@ fn refused(e: GeolocationError, what: &str) -> ApiError {
         GeolocationError::Store(e) => e.into(),
         GeolocationError::NoModel(message) => ApiError::no_model(message),
         GeolocationError::Task(message) => ApiError::internal(message),
+        GeolocationError::NotCovered(indices) => ApiError::new(
+            StatusCode::CONFLICT,
+            "not_covered",
+            format!(
+                "no absolute version covers {} of the {what}: their orbit position lies outside \
+                 every version's arg_lat_coverage_deg (GET /v1/absolute-versions)",
+                indices.len()
+            ),
+        )
+        .with_details(
+            indices
+                .into_iter()
+                .map(|index| SampleError {
+                    index,
+                    field: "t".to_owned(),
+                    reason: "no absolute version covers this point's orbit position".to_owned(),
+                })
+                .collect::<Vec<_>>(),
+        ),
         GeolocationError::Points(points) => invalid(
             points
                 .into_iter()
@@ -244,7 +270,7 @@ fn refused(e: GeolocationError, what: &str) -> ApiError {
         (status = 200, description = "One ground point per requested point, in request order", body = GeolocateResponseDto),
         (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody),
-        (status = 409, description = "No model version yet", body = ErrorBody),
+        (status = 409, description = "No model version yet, or (`absolute`) no absolute version covers the points in `details`", body = ErrorBody),
         (status = 413, body = ErrorBody),
         (status = 415, description = "Body not sent as application/json", body = ErrorBody),
         (status = 422, description = "Points that cannot be geolocated, with index, field and reason", body = ErrorBody),
@@ -279,8 +305,19 @@ async fn geolocate_points(
     if !errors.is_empty() {
         return Err(invalid(errors, "points"));
     }
-    let compensated = request.compensated.unwrap_or(true);
-    let geolocated = geolocation::geolocate_points(&app, pair, targets, compensated)
+    let attitude = match (request.compensated, request.absolute) {
+        (Some(false), Some(true)) => {
+            return Err(ApiError::unprocessable(
+                "invalid_attitude",
+                "the absolute correction sits on the compensated attitude: \
+                 absolute: true needs compensated: true",
+            ));
+        }
+        (_, Some(true)) => AttitudeChoice::Absolute,
+        (Some(false), _) => AttitudeChoice::Initial,
+        _ => AttitudeChoice::Compensated,
+    };
+    let geolocated = geolocation::geolocate_points(&app, pair, targets, attitude)
         .await
         .map_err(|e| refused(e, "points"))?;
     Ok(Json(GeolocateResponseDto {
@@ -375,5 +412,6 @@ async fn accuracy(
     Ok(Json(AccuracyResponseDto {
         initial: accuracy.initial.into(),
         compensated: accuracy.compensated.into(),
+        absolute: accuracy.absolute.map(Into::into),
     }))
 }

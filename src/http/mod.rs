@@ -15,6 +15,7 @@ use utoipa_axum::router::OpenApiRouter;
 
 use crate::app::App;
 
+pub mod absolute;
 pub mod admin;
 pub mod attitude;
 pub mod auth;
@@ -59,6 +60,7 @@ impl utoipa::Modify for BearerScheme {
 /// The routes with their OpenAPI description, before state and layers.
 pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
     let v1_read = OpenApiRouter::new()
+        .merge(absolute::router())
         .merge(attitude::router())
         .merge(control_points::router())
         .merge(export::router())

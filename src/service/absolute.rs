@@ -17,7 +17,7 @@ use crate::domain::absolute::{self, AbsoluteFit, Observation};
 use crate::domain::control_points::ControlPoint;
 use crate::domain::geolocation::LightModel;
 use crate::domain::{Instant, Pair};
-use crate::service::geolocation::compensated_lines;
+use crate::service::geolocation::{GeolocationError, compensated_lines};
 use crate::storage::{
     AbsoluteDetail, AbsoluteSummary, ImageSummary, InstallationId, InstallationVersion, ModelId,
     ModelVersion, NewAbsolute, NewCalibration, PointResidual, StoreError, now,
@@ -114,7 +114,10 @@ pub async fn fit_for_job(
         let times = indices.iter().map(|&i| points[i].t).collect();
         let found = compensated_lines(app, pair, times, Arc::clone(&snapshot))
             .await
-            .map_err(|e| AbsoluteError::Task(e.to_string()))?;
+            .map_err(|e| match e {
+                GeolocationError::Store(e) => AbsoluteError::Store(e),
+                other => AbsoluteError::Task(other.to_string()),
+            })?;
         lines.extend(indices.into_iter().zip(found));
     }
     lines.sort_by_key(|(i, _)| *i);
@@ -178,29 +181,33 @@ pub async fn fit_for_job(
             m_xy_px: residual.m_xy_px,
         })
         .collect();
+    let times: Vec<Instant> = used.iter().map(|&i| points[i].t).collect();
     Ok(AbsoluteOutcome::Fitted(Box::new(new_absolute(
-        start,
-        end,
+        (start, end),
         &fit,
         &observations,
+        &times,
         summary_images,
         unusable,
     ))))
 }
 
 fn new_absolute(
-    start: Instant,
-    end: Instant,
+    (start, end): (Instant, Instant),
     fit: &AbsoluteFit,
     observations: &[Observation],
+    times: &[Instant],
     images: Vec<ImageSummary>,
     unusable: u64,
 ) -> NewAbsolute {
     let points = observations
         .iter()
+        .zip(times)
         .zip(&fit.residual_px)
         .zip(&fit.outlier)
-        .map(|((o, &(x_px, y_px)), &outlier)| PointResidual {
+        .map(|(((o, &t), &(x_px, y_px)), &outlier)| PointResidual {
+            t,
+            sample: o.sample,
             arg_lat_deg: o.arg_lat_deg,
             image: o.image as u32,
             x_px,

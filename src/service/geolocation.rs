@@ -59,6 +59,9 @@ pub enum GeolocationError {
     /// Each failing point by its index in the request, in order.
     #[error("{} points cannot be geolocated", .0.len())]
     Points(Vec<(usize, PointFailure)>),
+    /// The absolute attitude was asked for, and no absolute version covers these points.
+    #[error("no absolute version covers {} of the points", .0.len())]
+    NotCovered(Vec<usize>),
     /// The computation's thread failed.
     #[error("geolocation task failed: {0}")]
     Task(String),
@@ -119,6 +122,8 @@ pub async fn compensated_lines(
 pub struct Accuracy {
     pub initial: AccuracyStats,
     pub compensated: AccuracyStats,
+    /// With the absolute correction, when a version covers every check point.
+    pub absolute: Option<AccuracyStats>,
 }
 
 /// Ground points of `targets` of `pair`, with the compensated attitude or the initial one.
@@ -126,11 +131,11 @@ pub async fn geolocate_points(
     app: &App,
     pair: Pair,
     targets: Vec<Target>,
-    compensated: bool,
+    attitude: AttitudeChoice,
 ) -> Result<Geolocated, GeolocationError> {
     let job = Job::load(app, pair, targets).await?;
     let eop_applied = job.eop_covers_targets();
-    let points = job.run(move |job| job.geolocate(compensated)).await?;
+    let points = job.run(move |job| job.geolocate(attitude)).await?;
     metrics::counter!("alfe_geolocations_total").increment(points.len() as u64);
     Ok(Geolocated {
         points,
@@ -164,7 +169,20 @@ pub async fn accuracy(
 struct Line {
     initial: LineGeometry,
     compensated: LineGeometry,
+    /// With the absolute correction on top, when a version covers the line.
+    absolute: Option<LineGeometry>,
     arg_lat_deg: f64,
+}
+
+/// Which attitude a geolocation uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AttitudeChoice {
+    /// The pair's attitude as its sensors give it.
+    Initial,
+    /// With the LFE compensation (eq 14).
+    Compensated,
+    /// Compensated, then the absolute correction from control points.
+    Absolute,
 }
 
 /// Finds the line geometry of a pair at any stored time, remembering the last one: the
@@ -236,6 +254,10 @@ impl Lines<'_> {
                 r_j2000_from_body: compensated.r_j2000_from_body,
                 ..base
             },
+            absolute: compensated.absolute.as_ref().map(|a| LineGeometry {
+                r_j2000_from_body: a.r_j2000_from_body,
+                ..base
+            }),
             arg_lat_deg,
         };
         self.last = Some((t, line));
@@ -326,16 +348,20 @@ impl Job {
         })
     }
 
-    fn geolocate(&self, compensated: bool) -> Result<Vec<Geodetic>, GeolocationError> {
+    fn geolocate(&self, attitude: AttitudeChoice) -> Result<Vec<Geodetic>, GeolocationError> {
         let mut lines = self.lines();
         let mut failures = Failures::default();
+        let mut uncovered = Vec::new();
         let mut points = Vec::with_capacity(self.targets.len());
         for (index, target) in self.targets.iter().enumerate() {
             let point = lines.at(target.t).and_then(|line| {
-                let geometry = if compensated {
-                    line.compensated
-                } else {
-                    line.initial
+                let geometry = match attitude {
+                    AttitudeChoice::Initial => line.initial,
+                    AttitudeChoice::Compensated => line.compensated,
+                    AttitudeChoice::Absolute => line.absolute.unwrap_or_else(|| {
+                        uncovered.push(index);
+                        line.compensated
+                    }),
                 };
                 geolocate(
                     &geometry,
@@ -352,6 +378,9 @@ impl Job {
             }
         }
         failures.into_result()?;
+        if !uncovered.is_empty() {
+            return Err(GeolocationError::NotCovered(uncovered));
+        }
         Ok(points)
     }
 
@@ -360,6 +389,8 @@ impl Job {
         let mut lines = self.lines();
         let mut failures = Failures::default();
         let (mut initial, mut compensated) = (Vec::new(), Vec::new());
+        // `None` once a check point has no absolute version.
+        let mut absolute = Some(Vec::new());
         for (index, (target, reference)) in self.targets.iter().zip(references).enumerate() {
             let errors = lines.at(target.t).and_then(|line| {
                 // The ground-track direction: the satellite's Earth-fixed velocity.
@@ -383,12 +414,17 @@ impl Job {
                     .map(|g| point_error_px(&g, reference, &track, gsd_m))
                     .map_err(missed)
                 };
-                Ok((error(&line.initial)?, error(&line.compensated)?))
+                let with_absolute = line.absolute.as_ref().map(error).transpose()?;
+                Ok((error(&line.initial)?, error(&line.compensated)?, with_absolute))
             });
             match errors {
-                Ok((i, c)) => {
+                Ok((i, c, a)) => {
                     initial.push(i);
                     compensated.push(c);
+                    match (a, absolute.as_mut()) {
+                        (Some(a), Some(list)) => list.push(a),
+                        _ => absolute = None,
+                    }
                 }
                 Err(e) => record(&mut failures, index, e),
             }
@@ -397,6 +433,7 @@ impl Job {
         Ok(Accuracy {
             initial: accuracy_stats(&initial),
             compensated: accuracy_stats(&compensated),
+            absolute: absolute.map(|list| accuracy_stats(&list)),
         })
     }
 }

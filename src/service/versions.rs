@@ -2,7 +2,10 @@
 
 use crate::app::App;
 use crate::domain::Pair;
-use crate::storage::{InstallationVersion, Job, JobId, ModelId, ModelVersion, StoreError};
+use crate::storage::{
+    AbsoluteDetail, AbsoluteId, AbsoluteVersion, InstallationVersion, Job, JobId, ModelId,
+    ModelVersion, StoreError,
+};
 
 /// Jobs the API lists.
 pub const JOBS_LISTED: u32 = 100;
@@ -19,6 +22,18 @@ pub async fn model(app: &App, id: ModelId) -> Result<Option<ModelVersion>, Store
 /// Installation versions, newest epoch first.
 pub async fn installations(app: &App) -> Result<Vec<InstallationVersion>, StoreError> {
     app.store().installations().await
+}
+
+/// Absolute-correction versions, newest epoch first.
+pub async fn absolute_versions(app: &App) -> Result<Vec<AbsoluteVersion>, StoreError> {
+    app.store().absolute_versions().await
+}
+
+pub async fn absolute_version(
+    app: &App,
+    id: AbsoluteId,
+) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError> {
+    app.store().absolute_version(id).await
 }
 
 pub async fn job(app: &App, id: JobId) -> Result<Option<Job>, StoreError> {

@@ -47,6 +47,8 @@ pub struct AbsoluteDetail {
 /// One control point after the fit.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PointResidual {
+    pub t: Instant,
+    pub sample: f64,
     pub arg_lat_deg: f64,
     /// Its index in [`AbsoluteDetail::images`].
     pub image: u32,

@@ -48,7 +48,7 @@ async fn get_page(app: &TestApp, path: &str, token: Option<&str>) -> (StatusCode
 }
 
 /// A 200 HTML5 page.
-async fn html_ok(app: &TestApp, path: &str, token: Option<&str>) -> String {
+pub(crate) async fn html_ok(app: &TestApp, path: &str, token: Option<&str>) -> String {
     let (status, content_type, body) = get_page(app, path, token).await;
     assert_eq!(status, StatusCode::OK, "{path}: {body}");
     assert!(
@@ -60,7 +60,7 @@ async fn html_ok(app: &TestApp, path: &str, token: Option<&str>) -> String {
 }
 
 /// The checks every page passes: HTML5 shell, balanced SVG, no raw NaN in the drawing.
-fn assert_well_formed(path: &str, body: &str) {
+pub(crate) fn assert_well_formed(path: &str, body: &str) {
     assert!(body.starts_with("<!DOCTYPE html>"), "{path}");
     assert!(body.trim_end().ends_with("</html>"), "{path}");
     assert!(body.contains("<nav") || body.contains("<header>"), "{path}");
@@ -176,6 +176,11 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
         html_ok(&empty, "/accuracy", token)
             .await
             .contains("id=\"no-accuracy\"")
+    );
+    assert!(
+        html_ok(&empty, "/absolute", token)
+            .await
+            .contains("id=\"absolute-none\"")
     );
     let day = html_ok(&empty, "/?day=2022-01-01", token).await;
     assert!(
@@ -329,6 +334,8 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
         &NewCalibration {
             installation: old_installation.into(),
             models: vec![old_model.into()],
+            absolute: None,
+            absolute_skipped: None,
         },
     )
     .await;
@@ -405,7 +412,7 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
 }
 
 /// The Chromium binary: `ALFE_CHROMIUM`, else the first of the usual names on `PATH`.
-fn chromium() -> Option<PathBuf> {
+pub(crate) fn chromium() -> Option<PathBuf> {
     if let Some(path) = std::env::var_os("ALFE_CHROMIUM") {
         return Some(PathBuf::from(path));
     }
@@ -421,7 +428,7 @@ fn chromium() -> Option<PathBuf> {
     .find(|candidate| candidate.is_file())
 }
 
-fn screenshot_dir() -> PathBuf {
+pub(crate) fn screenshot_dir() -> PathBuf {
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target"));
@@ -499,7 +506,7 @@ fn console_problems(stderr: &str) -> Vec<&str> {
 }
 
 /// Screenshot `url` into `file` and check the page's DOM after load.
-fn check_in_browser(browser: &Path, url: &str, file: &Path, charts: usize) {
+pub(crate) fn check_in_browser(browser: &Path, url: &str, file: &Path, charts: usize) {
     let _ = std::fs::remove_file(file);
     let (_, stderr) = run_browser(
         browser,

@@ -124,6 +124,8 @@ fn calibration() -> NewCalibration {
                 }
             })
             .collect(),
+        absolute: None,
+        absolute_skipped: None,
     }
 }
 
@@ -270,12 +272,15 @@ async fn csv_export_has_the_documented_columns_and_exact_values() {
         let mut lines = body.lines();
         assert_eq!(
             lines.next().unwrap(),
-            "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version"
+            "t,pair,w,x,y,z,w0,x0,y0,z0,yaw_arcsec,roll_arcsec,pitch_arcsec,arg_lat_deg,model_version,\
+             wa,xa,ya,za,absolute_version"
         );
         let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
         assert_eq!(rows.len(), expected.len());
         for (row, e) in rows.iter().zip(&expected) {
-            assert_eq!(row.len(), 15);
+            assert_eq!(row.len(), 20);
+            // No absolute version here: its columns are empty.
+            assert!(row[15..].iter().all(|v| v.is_empty()), "{row:?}");
             assert_eq!((row[0], row[1], row[14]), (e["t"].as_str().unwrap(), "ss12", e["model_version"].as_str().unwrap()));
             let numbers: Vec<f64> = row[2..14].iter().map(|v| v.parse().unwrap()).collect();
             let want: Vec<f64> = [

@@ -8,6 +8,7 @@
 #[path = "../common/mod.rs"]
 mod common;
 
+mod absolute_http;
 mod ccsds_interop;
 mod cli;
 mod container;

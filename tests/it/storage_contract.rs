@@ -334,6 +334,8 @@ fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
     NewCalibration {
         installation,
         models,
+        absolute: None,
+        absolute_skipped: None,
     }
 }
 
@@ -344,6 +346,7 @@ fn request(day: &str) -> JobRequest {
         end: start.plus_seconds(86_400.0),
         segments: 20,
         harmonics: 8,
+        absolute: true,
     }
 }
 

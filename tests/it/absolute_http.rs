@@ -1,0 +1,274 @@
+//! Issue 13's acceptance over real HTTP on SQLite: simulated telemetry and control points
+//! (per-point noise, per-image offsets, gross mismatches) ingested, a recalibration job
+//! fitting the absolute correction beside the LFE versions, then hold-out images of every
+//! mode scored by `/v1/accuracy` against the simulator's own ray trace of their true pixels
+//! (`Simulator::true_ground_point`), never against `domain::geolocation`.
+
+use std::collections::{HashMap, HashSet};
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use crate::common::{ADMIN_TOKEN, Backend, Database, TestApp, get_json, ingest_span, post_json};
+use crate::dashboard::{check_in_browser, chromium, html_ok, screenshot_dir};
+use alfe::checkpoints::optics_of;
+use alfe::domain::simulator::{ImagingPlan, Simulator, SimulatorConfig};
+use alfe::domain::{Instant, Pair};
+use alfe::report::{config_for, simulated_control_points};
+use alfe::wire::{ControlPointBatchDto, ControlPointDto};
+
+const DAY_S: f64 = 86_400.0;
+const GSD_M: f64 = 20.0;
+/// Check points per hold-out image (its true pixels: no match errors).
+const CHECK_POINTS_PER_IMAGE: usize = 25;
+
+/// What one scenario measured: the mean over hold-out images of m_xy, px.
+#[derive(Debug)]
+struct Scores {
+    /// Per pair: (images, mean relative-only m_xy, mean absolute m_xy).
+    per_pair: HashMap<Pair, (usize, f64, f64)>,
+    /// The reference mode's relative-only mean: the issue's yardstick.
+    reference_relative: f64,
+    /// Hold-out images no absolute version covered (scored relative-only, not counted above).
+    uncovered: usize,
+    gross: usize,
+    gross_flagged: usize,
+    good: usize,
+    good_flagged: usize,
+}
+
+async fn post_control_points(app: &TestApp, points: &[alfe::domain::control_points::ControlPoint]) {
+    for (k, chunk) in points.chunks(10_000).enumerate() {
+        let body = ControlPointBatchDto {
+            batch_id: format!("gcp-{k}"),
+            points: chunk.iter().map(ControlPointDto::from).collect(),
+        };
+        let (status, answer) = post_json(
+            app,
+            "/v1/control-points",
+            &serde_json::to_value(&body).unwrap(),
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::OK, "{answer}");
+        assert_eq!(answer["accepted"], chunk.len());
+    }
+}
+
+/// Queue a recalibration of `[start, end)` and wait for it; the finished job.
+async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
+    let (status, job) = post_json(
+        app,
+        "/v1/admin/recalibrations",
+        &json!({"start": start.to_string(), "end": end.to_string()}),
+        Some(ADMIN_TOKEN),
+    )
+    .await;
+    assert_eq!(status, StatusCode::ACCEPTED, "{job}");
+    let id = job["job_id"].as_str().unwrap().to_owned();
+    for _ in 0..1500 {
+        let (_, job) = get_json(app, &format!("/v1/admin/recalibrations/{id}"), Some(ADMIN_TOKEN)).await;
+        match job["status"].as_str().unwrap() {
+            "succeeded" => return job,
+            "failed" => panic!("recalibration failed: {job}"),
+            _ => tokio::time::sleep(std::time::Duration::from_millis(200)).await,
+        }
+    }
+    panic!("recalibration did not finish in 300 s");
+}
+
+/// Days `first..first + 2` calibrate (telemetry and control points), day `first + 2` is
+/// the hold-out (telemetry only).
+async fn scenario(first_day: f64) -> Scores {
+    let config = SimulatorConfig::default();
+    let epoch = config.reference_epoch;
+    let simulator = Simulator::new(config).unwrap();
+    let start = epoch.plus_seconds(first_day * DAY_S);
+    let holdout = start.plus_seconds(2.0 * DAY_S);
+    let end = holdout.plus_seconds(DAY_S);
+    let span = simulator.run(start, 3.0 * DAY_S);
+    let control = simulated_control_points(&simulator, start, holdout).unwrap();
+
+    let database = Database::fresh(Backend::Sqlite).await;
+    let mut service_config = config_for(&simulator);
+    service_config.absolute.window_days = 2.0;
+    let app = TestApp::spawn(service_config, &database).await;
+    ingest_span(&app, &span, "abs").await;
+    let points: Vec<_> = control.iter().map(|p| p.point.clone()).collect();
+    post_control_points(&app, &points).await;
+
+    let job = recalibrate(&app, start, holdout.plus_seconds(-0.25)).await;
+    let absolute_id = job["absolute_version"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no absolute version: {job}"))
+        .to_owned();
+    for _ in 0..100 {
+        if app.state.catalog().snapshot().model_count == 2 {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    // The catalog refreshes every 0.5 s; one more period for the absolute version.
+    tokio::time::sleep(std::time::Duration::from_millis(1200)).await;
+
+    // Outlier flags against the simulator's own record of which matches were gross.
+    let (status, version) =
+        get_json(&app, &format!("/v1/absolute-versions/{absolute_id}"), None).await;
+    assert_eq!(status, StatusCode::OK, "{version}");
+    let truth: HashMap<(String, i64, u64), bool> = control
+        .iter()
+        .map(|p| {
+            (
+                (
+                    p.point.image_id.as_str().to_owned(),
+                    p.point.t.tai_nanos(),
+                    p.point.sample.to_bits(),
+                ),
+                p.gross,
+            )
+        })
+        .collect();
+    let images: Vec<String> = version["detail"]["images"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i["image_id"].as_str().unwrap().to_owned())
+        .collect();
+    let (mut gross, mut gross_flagged, mut good, mut good_flagged) = (0, 0, 0, 0);
+    for p in version["detail"]["points"].as_array().unwrap() {
+        let t: Instant = p["t"].as_str().unwrap().parse().unwrap();
+        let key = (
+            images[p["image"].as_u64().unwrap() as usize].clone(),
+            t.tai_nanos(),
+            p["sample"].as_f64().unwrap().to_bits(),
+        );
+        let flagged = p["outlier"].as_bool().unwrap();
+        if truth[&key] {
+            gross += 1;
+            gross_flagged += usize::from(flagged);
+        } else {
+            good += 1;
+            good_flagged += usize::from(flagged);
+        }
+    }
+    assert_eq!(gross + good, version["points"].as_u64().unwrap() as usize);
+
+    // The dashboard draws the version: its correction and both residual charts.
+    let page = html_ok(&app, &format!("/absolute/{absolute_id}"), None).await;
+    assert!(page.contains("id=\"absolute-shown\""), "{page}");
+    assert!(page.contains("data-series=\"outliers\"") && page.contains("data-series=\"roll\""));
+    if let Some(browser) = chromium() {
+        let url = app.url(&format!("/absolute/{absolute_id}"));
+        let file = screenshot_dir().join(format!("absolute-day{first_day}.png"));
+        std::fs::create_dir_all(screenshot_dir()).unwrap();
+        tokio::task::spawn_blocking(move || check_in_browser(&browser, &url, &file, 3))
+            .await
+            .unwrap();
+    } else {
+        assert!(
+            !std::env::var("ALFE_REQUIRE_BROWSER").is_ok_and(|v| v == "1"),
+            "chromium not found, and ALFE_REQUIRE_BROWSER=1"
+        );
+    }
+
+    // Hold-out images, each scored in every mode whose sensors are valid over it.
+    let plan = ImagingPlan::default();
+    let optics = optics_of(&simulator);
+    let mut sums: HashMap<Pair, (usize, f64, f64)> = HashMap::new();
+    let mut uncovered = 0;
+    for image in simulator.images(holdout, end.plus_seconds(-600.0), &plan) {
+        let valid = simulator.valid_over(image.start, image.start.plus_seconds(image.duration_s));
+        let check_points: Vec<Value> = (0..CHECK_POINTS_PER_IMAGE)
+            .map(|k| {
+                let t = image.start.plus_seconds(image.duration_s * (k as f64 + 0.5) / CHECK_POINTS_PER_IMAGE as f64);
+                let sample = ((k * 397) % 3000) as f64 + 0.25;
+                let height_m = ((k * 131) % 2000) as f64;
+                let ground = simulator.true_ground_point(t, sample, height_m, &optics).unwrap();
+                json!({"t": t.to_string(), "sample": sample, "ref_lat_deg": ground.lat_deg,
+                       "ref_lon_deg": ground.lon_deg, "ref_height_m": ground.height_m})
+            })
+            .collect();
+        for pair in Pair::ALL {
+            let (a, b) = pair.sensors();
+            if !(valid[a.index()] && valid[b.index()]) {
+                continue;
+            }
+            let (status, body) = post_json(
+                &app,
+                "/v1/accuracy",
+                &json!({"pair": pair.as_str(), "gsd_m": GSD_M, "check_points": check_points}),
+                None,
+            )
+            .await;
+            assert_eq!(status, StatusCode::OK, "{body}");
+            let Some(absolute) = body["absolute"]["m_xy"].as_f64() else {
+                uncovered += 1;
+                continue;
+            };
+            let entry = sums.entry(pair).or_default();
+            entry.0 += 1;
+            entry.1 += body["compensated"]["m_xy"].as_f64().unwrap();
+            entry.2 += absolute;
+        }
+    }
+    app.stop().await;
+    database.drop_it().await;
+    let per_pair: HashMap<Pair, (usize, f64, f64)> = sums
+        .into_iter()
+        .map(|(pair, (n, relative, absolute))| (pair, (n, relative / n as f64, absolute / n as f64)))
+        .collect();
+    Scores {
+        reference_relative: per_pair[&Pair::Ss23].1,
+        per_pair,
+        uncovered,
+        gross,
+        gross_flagged,
+        good,
+        good_flagged,
+    }
+}
+
+fn report(label: &str, scores: &Scores) {
+    let mut pairs: Vec<_> = scores.per_pair.iter().collect();
+    pairs.sort_by_key(|(p, _)| p.as_str());
+    for (pair, (n, relative, absolute)) in pairs {
+        println!(
+            "{label}: {pair}: {n} hold-out images, mean m_xy relative-only {relative:.3} px → absolute {absolute:.3} px \
+             ({:.3}× the reference mode's relative-only {:.3} px)",
+            absolute / scores.reference_relative,
+            scores.reference_relative
+        );
+    }
+    println!(
+        "{label}: outliers flagged: {}/{} gross, {}/{} good; {} image-mode pairs outside the coverage",
+        scores.gross_flagged, scores.gross, scores.good_flagged, scores.good, scores.uncovered
+    );
+}
+
+fn check(scores: &Scores, ratio: f64) {
+    let modes: HashSet<Pair> = scores.per_pair.keys().copied().collect();
+    assert_eq!(modes.len(), 3, "every mode scored: {modes:?}");
+    for (pair, (_, _, absolute)) in &scores.per_pair {
+        assert!(
+            *absolute <= ratio * scores.reference_relative,
+            "{pair}: {absolute} px against {ratio} × {} px",
+            scores.reference_relative
+        );
+    }
+    assert!(scores.gross_flagged as f64 >= 0.95 * scores.gross as f64, "{scores:?}");
+    assert!((scores.good_flagged as f64) < 0.01 * scores.good as f64, "{scores:?}");
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() {
+    let scores = scenario(0.0).await;
+    report("days 1-2 → day 3", &scores);
+    check(&scores, 0.4);
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn control_points_of_days_58_59_bring_day_60_onto_the_ground() {
+    let scores = scenario(57.0).await;
+    report("days 58-59 → day 60", &scores);
+    check(&scores, 0.3);
+}
