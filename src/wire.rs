@@ -493,6 +493,39 @@ mod tests {
     }
 
     #[test]
+    fn control_points_name_every_bad_field_and_default_sigma() {
+        let point = |extra: &str| {
+            format!(
+                r#"{{"image_id": "img", "pair": "ss12", "t": "2022-01-03T00:00:00Z",
+                    "sample": 1.5, "lat_deg": 10, "lon_deg": 20, "height_m": 30{extra}}}"#
+            )
+        };
+        let parse = |json: String| serde_json::from_str::<ControlPointDto>(&json).unwrap();
+        let ok = parse(point(""));
+        let points =
+            parse_control_points(&[ok.clone(), parse(point(r#", "sigma_m": null"#))]).unwrap();
+        assert_eq!(points[0].sigma_m, DEFAULT_SIGMA_M);
+        assert_eq!(points[1].sigma_m, DEFAULT_SIGMA_M);
+        assert_eq!((points[0].sample, points[0].ground.lon_deg), (1.5, 20.0));
+        let mut bad = parse(point(r#", "sigma_m": "small""#));
+        bad.pair = Loose::Given("ss4".into());
+        bad.lat_deg = Loose::Given(-91.0);
+        bad.height_m = Loose::Missing;
+        let errors = parse_control_points(&[ok, bad]).unwrap_err();
+        let fields: Vec<(usize, &str)> =
+            errors.iter().map(|e| (e.index, e.field.as_str())).collect();
+        assert_eq!(
+            fields,
+            [(1, "pair"), (1, "height_m"), (1, "sigma_m"), (1, "lat_deg")]
+        );
+        assert_eq!(errors[1].reason, "missing");
+        // A DTO written from a point parses back to it.
+        let p = &points[0];
+        let again = parse_control_points(&[ControlPointDto::from(p)]).unwrap();
+        assert_eq!(&again[0], p);
+    }
+
+    #[test]
     fn a_vector_of_the_wrong_length_is_a_data_error_not_a_syntax_error() {
         let sample = |position: &str| {
             format!(

@@ -475,6 +475,8 @@ async fn operations_routes_and_openapi_cover_every_route() {
             ("/v1/geolocate", "post"),
             ("/v1/accuracy", "post"),
             ("/v1/admin/eop", "post"),
+            ("/v1/control-points", "post"),
+            ("/v1/control-points/summary", "get"),
         ] {
             assert!(
                 paths.get(path).and_then(|p| p.get(method)).is_some(),

@@ -11,6 +11,7 @@ mod common;
 mod ccsds_interop;
 mod cli;
 mod container;
+mod control_points_http;
 mod core_acceptance;
 mod dashboard;
 mod export_http;

@@ -24,6 +24,9 @@ use alfe::storage::{
     NewCalibration, NewInstallation, NewModel, PgStore, SavedCalibration, SqliteStore, StoreError,
 };
 
+mod control_points;
+use control_points::*;
+
 // ---------------------------------------------------------------------------------------------
 // Backends
 
@@ -217,7 +220,10 @@ contract!(
     check_max_attempts_fails_job,
     check_lost_lease_completes_nothing,
     check_fail_job,
-    check_jobs_listing;
+    check_jobs_listing,
+    check_control_points_round_trip,
+    check_control_point_replay_and_conflict,
+    check_control_point_duplicates;
     direct:
     check_star_samples_around,
     check_orbit_samples_around,
