@@ -12,6 +12,7 @@ mod absolute_http;
 mod ccsds_interop;
 mod cli;
 mod container;
+mod control_points_http;
 mod core_acceptance;
 mod dashboard;
 mod export_http;
