@@ -134,6 +134,8 @@ fn job() {
         status: JobStatus::Failed,
         installation_version: Some("4".parse().unwrap()),
         model_versions: vec!["17".parse().unwrap(), "18".parse().unwrap()],
+        absolute_version: Some("3".parse().unwrap()),
+        absolute_skipped: Some("120 control points, at least 200 needed".into()),
         error: Some("too few valid epochs".into()),
         start: t("2022-01-01T00:00:00Z"),
         end: t("2022-01-01T23:59:59.75Z"),
@@ -191,6 +193,7 @@ fn accuracy() {
     assert_round_trips(&AccuracyResponseDto {
         initial: stats(1.0),
         compensated: stats(0.5),
+        absolute: Some(stats(0.25)),
     });
 }
 
@@ -212,6 +215,13 @@ fn compensation_batch() {
         model_version,
         installation_version: "4".parse().unwrap(),
         blend,
+        q_j2000_from_body_absolute: Some(quaternion(0.5)),
+        absolute_arcsec: Some(YawRollPitch {
+            yaw: 0.5,
+            roll: -1.25,
+            pitch: 2.0,
+        }),
+        absolute_version: Some("2".parse().unwrap()),
     };
     let batch = CompensationBatchDto {
         results: vec![

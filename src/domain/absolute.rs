@@ -357,7 +357,10 @@ pub fn fit(
 
     let mut robust = vec![1.0; rows.len()];
     let mut tau = config.image_offset_sigma_m / mean_range_m / ARCSEC;
-    let mut solution = Solution::default();
+    let mut solution = Solution {
+        x: DVector::zeros(3 * config.knots),
+        ..Solution::default()
+    };
     let mut scale = 1.0;
     let mut passes = 0;
     for pass in 0..config.iterations {

@@ -140,7 +140,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
             fit_s = fitting.elapsed().as_secs_f64(),
             "calibration computed"
         );
-        Ok(new_calibration(&calibration, &params))
+        Ok::<_, CalibrationError>(new_calibration(&calibration, &params))
     })
     .await
     .map_err(|e| CalibrationError::Task(e.to_string()))??;

@@ -24,7 +24,9 @@ use alfe::storage::{
     NewCalibration, NewInstallation, NewModel, PgStore, SavedCalibration, SqliteStore, StoreError,
 };
 
+mod absolute;
 mod control_points;
+use absolute::*;
 use control_points::*;
 
 // ---------------------------------------------------------------------------------------------
@@ -222,6 +224,8 @@ contract!(
     check_fail_job,
     check_jobs_listing,
     check_control_points_round_trip,
+    check_absolute_versions_are_stored_with_their_job,
+    check_absolute_flag_tells_jobs_apart,
     check_control_point_replay_and_conflict,
     check_control_point_duplicates;
     direct:

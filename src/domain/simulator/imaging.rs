@@ -179,7 +179,8 @@ impl Simulator {
             // Line times on the 1 ms grid, samples to a quarter pixel: what matchers give.
             let dt_ms = rng.random_range(0..(plan.image_duration_s * 1000.0) as i64);
             let t = image.start.plus_seconds(dt_ms as f64 * 1e-3);
-            let sample = f64::from(rng.random_range(0..plan.samples * 4)) * 0.25;
+            // Quarter pixels from the first detector to the last, `samples − 1`.
+            let sample = f64::from(rng.random_range(0..=(plan.samples - 1) * 4)) * 0.25;
             let height_m = rng.random_range(0.0..2000.0_f64).round();
             let truth = self.true_ground_point(t, sample, height_m, optics)?;
             let mut east = offset.0 + plan.point_noise_m * normal(&mut rng);
