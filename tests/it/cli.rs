@@ -12,6 +12,7 @@ use alfe::ccsds::{Aem, Header, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::simulator::{Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Sensor};
+use alfe::storage::ControlPointStore as _;
 use alfe::wire::OrbitBatchDto;
 
 fn alfe(args: &[&str]) -> Output {
@@ -231,6 +232,17 @@ async fn ingest_resumes_with_replays_and_export_writes_a_parseable_aem() {
         }],
     };
     std::fs::write(dir.join("first-states.oem"), oem.to_kvn()).unwrap();
+    // A control-point batch (the body of POST /v1/control-points), under a name of its own.
+    std::fs::write(
+        dir.join("control-points-99999.json"),
+        r#"{"batch_id": "cli-gcp-1", "points": [
+            {"image_id": "cli-test-image", "pair": "ss23", "t": "2022-01-03T04:00:00Z",
+             "sample": 10.5, "lat_deg": 40.0, "lon_deg": 116.0, "height_m": 50.0},
+            {"image_id": "cli-test-image", "pair": "ss23", "t": "2022-01-03T04:00:00Z",
+             "sample": 2900.25, "lat_deg": 40.1, "lon_deg": 116.3, "height_m": 60.0,
+             "sigma_m": 4.0}]}"#,
+    )
+    .unwrap();
     let files = alfe::cli::ingest::discover(std::slice::from_ref(&dir))
         .unwrap()
         .len() as u64;
@@ -262,6 +274,20 @@ async fn ingest_resumes_with_replays_and_export_writes_a_parseable_aem() {
         20,
         "the OEM's states: {summary}"
     );
+    let points: Vec<(f64, f64)> = app
+        .state
+        .store()
+        .control_points(
+            "2022-01-03T04:00:00Z".parse().unwrap(),
+            "2022-01-03T04:00:01Z".parse().unwrap(),
+        )
+        .await
+        .unwrap()
+        .iter()
+        .filter(|p| p.image_id.as_str() == "cli-test-image")
+        .map(|p| (p.sample, p.sigma_m))
+        .collect();
+    assert_eq!(points, [(10.5, 10.0), (2900.25, 4.0)], "{summary}");
 
     let second = ingest(&[], &dir).await;
     let summary = text(&second.stdout);
