@@ -235,35 +235,36 @@ pub struct OrbitBatchDto {
 pub struct ControlPointDto {
     /// The image the point was measured in (1 to 200 bytes, no control characters).
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
-    #[schema(value_type = String, min_length = 1, example = "GF5B_AHSI_20220103_0412")]
+    #[schema(value_type = String, required = true, min_length = 1, max_length = 200, example = "GF5B_AHSI_20220103_0412")]
     pub image_id: Loose<String>,
     /// The attitude mode the image was taken in: `ss12`, `ss13` or `ss23`.
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
-    #[schema(value_type = String, example = "ss23")]
+    #[schema(value_type = String, required = true, example = "ss23")]
     pub pair: Loose<String>,
     /// Line time of the pixel, RFC 3339 UTC with `Z`.
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
     #[schema(
         value_type = String,
+        required = true,
         example = "2022-01-03T04:12:30.5Z",
         pattern = "^[0-9]{4}-(0[1-9]|1[0-2])-(0[1-9]|[12][0-9]|3[01])T([01][0-9]|2[0-3]):[0-5][0-9]:([0-5][0-9]|60)(\\.[0-9]{1,9})?Z$"
     )]
     pub t: Loose<String>,
     /// Detector sample (fractional).
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
-    #[schema(value_type = f64, example = 1499.5)]
+    #[schema(value_type = f64, required = true, example = 1499.5)]
     pub sample: Loose<f64>,
     /// Geodetic latitude the pixel should have, degrees in [-90, 90].
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
-    #[schema(value_type = f64, minimum = -90, maximum = 90, example = 39.9)]
+    #[schema(value_type = f64, required = true, minimum = -90, maximum = 90, example = 39.9)]
     pub lat_deg: Loose<f64>,
     /// Longitude, degrees in [-180, 360].
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
-    #[schema(value_type = f64, minimum = -180, maximum = 360, example = 116.4)]
+    #[schema(value_type = f64, required = true, minimum = -180, maximum = 360, example = 116.4)]
     pub lon_deg: Loose<f64>,
     /// Height above the WGS84 ellipsoid, metres in [-1000, 9000].
     #[serde(default, skip_serializing_if = "Loose::is_missing")]
-    #[schema(value_type = f64, minimum = -1000, maximum = 9000, example = 50.0)]
+    #[schema(value_type = f64, required = true, minimum = -1000, maximum = 9000, example = 50.0)]
     pub height_m: Loose<f64>,
     /// Ground accuracy of the match, metres (> 0; 10 when absent or null).
     #[serde(default, skip_serializing_if = "Loose::is_missing")]

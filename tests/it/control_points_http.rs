@@ -211,6 +211,31 @@ async fn control_point_batches_are_bounded_like_telemetry() {
     assert_eq!(body["error"]["code"], "invalid_batch_id", "{body}");
     let (_, summary) = get_json(&app, "/v1/control-points/summary", None).await;
     assert_eq!(summary, json!([]));
+
+    // The OpenAPI description states what a point needs and what sigma_m defaults to.
+    let (status, openapi) = get_json(&app, "/openapi.json", None).await;
+    assert_eq!(status, StatusCode::OK);
+    let schema = &openapi["components"]["schemas"]["ControlPointDto"];
+    let mut required: Vec<&str> = schema["required"]
+        .as_array()
+        .unwrap_or_else(|| panic!("{schema}"))
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    required.sort_unstable();
+    assert_eq!(
+        required,
+        [
+            "height_m", "image_id", "lat_deg", "lon_deg", "pair", "sample", "t"
+        ]
+    );
+    assert_eq!(schema["properties"]["lat_deg"]["maximum"], 90, "{schema}");
+    let post = &openapi["paths"]["/v1/control-points"]["post"]["responses"];
+    for status in ["200", "409", "413", "422"] {
+        assert!(post.get(status).is_some(), "{status} missing: {post}");
+    }
+    let summary = &openapi["paths"]["/v1/control-points/summary"]["get"];
+    assert_eq!(summary["parameters"][0]["name"], "start", "{summary}");
     app.stop().await;
     database.drop_it().await;
 }
