@@ -12,7 +12,6 @@ use alfe::ccsds::{Aem, Header, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::simulator::{Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Sensor};
-use alfe::storage::ControlPointStore as _;
 use alfe::wire::OrbitBatchDto;
 
 fn alfe(args: &[&str]) -> Output {
