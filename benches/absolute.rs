@@ -89,15 +89,18 @@ fn absolute(c: &mut Criterion) {
         ((i * 31 + j * 17) % 97) as f64 / 97.0 + if i % columns == j { 1.0 } else { 0.0 }
     });
     let target = DVector::<f64>::from_fn(rows, |i, _| (i % 13) as f64);
-    group.bench_function("baseline: one dense least-squares solve of that size (SVD)", |b| {
-        b.iter(|| {
-            black_box(&design)
-                .clone()
-                .svd(true, true)
-                .solve(black_box(&target), 1e-12)
-                .expect("solve")
-        })
-    });
+    group.bench_function(
+        "baseline: one dense least-squares solve of that size (SVD)",
+        |b| {
+            b.iter(|| {
+                black_box(&design)
+                    .clone()
+                    .svd(true, true)
+                    .solve(black_box(&target), 1e-12)
+                    .expect("solve")
+            })
+        },
+    );
     group.finish();
 }
 

@@ -15,8 +15,8 @@ use crate::domain::rotation::YawRollPitch;
 use crate::domain::versions::{VersionChoice, VersionPolicy, choose_version};
 use crate::domain::{Error, Instant, Pair, PerModelPair};
 use crate::storage::{
-    AbsoluteId, AbsoluteVersion, InstallationId, InstallationVersion, ModelId, ModelVersion,
-    Store, StoreError,
+    AbsoluteId, AbsoluteVersion, InstallationId, InstallationVersion, ModelId, ModelVersion, Store,
+    StoreError,
 };
 
 /// An installation version with its pair geometries precomputed.

@@ -16,8 +16,8 @@ use serde::de::DeserializeOwned;
 use crate::domain::control_points::ControlPoint;
 use crate::domain::{OrbitSample, StarSample};
 use crate::wire::{
-    ControlPointBatchDto, ControlPointDto, OrbitBatchDto, OrbitSampleDto, StarBatchDto, StarSampleDto, parse_orbit_samples,
-    parse_star_samples,
+    ControlPointBatchDto, ControlPointDto, OrbitBatchDto, OrbitSampleDto, StarBatchDto,
+    StarSampleDto, parse_orbit_samples, parse_star_samples,
 };
 
 /// Samples per batch file: the size the service ingests best.

@@ -94,7 +94,11 @@ pub fn simulate_to_dir(
         span.star_samples.len(),
         span.orbit_samples.len(),
         points.len(),
-        points.iter().map(|p| p.point.image_id.as_str()).collect::<std::collections::HashSet<_>>().len(),
+        points
+            .iter()
+            .map(|p| p.point.image_id.as_str())
+            .collect::<std::collections::HashSet<_>>()
+            .len(),
         out.display()
     ))
 }

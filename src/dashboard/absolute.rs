@@ -125,9 +125,13 @@ fn correction_chart(version: &AbsoluteVersion) -> LineChart {
             })
             .collect()
     };
-    for (angle, (name, color)) in [("yaw", PALETTE[0]), ("roll", PALETTE[1]), ("pitch", PALETTE[2])]
-        .into_iter()
-        .enumerate()
+    for (angle, (name, color)) in [
+        ("yaw", PALETTE[0]),
+        ("roll", PALETTE[1]),
+        ("pitch", PALETTE[2]),
+    ]
+    .into_iter()
+    .enumerate()
     {
         chart
             .series

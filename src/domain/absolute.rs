@@ -190,9 +190,10 @@ impl AbsoluteCorrection {
             .coefficients
             .iter()
             .all(|c| c.to_array().iter().all(|v| v.is_finite()));
-        let arcs_ok = self.coverage.iter().all(|a| {
-            (0.0..=360.0).contains(&a.from_deg) && (0.0..=360.0).contains(&a.to_deg)
-        });
+        let arcs_ok = self
+            .coverage
+            .iter()
+            .all(|a| (0.0..=360.0).contains(&a.from_deg) && (0.0..=360.0).contains(&a.to_deg));
         if !(finite && arcs_ok) {
             return Err(Error::InvalidParameter(
                 "an absolute correction needs finite values and arcs within [0, 360]".into(),
@@ -213,7 +214,8 @@ impl AbsoluteCorrection {
 
     /// `R_j2000_from_body_absolute = R_j2000_from_body_compensated · R_ABS(u)`, when covered.
     pub fn apply(&self, r_j2000_from_body: &Rotation3<f64>, u_deg: f64) -> Option<Rotation3<f64>> {
-        self.at(u_deg).map(|angles| r_j2000_from_body * angles.to_rotation())
+        self.at(u_deg)
+            .map(|angles| r_j2000_from_body * angles.to_rotation())
     }
 }
 
@@ -291,7 +293,8 @@ impl Row {
         let sample_axis = camera.r_body_from_camera * Vector3::x();
         let a = (sample_axis - l * l.dot(&sample_axis)).normalize();
         let c = a.cross(&l);
-        let range_m = (o.line.r_wgs84_from_j2000.inverse() * g_itrs - o.line.position_j2000_m).norm();
+        let range_m =
+            (o.line.r_wgs84_from_j2000.inverse() * g_itrs - o.line.position_j2000_m).norm();
         let (interval, t) = locate(wrap_deg(o.arg_lat_deg), knots);
         Ok(Self {
             image: o.image,
@@ -392,7 +395,10 @@ pub fn fit(
         .iter()
         .map(|r| within_image(r, &solution).hypot_over_sigma())
         .collect();
-    let outlier: Vec<bool> = q.iter().map(|&q| q > config.outlier_sigmas * scale).collect();
+    let outlier: Vec<bool> = q
+        .iter()
+        .map(|&q| q > config.outlier_sigmas * scale)
+        .collect();
     let coefficients = (0..config.knots)
         .map(|j| YawRollPitch {
             roll: solution.x[3 * j],
@@ -575,7 +581,9 @@ fn solve(
         rhs[g][1] += w * row.zy;
     }
     if total_weight == 0.0 {
-        return Err(Error::InsufficientData("every control point was left out".into()));
+        return Err(Error::InsufficientData(
+            "every control point was left out".into(),
+        ));
     }
     // The curvature penalty, per axis, weighted as λ knot intervals' worth of data.
     let lambda = config.penalty * total_weight / config.knots as f64;
@@ -641,8 +649,10 @@ fn coverage_arcs(mut u: Vec<f64>, gap_deg: f64, min_points: usize) -> Vec<Arc> {
     }
     runs.push((first, u.len() - 1));
     let count = |(a, b): (usize, usize)| b - a + 1;
-    let mut arcs: Vec<(f64, f64, usize)> =
-        runs.iter().map(|&(a, b)| (u[a], u[b], count((a, b)))).collect();
+    let mut arcs: Vec<(f64, f64, usize)> = runs
+        .iter()
+        .map(|&(a, b)| (u[a], u[b], count((a, b))))
+        .collect();
     // The last run continues into the first through 360° → 0°.
     if arcs.len() > 1 {
         let (last, first) = (arcs[arcs.len() - 1], arcs[0]);

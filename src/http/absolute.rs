@@ -118,7 +118,9 @@ async fn list_absolute_versions(
     State(app): State<App>,
 ) -> ApiResult<Json<Vec<AbsoluteVersionSummary>>> {
     let listed = versions::absolute_versions(&app).await?;
-    Ok(Json(listed.iter().map(AbsoluteVersionSummary::from).collect()))
+    Ok(Json(
+        listed.iter().map(AbsoluteVersionSummary::from).collect(),
+    ))
 }
 
 /// One absolute version with its correction and residuals.

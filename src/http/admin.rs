@@ -137,13 +137,15 @@ fn parse_request(app: &App, dto: &RecalibrationRequestDto) -> ApiResult<JobReque
             .map_err(|e| ApiError::unprocessable("invalid_time", format!("{field}: {e}")))
     };
     let (start, end) = (time("start", &dto.start)?, time("end", &dto.end)?);
-    calibration::job_request(app, start, end, dto.segments, dto.harmonics, dto.absolute).map_err(|e| {
-        let code = match e {
-            calibration::RequestError::Window => "invalid_window",
-            calibration::RequestError::Model => "invalid_model",
-        };
-        ApiError::unprocessable(code, e.to_string())
-    })
+    calibration::job_request(app, start, end, dto.segments, dto.harmonics, dto.absolute).map_err(
+        |e| {
+            let code = match e {
+                calibration::RequestError::Window => "invalid_window",
+                calibration::RequestError::Model => "invalid_model",
+            };
+            ApiError::unprocessable(code, e.to_string())
+        },
+    )
 }
 
 /// Queue a recalibration of a window; an identical pending request returns its job.

@@ -3,8 +3,8 @@
 //! `"finals2000A"` when the stored EOP cover the request's times, else `"none"`.
 
 use axum::Json;
-use axum::http::StatusCode;
 use axum::extract::State;
+use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;

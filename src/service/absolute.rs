@@ -107,7 +107,9 @@ pub async fn fit_for_job(
     // Each mode's points geolocated with the job's versions, in that mode.
     let mut lines = Vec::with_capacity(points.len());
     for pair in Pair::ALL {
-        let indices: Vec<usize> = (0..points.len()).filter(|&i| points[i].pair == pair).collect();
+        let indices: Vec<usize> = (0..points.len())
+            .filter(|&i| points[i].pair == pair)
+            .collect();
         if indices.is_empty() {
             continue;
         }
@@ -133,10 +135,12 @@ pub async fn fit_for_job(
             unusable += 1;
             continue;
         };
-        let image = *image_index.entry(point.image_id.as_str()).or_insert_with(|| {
-            images.push((point, 0));
-            images.len() - 1
-        });
+        let image = *image_index
+            .entry(point.image_id.as_str())
+            .or_insert_with(|| {
+                images.push((point, 0));
+                images.len() - 1
+            });
         images[image].1 += 1;
         observations.push(Observation {
             image,
@@ -160,8 +164,14 @@ pub async fn fit_for_job(
     let config = section.fit;
     let image_count = images.len();
     let fitted = tokio::task::spawn_blocking(move || {
-        absolute::fit(&observations, image_count, &camera, LightModel::default(), &config)
-            .map(|fit| (fit, observations))
+        absolute::fit(
+            &observations,
+            image_count,
+            &camera,
+            LightModel::default(),
+            &config,
+        )
+        .map(|fit| (fit, observations))
     })
     .await
     .map_err(|e| AbsoluteError::Task(e.to_string()))?;
@@ -216,7 +226,9 @@ fn new_absolute(
         })
         .collect();
     NewAbsolute {
-        epoch: Instant::from_tai_nanos(start.tai_nanos() + (end.tai_nanos() - start.tai_nanos()) / 2),
+        epoch: Instant::from_tai_nanos(
+            start.tai_nanos() + (end.tai_nanos() - start.tai_nanos()) / 2,
+        ),
         window_start: start,
         window_end: end,
         summary: AbsoluteSummary {

@@ -5,10 +5,10 @@
 use std::time::Instant as WallInstant;
 
 use crate::app::App;
-use crate::service::absolute::{self, AbsoluteOutcome};
 use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
 use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
+use crate::service::absolute::{self, AbsoluteOutcome};
 use crate::storage::{
     Job, JobRequest, JobStatus, NewCalibration, NewInstallation, NewModel, StoreError, now,
 };

@@ -224,17 +224,15 @@ impl Lines<'_> {
             position: Position::FromOrbit,
             quaternions: Some((smoothed(a)?, smoothed(b)?)),
         };
-        let resolved = prepared
-            .resolve(&item)
-            .map_err(|failure| match failure {
-                ItemFailure::NoModel(message) => Refused::NoModel(message),
-                // Both the orbit and the star telemetry are looked up by the point's time:
-                // that is what the client can change.
-                ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
-                    PointFailure::Time(format!("outside the ingested telemetry: {reason}")).into()
-                }
-                ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
-            })?;
+        let resolved = prepared.resolve(&item).map_err(|failure| match failure {
+            ItemFailure::NoModel(message) => Refused::NoModel(message),
+            // Both the orbit and the star telemetry are looked up by the point's time:
+            // that is what the client can change.
+            ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
+                PointFailure::Time(format!("outside the ingested telemetry: {reason}")).into()
+            }
+            ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
+        })?;
         let (compensated, arg_lat_deg) = (resolved.compensated, resolved.arg_lat_deg);
         let base = LineGeometry {
             r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
@@ -415,7 +413,11 @@ impl Job {
                     .map_err(missed)
                 };
                 let with_absolute = line.absolute.as_ref().map(error).transpose()?;
-                Ok((error(&line.initial)?, error(&line.compensated)?, with_absolute))
+                Ok((
+                    error(&line.initial)?,
+                    error(&line.compensated)?,
+                    with_absolute,
+                ))
             });
             match errors {
                 Ok((i, c, a)) => {

@@ -11,8 +11,8 @@ use serde::de::DeserializeOwned;
 
 use super::{
     AbsoluteId, AbsoluteVersion, DailyControlPoints, DailyCoverage, InstallationId,
-    InstallationVersion, Job, JobId, JobRequest, JobStatus, ModelId, ModelVersion,
-    NewInstallation, NewModel, StoreError,
+    InstallationVersion, Job, JobId, JobRequest, JobStatus, ModelId, ModelVersion, NewInstallation,
+    NewModel, StoreError,
 };
 use crate::domain::absolute::AbsoluteCorrection;
 use crate::domain::calibration::ModelFamily;

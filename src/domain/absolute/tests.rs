@@ -6,13 +6,12 @@
 use nalgebra::Rotation3;
 
 use super::*;
+use crate::domain::Instant;
 use crate::domain::frames;
 use crate::domain::geolocation::{accuracy_stats, geolocate, point_error_px};
 use crate::domain::simulator::{
-    ImagingPlan, PushBroomOptics, SimulatedControlPoint, SimulatedImage, Simulator,
-    SimulatorConfig,
+    ImagingPlan, PushBroomOptics, SimulatedControlPoint, SimulatedImage, Simulator, SimulatorConfig,
 };
-use crate::domain::Instant;
 
 const OPTICS: PushBroomOptics = PushBroomOptics {
     focal_length_m: 0.7,
@@ -49,7 +48,8 @@ fn served_line(sim: &Simulator, t: Instant) -> LineGeometry {
     let (position, velocity) = sim.orbit_state(t);
     LineGeometry {
         r_wgs84_from_j2000: frames::r_wgs84_from_j2000(t, None),
-        r_j2000_from_body: Rotation3::from(truth) * planted(sim.arg_lat_deg(t)).to_rotation().inverse(),
+        r_j2000_from_body: Rotation3::from(truth)
+            * planted(sim.arg_lat_deg(t)).to_rotation().inverse(),
         position_j2000_m: position,
         velocity_j2000_mps: velocity,
     }
@@ -110,7 +110,10 @@ fn error_vs_planted(correction: &AbsoluteCorrection) -> (YawRollPitch, usize) {
             n += 1;
         }
     }
-    (YawRollPitch::from_array(sums.map(|s| (s / n.max(1) as f64).sqrt())), n)
+    (
+        YawRollPitch::from_array(sums.map(|s| (s / n.max(1) as f64).sqrt())),
+        n,
+    )
 }
 
 #[test]
@@ -142,7 +145,10 @@ fn exact_points_recover_the_planted_error() {
         fit.outlier.iter().filter(|o| **o).count()
     );
     // One day's images leave a few gaps wider than 3° (measured: 91° of u in 4 arcs).
-    assert!(grid > 150, "the descending band's arcs cover > 75° of u: {grid}");
+    assert!(
+        grid > 150,
+        "the descending band's arcs cover > 75° of u: {grid}"
+    );
     // What is left is the spline's approximation of the planted sinusoids and the
     // first-order model (measured 0.0001/0.0005″ roll/pitch; yaw, seen only through the
     // swath's ±2.4°, 0.028″).
@@ -192,14 +198,24 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
         fit.passes,
         fit.residual.m_xy
     );
-    assert!(flagged_gross as f64 >= 0.95 * gross as f64, "{flagged_gross}/{gross}");
-    assert!((flagged_good as f64) < 0.01 * good as f64, "{flagged_good}/{good}");
+    assert!(
+        flagged_gross as f64 >= 0.95 * gross as f64,
+        "{flagged_gross}/{gross}"
+    );
+    assert!(
+        (flagged_good as f64) < 0.01 * good as f64,
+        "{flagged_good}/{good}"
+    );
     // The floor is the reference imagery's 5 m offsets (1.5″) averaged over the ~25 images
     // a knot's arc holds (measured 0.138/0.171″ roll/pitch, yaw 0.72″: 0.03 px).
     assert!(error.roll < 0.3 && error.pitch < 0.3, "{error:?}");
     assert!(error.yaw < 1.5, "{error:?}");
     // The EM estimate of the 5 m offsets (measured 4.93 m).
-    assert!((4.0..6.0).contains(&fit.image_offset_sigma_m), "{}", fit.image_offset_sigma_m);
+    assert!(
+        (4.0..6.0).contains(&fit.image_offset_sigma_m),
+        "{}",
+        fit.image_offset_sigma_m
+    );
 
     // Hold-out: day-3 images, their true pixels geolocated with the served attitude and
     // with the correction on top, against the ray tracer's truth.
@@ -218,7 +234,14 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
             };
             let track = line.r_wgs84_from_j2000 * line.velocity_j2000_mps;
             let score = |line: &LineGeometry| {
-                let g = geolocate(line, &sim_camera, p.point.sample, p.truth.height_m, LightModel::default()).unwrap();
+                let g = geolocate(
+                    line,
+                    &sim_camera,
+                    p.point.sample,
+                    p.truth.height_m,
+                    LightModel::default(),
+                )
+                .unwrap();
                 point_error_px(&g, &p.truth, &track, GSD_M)
             };
             b.push(score(&line));
@@ -245,7 +268,9 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
 #[test]
 fn coverage_splits_at_gaps_wraps_through_zero_and_drops_thin_arcs() {
     let run = |from: f64, to: f64, n: usize| -> Vec<f64> {
-        (0..n).map(|i| from + (to - from) * i as f64 / (n - 1) as f64).collect()
+        (0..n)
+            .map(|i| from + (to - from) * i as f64 / (n - 1) as f64)
+            .collect()
     };
     let mut u = run(100.0, 140.0, 50);
     u.extend(run(150.0, 160.0, 30));
@@ -254,14 +279,26 @@ fn coverage_splits_at_gaps_wraps_through_zero_and_drops_thin_arcs() {
     assert_eq!(
         arcs,
         vec![
-            Arc { from_deg: 100.0, to_deg: 140.0 },
-            Arc { from_deg: 150.0, to_deg: 160.0 }
+            Arc {
+                from_deg: 100.0,
+                to_deg: 140.0
+            },
+            Arc {
+                from_deg: 150.0,
+                to_deg: 160.0
+            }
         ]
     );
     let mut u = run(350.0, 359.5, 30);
     u.extend(run(0.5, 10.0, 30));
     let arcs = coverage_arcs(u, 3.0, 20);
-    assert_eq!(arcs, vec![Arc { from_deg: 350.0, to_deg: 10.0 }]);
+    assert_eq!(
+        arcs,
+        vec![Arc {
+            from_deg: 350.0,
+            to_deg: 10.0
+        }]
+    );
     assert!(arcs[0].contains(355.0) && arcs[0].contains(5.0) && arcs[0].contains(-2.0));
     assert!(!arcs[0].contains(180.0) && !arcs[0].contains(11.0));
 }
@@ -293,14 +330,35 @@ fn nothing_is_applied_outside_the_coverage() {
 #[test]
 fn bad_settings_and_too_few_points_are_refused() {
     for config in [
-        AbsoluteConfig { knots: 3, ..AbsoluteConfig::default() },
-        AbsoluteConfig { penalty: 0.0, ..AbsoluteConfig::default() },
-        AbsoluteConfig { outlier_sigmas: 1.0, ..AbsoluteConfig::default() },
-        AbsoluteConfig { image_offset_sigma_m: f64::NAN, ..AbsoluteConfig::default() },
+        AbsoluteConfig {
+            knots: 3,
+            ..AbsoluteConfig::default()
+        },
+        AbsoluteConfig {
+            penalty: 0.0,
+            ..AbsoluteConfig::default()
+        },
+        AbsoluteConfig {
+            outlier_sigmas: 1.0,
+            ..AbsoluteConfig::default()
+        },
+        AbsoluteConfig {
+            image_offset_sigma_m: f64::NAN,
+            ..AbsoluteConfig::default()
+        },
     ] {
-        assert!(matches!(config.validate(), Err(Error::InvalidParameter(_))), "{config:?}");
+        assert!(
+            matches!(config.validate(), Err(Error::InvalidParameter(_))),
+            "{config:?}"
+        );
     }
     let sim = Simulator::new(SimulatorConfig::default()).unwrap();
-    let refused = fit(&[], 0, &camera(&sim), LightModel::default(), &AbsoluteConfig::default());
+    let refused = fit(
+        &[],
+        0,
+        &camera(&sim),
+        LightModel::default(),
+        &AbsoluteConfig::default(),
+    );
     assert!(matches!(refused, Err(Error::InsufficientData(_))));
 }

@@ -19,7 +19,7 @@ use super::{PushBroomOptics, Simulator};
 use crate::domain::control_points::{ControlPoint, ImageId};
 use crate::domain::geolocation::Geodetic;
 use crate::domain::orbit::{WGS84_A_M, WGS84_E2};
-use crate::domain::{Error, Instant, Pair, Sensor};
+use crate::domain::{Error, Instant, Pair};
 
 /// Margin kept from a telemetry gap, s (the service interpolates attitude and orbit over
 /// tens of seconds around an image line).
@@ -103,9 +103,12 @@ impl Simulator {
             for k in 0..plan.images_per_pass {
                 let lat = lo + step * (k as f64 + rng.random_range(0.0..1.0));
                 // Descending half: u = 180° − asin(sin φ / sin i).
-                let u_deg = 180.0 - (lat.to_radians().sin() / sin_i).clamp(-1.0, 1.0).asin().to_degrees();
-                let centre =
-                    epoch.plus_seconds((orbit_number as f64 + u_deg / 360.0) * period_s);
+                let u_deg = 180.0
+                    - (lat.to_radians().sin() / sin_i)
+                        .clamp(-1.0, 1.0)
+                        .asin()
+                        .to_degrees();
+                let centre = epoch.plus_seconds((orbit_number as f64 + u_deg / 360.0) * period_s);
                 let image_start = centre.plus_seconds(-0.5 * plan.image_duration_s);
                 if image_start < start || image_start >= end {
                     continue;
@@ -143,7 +146,8 @@ impl Simulator {
         let valid_at = |t: Instant| {
             let p = self.orbit.point(t);
             let windows = self.blind_windows(p.orbit_number());
-            let blinded = |w: Option<super::BlindWindow>| w.is_some_and(|w| w.contains(p.arg_lat_rad));
+            let blinded =
+                |w: Option<super::BlindWindow>| w.is_some_and(|w| w.contains(p.arg_lat_rad));
             [true, !blinded(windows[0]), !blinded(windows[1])]
         };
         let (a, b) = (valid_at(start), valid_at(end));
@@ -158,7 +162,9 @@ impl Simulator {
             let (a, b) = pair.sensors();
             valid[a.index()] && valid[b.index()]
         };
-        [Pair::Ss23, Pair::Ss12, Pair::Ss13].into_iter().find(|&p| ok(p))
+        [Pair::Ss23, Pair::Ss12, Pair::Ss13]
+            .into_iter()
+            .find(|&p| ok(p))
     }
 
     /// `plan.points_per_image` control points of `image` (see the module docs).
@@ -168,7 +174,10 @@ impl Simulator {
         plan: &ImagingPlan,
         optics: &PushBroomOptics,
     ) -> Result<Vec<SimulatedControlPoint>, Error> {
-        let mut rng = keyed_rng(self.image_key ^ 0x9e37_79b9_7f4a_7c15, image.start.tai_nanos() as u64);
+        let mut rng = keyed_rng(
+            self.image_key ^ 0x9e37_79b9_7f4a_7c15,
+            image.start.tai_nanos() as u64,
+        );
         let normal = |rng: &mut rand_chacha::ChaCha8Rng| rng.sample::<f64, _>(StandardNormal);
         let offset = (
             plan.image_offset_m * normal(&mut rng),
@@ -193,8 +202,14 @@ impl Simulator {
                 north += size * s;
             }
             let ground = displaced(&truth, east, north);
-            let point =
-                ControlPoint::new(image.id.clone(), image.pair, t, sample, ground, plan.sigma_m)?;
+            let point = ControlPoint::new(
+                image.id.clone(),
+                image.pair,
+                t,
+                sample,
+                ground,
+                plan.sigma_m,
+            )?;
             points.push(SimulatedControlPoint {
                 point,
                 truth,
@@ -221,6 +236,7 @@ fn displaced(g: &Geodetic, east_m: f64, north_m: f64) -> Geodetic {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::domain::Sensor;
     use crate::domain::geolocation::ecef_from_geodetic;
     use crate::domain::simulator::SimulatorConfig;
 
@@ -237,8 +253,8 @@ mod tests {
         let plan = ImagingPlan::default();
         let images = sim.images(start, start.plus_seconds(86_400.0), &plan);
         let orbits = 86_400.0 / sim.orbit().nodal_period_s();
-        // Measured: 79 images in the day (of 6 × 14.6 passes; gaps and the band's
-        // shadowed south end take the rest).
+        println!("{} images in {orbits:.2} orbits", images.len());
+        // A few are lost to telemetry gaps and to blinding of both ss2 and ss3.
         assert!(
             images.len() as f64 > 0.8 * orbits * plan.images_per_pass as f64,
             "{} images in {orbits:.1} orbits",
@@ -247,7 +263,11 @@ mod tests {
         let mut modes = std::collections::HashSet::new();
         for image in &images {
             let u = sim.arg_lat_deg(image.start);
-            assert!((90.0..270.0).contains(&u), "{} at u = {u}", image.id.as_str());
+            assert!(
+                (90.0..270.0).contains(&u),
+                "{} at u = {u}",
+                image.id.as_str()
+            );
             let valid = sim.valid_over(image.start, image.start.plus_seconds(image.duration_s));
             let (a, b) = image.pair.sensors();
             assert!(valid[a.index()] && valid[b.index()], "{image:?}");
@@ -258,7 +278,10 @@ mod tests {
         }
         // ss3's blinding window sits on the descending pass (u ≈ 220°): some images there
         // are taken in ss1 + ss2.
-        assert!(modes.contains(&Pair::Ss23) && modes.contains(&Pair::Ss12), "{modes:?}");
+        assert!(
+            modes.contains(&Pair::Ss23) && modes.contains(&Pair::Ss12),
+            "{modes:?}"
+        );
     }
 
     #[test]
@@ -276,7 +299,12 @@ mod tests {
                 .iter()
                 .map(|p| ecef_from_geodetic(&p.point.ground) - ecef_from_geodetic(&p.truth))
                 .collect();
-            let good: Vec<_> = points.iter().zip(&errors).filter(|(p, _)| !p.gross).map(|(_, e)| *e).collect();
+            let good: Vec<_> = points
+                .iter()
+                .zip(&errors)
+                .filter(|(p, _)| !p.gross)
+                .map(|(_, e)| *e)
+                .collect();
             let mean = good.iter().sum::<nalgebra::Vector3<f64>>() / good.len() as f64;
             offsets.push(mean.norm());
             within.extend(good.iter().map(|e| (e - mean).norm()));

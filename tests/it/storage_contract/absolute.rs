@@ -85,14 +85,22 @@ pub async fn check_absolute_versions_are_stored_with_their_job(store: &dyn Store
     ] {
         let r = request(day);
         let (job, _) = store.enqueue_job(&r).await.unwrap();
-        store.claim_job("w", 60.0, 3).await.unwrap().expect("claimed");
+        store
+            .claim_job("w", 60.0, 3)
+            .await
+            .unwrap()
+            .expect("claimed");
         let mut result = calibration(r.start, scale);
         if fitted {
             result.absolute = Some(absolute(day, scale));
         } else {
             result.absolute_skipped = Some("12 control points, at least 200 needed".into());
         }
-        let saved = store.complete_job(job.id, "w", &result).await.unwrap().expect("completed");
+        let saved = store
+            .complete_job(job.id, "w", &result)
+            .await
+            .unwrap()
+            .expect("completed");
         let done = store.job(job.id).await.unwrap().expect("job");
         assert_eq!(done.status, JobStatus::Succeeded);
         assert_eq!(done.absolute_version, saved.absolute_id);
