@@ -5,11 +5,12 @@
 #
 # In order, each step's raw output under OUT (target/figures), and RUN.md there saying
 # what ran, when, at which commit, on what machine, and how long each step took:
-#   1. accuracy.txt     `cargo test --test it -- core_acceptance geolocation_http --nocapture
-#                        --test-threads 1` (the accuracy tables: each measured value is printed
-#                        beside its threshold; accuracy does not depend on the profile);
-#   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs
-#                        (each figure beside its in-run baseline);
+#   1. accuracy.txt     `cargo test --test it -- core_acceptance geolocation_http absolute_http
+#                        --include-ignored --nocapture --test-threads 1` (the accuracy tables:
+#                        each measured value is printed beside its threshold; accuracy does not
+#                        depend on the profile);
+#   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs,
+#                        absolute.rs (each figure beside its in-run baseline);
 #   3. bench-http/      scripts/bench_http.sh (ingest, batch compensation by curl and by the
 #                        project's client, wrk at 1/16/64 connections against a trivial axum
 #                        handler, geolocation; both backends);
@@ -62,8 +63,10 @@ step() {
 export ALFE_TEST_POSTGRES_URL=${ALFE_TEST_POSTGRES_URL:-postgres://postgres@127.0.0.1:5432/test}
 
 accuracy() {
-  cargo test --locked --test it -- core_acceptance geolocation_http \
-    --nocapture --test-threads 1 >"$OUT/accuracy.txt" 2>&1 ||
+  # --include-ignored: absolute_http's day-60 scenario is left out of the test command
+  # (its criterion is not met yet) but its figures are reported.
+  cargo test --locked --test it -- core_acceptance geolocation_http absolute_http \
+    --include-ignored --nocapture --test-threads 1 >"$OUT/accuracy.txt" 2>&1 ||
     { tail -n 40 "$OUT/accuracy.txt" >&2; return 1; }
 }
 
@@ -76,6 +79,8 @@ criterion() {
     >"$OUT/criterion-geolocation.txt" 2>&1
   cargo bench --locked --bench frames -- --warm-up-time 1 --measurement-time 3 \
     >"$OUT/criterion-frames.txt" 2>&1
+  cargo bench --locked --bench absolute -- --warm-up-time 1 \
+    >"$OUT/criterion-absolute.txt" 2>&1
 }
 
 http() {

@@ -179,7 +179,7 @@ pub struct CompensationBatchDto {
 #[derive(Debug, Clone, Serialize, utoipa::ToSchema)]
 #[serde(untagged)]
 pub enum CompensationResponseDto {
-    One(CompensationResultDto),
+    One(Box<CompensationResultDto>),
     Batch(CompensationBatchDto),
 }
 
