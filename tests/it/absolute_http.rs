@@ -176,6 +176,56 @@ async fn scenario(first_day: f64) -> Scores {
         );
     }
 
+    // Compensation carries the absolute attitude inside the coverage and says so outside it;
+    // geolocation asked for it outside the coverage is a 409 naming the point.
+    let covered = simulator.images(holdout, end, &ImagingPlan::default())[0].start;
+    let ascending = {
+        // u = 30°: an ascending pass, where no image (and no control point) ever is.
+        let period = simulator.orbit().nodal_period_s();
+        let orbits = (holdout.seconds_since(epoch) / period).ceil();
+        epoch.plus_seconds((orbits + 30.0 / 360.0) * period)
+    };
+    let (status, both) = post_json(
+        &app,
+        "/v1/attitude/compensate",
+        &json!({"items": [
+            {"pair": "ss23", "t": covered.to_string()},
+            {"pair": "ss23", "t": ascending.to_string()},
+        ]}),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{both}");
+    let (inside, outside) = (&both["results"][0], &both["results"][1]);
+    assert_eq!(
+        inside["absolute_version"].as_str(),
+        Some(absolute_id.as_str()),
+        "{inside}"
+    );
+    assert!(
+        inside["q_j2000_from_body_absolute"]["w"].is_f64()
+            && inside["absolute_arcsec"]["roll"].is_f64()
+    );
+    assert!(outside["absolute_version"].is_null(), "{outside}");
+    assert!(
+        outside.get("q_j2000_from_body_absolute").is_none(),
+        "{outside}"
+    );
+    let (status, refused) = post_json(
+        &app,
+        "/v1/geolocate",
+        &json!({"pair": "ss23", "absolute": true, "points": [
+            {"t": covered.to_string(), "sample": 1500.0},
+            {"t": ascending.to_string(), "sample": 1500.0},
+        ]}),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT, "{refused}");
+    assert_eq!(refused["error"]["code"], "not_covered");
+    assert_eq!(refused["error"]["details"][0]["index"], 1, "{refused}");
+    assert_eq!(refused["error"]["details"].as_array().unwrap().len(), 1);
+
     // Hold-out images, each scored in every mode whose sensors are valid over it.
     let plan = ImagingPlan::default();
     let optics = optics_of(&simulator);
