@@ -49,6 +49,13 @@ SERVER_PIDS=()
 log() { printf '== %s\n' "$*" >&2; }
 
 need() { command -v "$1" >/dev/null || { echo "missing $1 ($2)" >&2; exit 1; }; }
+# wrk comes from Debian's packages; a fresh machine has none, so install it as the test
+# command installs its tools.
+if ! command -v wrk >/dev/null && command -v apt-get >/dev/null; then
+  log "installing wrk"
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq wrk >/dev/null ||
+    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq wrk >/dev/null; } || true
+fi
 need wrk "apt-get install -y wrk"
 need psql "PostgreSQL client"
 need python3 "Python 3"

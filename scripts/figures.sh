@@ -57,9 +57,16 @@ step() {
   fi
   log "$name → $output"
   local start=$SECONDS
-  "$@"
-  echo "| $name | $((SECONDS - start)) | \`$output\` |" >>"$RUN"
+  # A failed step is recorded and the run goes on, so one missing tool does not cost the
+  # steps after it; the script still exits non-zero at the end.
+  if "$@"; then
+    echo "| $name | $((SECONDS - start)) | \`$output\` |" >>"$RUN"
+  else
+    echo "| $name | FAILED after $((SECONDS - start)) | \`$output\` |" >>"$RUN"
+    FAILED="$FAILED $name"
+  fi
 }
+FAILED=
 
 export ALFE_TEST_POSTGRES_URL=${ALFE_TEST_POSTGRES_URL:-postgres://postgres@127.0.0.1:5432/test}
 
@@ -126,3 +133,7 @@ echo >>"$RUN"
 echo "- finished: $(date -u +%Y-%m-%dT%H:%M:%SZ)" >>"$RUN"
 log "done: $RUN"
 cat "$RUN"
+if [[ -n $FAILED ]]; then
+  log "failed steps:$FAILED"
+  exit 1
+fi
