@@ -210,6 +210,16 @@ pub async fn get_json(app: &TestApp, path: &str, token: Option<&str>) -> (Status
 
 /// Queue a recalibration and wait until it succeeds; the finished job.
 pub async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
+    recalibrate_within(app, start, end, 120).await
+}
+
+/// [`recalibrate`], waiting up to `timeout_s`.
+pub async fn recalibrate_within(
+    app: &TestApp,
+    start: Instant,
+    end: Instant,
+    timeout_s: u64,
+) -> Value {
     let (status, job) = post_json(
         app,
         "/v1/admin/recalibrations",
@@ -219,7 +229,7 @@ pub async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
     .await;
     assert_eq!(status, StatusCode::ACCEPTED, "{job}");
     let id = job["job_id"].as_str().unwrap().to_owned();
-    for _ in 0..600 {
+    for _ in 0..timeout_s * 5 {
         let (status, job) = get_json(
             app,
             &format!("/v1/admin/recalibrations/{id}"),
@@ -233,7 +243,7 @@ pub async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
             _ => tokio::time::sleep(Duration::from_millis(200)).await,
         }
     }
-    panic!("recalibration did not finish in 120 s");
+    panic!("recalibration did not finish in {timeout_s} s");
 }
 
 /// POST a simulated span's orbit, then its star samples, in the batches `alfe simulate`

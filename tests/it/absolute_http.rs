@@ -9,7 +9,9 @@ use std::collections::{HashMap, HashSet};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
-use crate::common::{ADMIN_TOKEN, Backend, Database, TestApp, get_json, ingest_span, post_json};
+use crate::common::{
+    Backend, Database, TestApp, get_json, ingest_span, post_json, recalibrate_within,
+};
 use crate::dashboard::{check_in_browser, chromium, html_ok, screenshot_dir};
 use alfe::checkpoints::optics_of;
 use alfe::domain::simulator::{ImagingPlan, Simulator, SimulatorConfig};
@@ -55,33 +57,6 @@ async fn post_control_points(app: &TestApp, points: &[alfe::domain::control_poin
     }
 }
 
-/// Queue a recalibration of `[start, end)` and wait for it; the finished job.
-async fn recalibrate(app: &TestApp, start: Instant, end: Instant) -> Value {
-    let (status, job) = post_json(
-        app,
-        "/v1/admin/recalibrations",
-        &json!({"start": start.to_string(), "end": end.to_string()}),
-        Some(ADMIN_TOKEN),
-    )
-    .await;
-    assert_eq!(status, StatusCode::ACCEPTED, "{job}");
-    let id = job["job_id"].as_str().unwrap().to_owned();
-    for _ in 0..1500 {
-        let (_, job) = get_json(
-            app,
-            &format!("/v1/admin/recalibrations/{id}"),
-            Some(ADMIN_TOKEN),
-        )
-        .await;
-        match job["status"].as_str().unwrap() {
-            "succeeded" => return job,
-            "failed" => panic!("recalibration failed: {job}"),
-            _ => tokio::time::sleep(std::time::Duration::from_millis(200)).await,
-        }
-    }
-    panic!("recalibration did not finish in 300 s");
-}
-
 /// Days `first..first + 2` calibrate (telemetry and control points), day `first + 2` is
 /// the hold-out (telemetry only).
 async fn scenario(first_day: f64) -> Scores {
@@ -102,7 +77,7 @@ async fn scenario(first_day: f64) -> Scores {
     let points: Vec<_> = control.iter().map(|p| p.point.clone()).collect();
     post_control_points(&app, &points).await;
 
-    let job = recalibrate(&app, start, holdout.plus_seconds(-0.25)).await;
+    let job = recalibrate_within(&app, start, holdout.plus_seconds(-0.25), 300).await;
     let absolute_id = job["absolute_version"]
         .as_str()
         .unwrap_or_else(|| panic!("no absolute version: {job}"))
