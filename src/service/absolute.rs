@@ -125,7 +125,8 @@ pub async fn fit_for_job(
     lines.sort_by_key(|(i, _)| *i);
 
     let mut image_index: BTreeMap<&str, usize> = BTreeMap::new();
-    let mut images: Vec<(&ControlPoint, u32)> = Vec::new();
+    // Each image's first point, in the order the fit numbers them (it counts their points).
+    let mut images: Vec<&ControlPoint> = Vec::new();
     let mut observations = Vec::with_capacity(points.len());
     let mut used = Vec::with_capacity(points.len());
     let mut unusable = 0u64;
@@ -138,10 +139,9 @@ pub async fn fit_for_job(
         let image = *image_index
             .entry(point.image_id.as_str())
             .or_insert_with(|| {
-                images.push((point, 0));
+                images.push(point);
                 images.len() - 1
             });
-        images[image].1 += 1;
         observations.push(Observation {
             image,
             arg_lat_deg,
@@ -182,7 +182,7 @@ pub async fn fit_for_job(
     let summary_images: Vec<ImageSummary> = images
         .iter()
         .zip(&fit.images)
-        .map(|((point, _), residual)| ImageSummary {
+        .map(|(point, residual)| ImageSummary {
             image_id: point.image_id.as_str().to_owned(),
             pair: point.pair,
             points: residual.points as u32,
