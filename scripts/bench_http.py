@@ -4,6 +4,7 @@
   upload URL CONCURRENCY FILE...        POST the batch files over keep-alive connections, print JSON
                                         (with SERVER_PID set, also the server's CPU time)
   bodies SIM_DIR OUT_DIR                the compensation bodies, the wrk bodies and the \\copy CSV
+  gcp-copies SIM_DIR OUT_DIR COPIES     COPIES renamed copies of the simulated control-point batches
   recalibrate URL TOKEN START END       queue a recalibration, wait for it, print the job JSON
   time-post URL FILE REPEATS [PID]      POST one body REPEATS times in sequence, print JSON timings
   wait URL                              wait until GET URL answers 200
@@ -47,7 +48,13 @@ def upload(url, concurrency, files, pid=None):
     """Every file once, `concurrency` requests in flight; the route from the file name."""
     bodies = []
     for f in files:
-        route = "/v1/telemetry/orbit" if os.path.basename(f).startswith("orbit") else "/v1/telemetry/star-sensors"
+        name = os.path.basename(f)
+        if name.startswith("orbit"):
+            route = "/v1/telemetry/orbit"
+        elif name.startswith("control-points"):
+            route = "/v1/control-points"
+        else:
+            route = "/v1/telemetry/star-sensors"
         with open(f, "rb") as fh:
             bodies.append((route, fh.read()))
     work = queue.Queue()
@@ -211,6 +218,24 @@ def bodies(sim_dir, out_dir, items=100_000, small=1_000):
     print(json.dumps(summary))
 
 
+def gcp_copies(sim_dir, out_dir, copies):
+    """The simulated control points, `copies` times over with distinct image ids and batch ids,
+    so that every copy is stored (a duplicate `(image_id, t, sample)` would only be counted)."""
+    os.makedirs(out_dir, exist_ok=True)
+    files = sorted(glob.glob(os.path.join(sim_dir, "control-points-*.json")))
+    n = 0
+    for k in range(copies):
+        for f in files:
+            batch = load(f)
+            batch["batch_id"] = f"{batch['batch_id']}-copy{k}"
+            for p in batch["points"]:
+                p["image_id"] = f"{p['image_id']}-copy{k}"
+            n += 1
+            with open(os.path.join(out_dir, f"control-points-{n:05}.json"), "w") as fh:
+                json.dump(batch, fh)
+    return n
+
+
 def recalibrate(url, token, start, end):
     conn, _ = connection(url)
     status, data = post(conn, "/v1/admin/recalibrations", json.dumps({"start": start, "end": end}),
@@ -370,6 +395,21 @@ def summary(out):
     w(f"| psql `\\copy` into a table like star_samples (baseline) | 1 | {copy['rows']:,} | {copy['seconds']:.2f} | "
       f"{copy['rows_per_s']:,} | | 1 | | |")
     w("")
+    w("### Ground control points over HTTP (`POST /v1/control-points`, the simulated batches under renamed copies)")
+    w("")
+    w("| backend | batches in flight | batches | points | seconds | points/s | target | request p50 s | alfe server CPU s | others' share of the CPU |")
+    w("|---|---|---|---|---|---|---|---|---|---|")
+    for backend in ("sqlite", "postgres"):
+        path = os.path.join(out, backend, "ingest_gcp.json")
+        if not os.path.exists(path):
+            continue
+        g = load(path)
+        met = g["samples_per_s"] >= 50_000
+        w(f"| {backend} | {g['concurrency']} | {g['files']} | {g['samples']:,} | {g['seconds']:.2f} | **{g['samples_per_s']:,}** | "
+          f"≥ 50,000 | {g['request_p50_s']} | {g.get('server_cpu_s')} | {g.get('others_share_of_machine', 0):.0%} |")
+        verdicts.append(f"control-point ingest into {backend}: {g['samples_per_s']:,} points/s (target ≥ 50,000): "
+                        f"**{'met' if met else 'not met'}**")
+    w("")
     w("### Batch compensation: 100 000 items per request, one request at a time, JSON both ways included")
     w("")
     w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse to Value only) items/s | ratio | alfe server CPU s / request | others' share of the CPU |")
@@ -467,6 +507,8 @@ def main():
             sys.exit(1)
     elif command == "bodies":
         bodies(args[0], args[1])
+    elif command == "gcp-copies":
+        print(gcp_copies(args[0], args[1], int(args[2])))
     elif command == "recalibrate":
         job = recalibrate(*args)
         print(json.dumps(job))

@@ -16,7 +16,8 @@
 #
 # Knobs (environment): HOURS (30), DURATION (seconds per wrk run of the spread, 10), CONNECTIONS
 # ("1 16 64"), TARGET_ROUNDS (5) × TARGET_SECONDS (6) for the 64-connection target, alternated,
-# UPLOAD_CONCURRENCY (4), REPEATS (batch repeats, 5), PG_URL (postgres://postgres@127.0.0.1:5432),
+# UPLOAD_CONCURRENCY (4), REPEATS (batch repeats, 5), GCP_COPIES (renamed copies of the simulated
+# control-point batches to ingest, 30), PG_URL (postgres://postgres@127.0.0.1:5432),
 # OUT (target/bench-http), SKIP_BUILD (1 reuses the binaries as built), BACKENDS ("sqlite
 # postgres"), BATCH_ONLY (1 skips the wrk runs and the \copy baseline: a quick batch check),
 # ALFE and BASELINE (other binaries to measure; scripts/bench_ab.sh compares two builds).
@@ -33,6 +34,7 @@ DURATION=${DURATION:-10}
 CONNECTIONS=${CONNECTIONS:-"1 16 64"}
 UPLOAD_CONCURRENCY=${UPLOAD_CONCURRENCY:-4}
 REPEATS=${REPEATS:-5}
+GCP_COPIES=${GCP_COPIES:-30}
 TARGET_ROUNDS=${TARGET_ROUNDS:-5}
 TARGET_SECONDS=${TARGET_SECONDS:-6}
 PG_URL=${PG_URL:-postgres://postgres@127.0.0.1:5432}
@@ -105,6 +107,8 @@ log "simulating $HOURS h"
 cat "$OUT/simulate.txt" >&2
 log "deriving request bodies"
 $PY bodies "$OUT/sim" "$OUT/bodies" >"$OUT/bodies.json"
+rm -rf "$OUT/gcp"
+log "control-point batches: $GCP_COPIES renamed copies of the simulated ones ($($PY gcp-copies "$OUT/sim" "$OUT/gcp" "$GCP_COPIES") files)"
 
 cat >"$OUT/post.lua" <<'LUA'
 -- POST the file named by WRK_BODY; print one JSON line of results at the end.
@@ -195,6 +199,9 @@ run_backend() {
   SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/star-sensors-*.json >"$dir/ingest_star.json"
   wait "$top_pid" 2>/dev/null || true
   cat "$dir/ingest_star.json" >&2
+  log "$backend: ingest of control points"
+  SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/gcp/control-points-*.json >"$dir/ingest_gcp.json"
+  cat "$dir/ingest_gcp.json" >&2
 
   log "$backend: recalibration of 2022-01-01"
   $PY recalibrate "$base" "$TOKEN" 2022-01-01T00:00:00Z 2022-01-01T23:59:59.75Z >"$dir/recalibration.json"

@@ -8,8 +8,7 @@
 #   1. accuracy.txt     `cargo test --test it -- core_acceptance geolocation_http absolute_http
 #                        --nocapture --test-threads 1` (the accuracy tables: each measured value
 #                        is printed beside its threshold; accuracy does not depend on the
-#                        profile), and accuracy-ignored.txt, absolute_http's `#[ignore]`d day-60
-#                        scenario (its figures; its criterion is not met yet);
+#                        profile);
 #   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs,
 #                        absolute.rs (each figure beside its in-run baseline);
 #   3. bench-http/      scripts/bench_http.sh (ingest, batch compensation by curl and by the
@@ -74,14 +73,6 @@ accuracy() {
   cargo test --locked --test it -- core_acceptance geolocation_http absolute_http \
     --nocapture --test-threads 1 >"$OUT/accuracy.txt" 2>&1 ||
     { tail -n 40 "$OUT/accuracy.txt" >&2; return 1; }
-  # absolute_http's day-60 scenario is `#[ignore]`d: its criterion is not met yet (see the
-  # test's doc comment). Its figures are reported all the same; its failure is expected.
-  if cargo test --locked --test it -- absolute_http --ignored --nocapture --test-threads 1 \
-    >"$OUT/accuracy-ignored.txt" 2>&1; then
-    echo "absolute_http's ignored scenario passed" >>"$OUT/accuracy-ignored.txt"
-  else
-    echo "absolute_http's ignored scenario failed its criterion, as expected" >>"$OUT/accuracy-ignored.txt"
-  fi
 }
 
 criterion() {

@@ -543,7 +543,11 @@ fn solve(
     // Per image: the diagonal of its 2×2 block, its coupling to θ and its right-hand side.
     let prior = 1.0 / (tau * tau);
     let mut d = vec![[prior, prior]; images];
-    let mut coupling = vec![DMatrix::<f64>::zeros(2, unknowns); images];
+    // An image spans a few knot intervals: its coupling is stored dense (2 per column), but
+    // only the columns it touched enter the Schur complement.
+    let mut coupling = vec![[0.0; 2]; images * unknowns];
+    let mut touched: Vec<Vec<usize>> = vec![Vec::new(); images];
+    let mut is_touched = vec![false; images * unknowns];
     let mut rhs = vec![[0.0, 0.0]; images];
     let mut seen = vec![false; images];
     let mut total_weight = 0.0;
@@ -566,11 +570,16 @@ fn solve(
                 jy[3 * m + k] = bw * row.jy[k];
             }
         }
+        let image_coupling = &mut coupling[g * unknowns..(g + 1) * unknowns];
         for p in 0..12 {
             let (cp, xp, yp) = (cols[p], jx[p], jy[p]);
             b[cp] += w * (xp * row.zx + yp * row.zy);
-            coupling[g][(0, cp)] += w * xp;
-            coupling[g][(1, cp)] += w * yp;
+            if !is_touched[g * unknowns + cp] {
+                is_touched[g * unknowns + cp] = true;
+                touched[g].push(cp);
+            }
+            image_coupling[cp][0] += w * xp;
+            image_coupling[cp][1] += w * yp;
             for q in 0..12 {
                 h[(cp, cols[q])] += w * (xp * jx[q] + yp * jy[q]);
             }
@@ -601,10 +610,13 @@ fn solve(
     }
     // Schur complement: x-rows see α with coefficient 1, y-rows β.
     for g in (0..images).filter(|&g| seen[g]) {
-        for axis in 0..2 {
-            let row = coupling[g].row(axis).transpose();
-            h -= &row * row.transpose() / d[g][axis];
-            b -= &row * (rhs[g][axis] / d[g][axis]);
+        let c = &coupling[g * unknowns..(g + 1) * unknowns];
+        let [d0, d1] = d[g];
+        for &p in &touched[g] {
+            b[p] -= c[p][0] * rhs[g][0] / d0 + c[p][1] * rhs[g][1] / d1;
+            for &q in &touched[g] {
+                h[(p, q)] -= c[p][0] * c[q][0] / d0 + c[p][1] * c[q][1] / d1;
+            }
         }
     }
     let x = h
@@ -623,7 +635,9 @@ fn solve(
     };
     for g in (0..images).filter(|&g| solution.seen[g]) {
         // α = (Σ w·z − C·θ)/d, the sign of x = J·θ + α − z.
-        let c_theta = |axis: usize| (coupling[g].row(axis) * &solution.x)[0];
+        let c = &coupling[g * unknowns..(g + 1) * unknowns];
+        let c_theta =
+            |axis: usize| -> f64 { touched[g].iter().map(|&p| c[p][axis] * solution.x[p]).sum() };
         solution.alpha[g] = (rhs[g][0] - c_theta(0)) / d[g][0];
         solution.beta[g] = (rhs[g][1] - c_theta(1)) / d[g][1];
         solution.alpha_var[g] = 1.0 / d[g][0];

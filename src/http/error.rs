@@ -66,6 +66,30 @@ impl ApiError {
         Self::new(StatusCode::CONFLICT, "no_model", message)
     }
 
+    /// 409 `not_covered`: the absolute attitude was asked for, but no absolute version
+    /// covers the orbit position of the items at `indices` (of `what`, e.g. "points").
+    pub fn not_covered(indices: Vec<usize>, what: &str) -> Self {
+        Self::new(
+            StatusCode::CONFLICT,
+            "not_covered",
+            format!(
+                "no absolute version covers {} of the {what}: their orbit position lies outside \
+                 every version's arg_lat_coverage_deg (GET /v1/absolute-versions)",
+                indices.len()
+            ),
+        )
+        .with_details(
+            indices
+                .into_iter()
+                .map(|index| crate::wire::SampleError {
+                    index,
+                    field: "t".to_owned(),
+                    reason: "no absolute version covers this orbit position".to_owned(),
+                })
+                .collect::<Vec<_>>(),
+        )
+    }
+
     pub fn not_found(message: impl Into<String>) -> Self {
         Self::new(StatusCode::NOT_FOUND, "not_found", message)
     }

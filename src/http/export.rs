@@ -61,6 +61,10 @@ pub struct ExportQuery {
     // Kept as text, so a bad value gets this route's own 422 rather than the extractor's 400.
     #[param(required = true, value_type = f64, example = 0.25)]
     pub step_s: Option<String>,
+    /// Ask for the absolute attitude (default false): every epoch must then lie where an
+    /// absolute version applies (else 409 `not_covered`), and an AEM carries
+    /// `q_j2000_from_body_absolute` instead of the relatively compensated attitude.
+    pub absolute: Option<bool>,
 }
 
 /// A parameter that cannot be used, for the 422 `details`.
@@ -233,12 +237,13 @@ fn render(
     format: Format,
     satellite: &str,
     results: &[CompensationResultDto],
+    absolute: bool,
 ) -> Result<Vec<u8>, ApiError> {
     match format {
         Format::Json => serde_json::to_vec(&Results { results })
             .map_err(|e| ApiError::internal(format!("serialising the results: {e}"))),
         Format::Csv => Ok(csv(results).into_bytes()),
-        Format::Aem => Ok(aem(satellite, results).to_kvn().into_bytes()),
+        Format::Aem => Ok(aem(satellite, results, absolute).to_kvn().into_bytes()),
     }
 }
 
@@ -293,13 +298,45 @@ fn unit(q: QuaternionDto) -> UnitQuaternion<f64> {
     UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z))
 }
 
-fn aem(satellite: &str, results: &[CompensationResultDto]) -> Aem {
-    let distinct: std::collections::HashSet<_> =
-        results.iter().filter_map(|r| r.model_version).collect();
-    // Listed in the order of their text, as they always were.
-    let mut versions: Vec<String> = distinct.iter().map(ToString::to_string).collect();
-    versions.sort_unstable();
+/// The AEM of `results`: their compensated attitude, or with `absolute` (every result then
+/// carries one) their absolute attitude.
+fn aem(satellite: &str, results: &[CompensationResultDto], absolute: bool) -> Aem {
+    // Version ids listed in the order of their text, as they always were.
+    let listed = |ids: std::collections::HashSet<String>, none: &str| {
+        let mut ids: Vec<String> = ids.into_iter().collect();
+        ids.sort_unstable();
+        if ids.is_empty() {
+            none.to_owned()
+        } else {
+            ids.join(", ")
+        }
+    };
+    let models = listed(
+        results
+            .iter()
+            .filter_map(|r| r.model_version.map(|id| id.to_string()))
+            .collect(),
+        "none (reference pair)",
+    );
     let pair = results.first().map_or("", |r| r.pair.as_str());
+    let mut comments = vec![
+        if absolute {
+            format!("Absolute attitude q_j2000_from_body_absolute of star-sensor pair {pair}")
+        } else {
+            format!("Compensated attitude q_j2000_from_body of star-sensor pair {pair}")
+        },
+        format!("Model versions: {models}"),
+    ];
+    if absolute {
+        let versions = listed(
+            results
+                .iter()
+                .filter_map(|r| r.absolute_version.as_ref().map(|id| id.to_string()))
+                .collect(),
+            "none",
+        );
+        comments.push(format!("Absolute versions: {versions}"));
+    }
     Aem {
         header: Header {
             creation_date: crate::storage::now(),
@@ -312,22 +349,18 @@ fn aem(satellite: &str, results: &[CompensationResultDto]) -> Aem {
             // The service does not know the international designator; the standard says UNKNOWN.
             object_id: "UNKNOWN".into(),
             center_name: Some("EARTH".into()),
-            comments: vec![
-                format!("Compensated attitude q_j2000_from_body of star-sensor pair {pair}"),
-                format!(
-                    "Model versions: {}",
-                    if versions.is_empty() {
-                        "none (reference pair)".to_owned()
-                    } else {
-                        versions.join(", ")
-                    }
-                ),
-            ],
+            comments,
             // Epochs are evenly spaced samples of a smooth attitude: SLERP between them.
             interpolation: Some(("LINEAR".into(), 1)),
             attitudes: results
                 .iter()
-                .map(|r| (r.t, unit(r.q_j2000_from_body)))
+                .map(|r| {
+                    let q = match (absolute, r.q_j2000_from_body_absolute) {
+                        (true, Some(qa)) => qa,
+                        _ => r.q_j2000_from_body,
+                    };
+                    (r.t, unit(q))
+                })
                 .collect(),
         }],
     }
@@ -348,7 +381,7 @@ fn aem(satellite: &str, results: &[CompensationResultDto]) -> Aem {
         (status = 400, description = "Missing or malformed query parameters", body = ErrorBody),
         (status = 401, body = ErrorBody),
         (status = 406, description = "Accept names no format this route has", body = ErrorBody),
-        (status = 409, description = "No model version yet", body = ErrorBody),
+        (status = 409, description = "No model version yet (no_model), or `absolute=true` with epochs no absolute version covers (not_covered, their indices in details)", body = ErrorBody),
         (status = 413, description = "More epochs than `max_compensation_items`", body = ErrorBody),
         (status = 422, description = "Invalid parameters, or epochs without telemetry or orbit (index, t and reason)", body = ErrorBody),
         (status = 503, body = ErrorBody),
@@ -372,6 +405,7 @@ async fn export_attitude(
             ),
         )
     })?;
+    let absolute = query.absolute.unwrap_or(false);
     let (pair, epochs) = parse_query(query, app.config().server.max_compensation_items)?;
     let prepared = attitude_series(&app, pair, &epochs).await?;
     let satellite = app.config().satellite.name.clone();
@@ -384,7 +418,16 @@ async fn export_attitude(
             .zip(prepared.items())
             .map(|(resolved, item)| CompensationResultDto::new(item, resolved))
             .collect();
-        render(format, &satellite, &results)
+        if absolute {
+            let uncovered: Vec<usize> = (results.iter().enumerate())
+                .filter(|(_, r)| r.q_j2000_from_body_absolute.is_none())
+                .map(|(index, _)| index)
+                .collect();
+            if !uncovered.is_empty() {
+                return Err(ApiError::not_covered(uncovered, "epochs"));
+            }
+        }
+        render(format, &satellite, &results, absolute)
     })
     .await
     .map_err(|e| ApiError::internal(format!("export task failed: {e}")))??;
@@ -540,6 +583,7 @@ mod tests {
             start: Some(start.into()),
             end: Some(end.into()),
             step_s: Some(step.into()),
+            absolute: None,
         };
         let (_, epochs) = parse_query(
             query("2022-01-01T00:00:00Z", "2022-01-01T00:00:01Z", "0.25"),

@@ -4,7 +4,6 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -220,25 +219,7 @@ fn refused(e: GeolocationError, what: &str) -> ApiError {
         GeolocationError::Store(e) => e.into(),
         GeolocationError::NoModel(message) => ApiError::no_model(message),
         GeolocationError::Task(message) => ApiError::internal(message),
-        GeolocationError::NotCovered(indices) => ApiError::new(
-            StatusCode::CONFLICT,
-            "not_covered",
-            format!(
-                "no absolute version covers {} of the {what}: their orbit position lies outside \
-                 every version's arg_lat_coverage_deg (GET /v1/absolute-versions)",
-                indices.len()
-            ),
-        )
-        .with_details(
-            indices
-                .into_iter()
-                .map(|index| SampleError {
-                    index,
-                    field: "t".to_owned(),
-                    reason: "no absolute version covers this point's orbit position".to_owned(),
-                })
-                .collect::<Vec<_>>(),
-        ),
+        GeolocationError::NotCovered(indices) => ApiError::not_covered(indices, what),
         GeolocationError::Points(points) => invalid(
             points
                 .into_iter()

@@ -92,6 +92,20 @@ pub(super) fn yaw_roll_pitch_rad(m: &Matrix3<f64>) -> (f64, f64, f64) {
     (yaw, roll, pitch)
 }
 
+/// `Log(m)`, the rotation vector of a rotation matrix, with `atan2` so that it stays exact
+/// (and finite) at and near the identity, where nalgebra's arccos forms lose it.
+fn rotation_vector(m: &Matrix3<f64>) -> Vector3<f64> {
+    let q = nalgebra::UnitQuaternion::from_matrix(m);
+    // q and −q are the same rotation: the one with w ≥ 0 gives the angle in [0, π].
+    let sign = if q.scalar() < 0.0 { -1.0 } else { 1.0 };
+    let (v, w) = (q.imag() * sign, q.scalar() * sign);
+    let sine = v.norm();
+    if sine == 0.0 {
+        return Vector3::zeros();
+    }
+    v * (2.0 * sine.atan2(w) / sine)
+}
+
 impl Simulator {
     /// The true LFE `D_p = R_pᵀ·R_23` of ss12 and ss13 at `truth` (arcsec, CONTRACT's Euler
     /// order), each pair's attitude solved by `solver` from the noise-free thermally bent
@@ -126,6 +140,43 @@ impl Simulator {
             ss12: lfe(Pair::Ss12),
             ss13: lfe(Pair::Ss13),
         }
+    }
+
+    /// The camera mounting `q_body_from_camera` that a geometric calibration of the camera
+    /// on reference-mode images at `truth`'s epochs gives (the operator's day-1 calibration).
+    ///
+    /// The reference mode's attitude `R_23`, solved by `solver` from the noise-free thermally
+    /// bent ss2/ss3 boresights under `installations` (what the service has calibrated),
+    /// differs from the truth by `E = R_truthᵀ·R_23`. A camera calibrated against the ground
+    /// absorbs the mean of E over its images: with `Ē = Exp(mean Log E)` (small angles) the
+    /// mounting is `Ēᵀ·C_true`, so that `R_23·Ēᵀ·C_true ≈ R_truth·C_true` on those epochs.
+    /// Later, as the season moves E (and recalibrations re-anchor the body frame), the
+    /// reference mode drifts away from this camera: the drift control points correct.
+    pub fn reference_mode_camera(
+        &self,
+        truth: &[EpochTruth],
+        installations: &PerSensor<Rotation3<f64>>,
+        solver: PairSolver,
+    ) -> nalgebra::UnitQuaternion<f64> {
+        let z_body = |s: Sensor| installations.get(s).matrix().column(2).into_owned();
+        let mut sum = Vector3::zeros();
+        for epoch in truth {
+            let z_j2000 = |s: Sensor| self.noise_free_q_j2000_from_sensor(epoch, s) * Vector3::z();
+            let r_23 = pair_attitude(
+                solver,
+                [&z_body(Sensor::Ss2), &z_body(Sensor::Ss3)],
+                [&z_j2000(Sensor::Ss2), &z_j2000(Sensor::Ss3)],
+            );
+            let error = epoch
+                .q_j2000_from_body
+                .to_rotation_matrix()
+                .matrix()
+                .transpose()
+                * r_23;
+            sum += rotation_vector(&error);
+        }
+        let mean = nalgebra::UnitQuaternion::from_scaled_axis(sum / truth.len().max(1) as f64);
+        mean.inverse() * self.q_body_from_camera()
     }
 }
 
@@ -224,5 +275,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Without thermal error and with the flown installations, the reference mode is the
+    /// truth and the calibrated camera is the true mounting; a constant turn of every
+    /// sensor's pointing (here: of the installations the solver is told) comes back in the
+    /// camera as its inverse.
+    /// The angle between two rotations from the vector part (`angle_to`'s arccos is NaN at 0).
+    fn apart_arcsec(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+        2.0 * (a.inverse() * b).imag().norm().asin() * ARCSEC_PER_RAD
+    }
+
+    #[test]
+    fn the_reference_mode_camera_absorbs_what_the_reference_mode_gets_wrong() {
+        let simulator = Simulator::new(super::super::SimulatorConfig {
+            thermal_scale: 0.0,
+            noise: false,
+            ..Default::default()
+        })
+        .unwrap();
+        let span = simulator.run(simulator.config().reference_epoch, 60.0);
+        let exact = simulator
+            .true_installations()
+            .map(|_, q| q.to_rotation_matrix());
+        for solver in [PairSolver::Triad, PairSolver::Symmetric] {
+            let camera = simulator.reference_mode_camera(&span.truth, &exact, solver);
+            let off = apart_arcsec(&camera, &simulator.q_body_from_camera());
+            assert!(off < 1e-6, "{solver:?}: {off}″");
+        }
+        // Installations turned by `turn` in the body frame: the solved attitude is
+        // `R_truth·turnᵀ`, so E = turnᵀ and the camera becomes `turn·C`.
+        let turn = UnitQuaternion::from_scaled_axis(Vector3::new(3.0, -2.0, 5.0) / ARCSEC_PER_RAD);
+        let turned = exact.map(|_, r| turn.to_rotation_matrix() * r);
+        let camera = simulator.reference_mode_camera(&span.truth, &turned, PairSolver::Symmetric);
+        let off = apart_arcsec(&camera, &(turn * simulator.q_body_from_camera()));
+        assert!(off < 1e-6, "{off}″");
     }
 }
