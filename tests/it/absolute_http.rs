@@ -96,7 +96,7 @@ enum CameraCalibration {
 
 /// Days `first..first + 2` calibrate (telemetry and control points), day `first + 2` is
 /// the hold-out (telemetry only).
-async fn scenario(first_day: f64, camera: CameraCalibration) -> Scores {
+async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -> Scores {
     let config = SimulatorConfig::default();
     let epoch = config.reference_epoch;
     let simulator = Simulator::new(config).unwrap();
@@ -106,7 +106,7 @@ async fn scenario(first_day: f64, camera: CameraCalibration) -> Scores {
     let span = simulator.run(start, 3.0 * DAY_S);
     let control = simulated_control_points(&simulator, start, holdout).unwrap();
 
-    let database = Database::fresh(Backend::Sqlite).await;
+    let database = Database::fresh(backend).await;
     let mut service_config = config_for(&simulator);
     service_config.absolute.window_days = 2.0;
     if let CameraCalibration::DayOne = camera {
@@ -397,10 +397,9 @@ fn check_modes_and_outliers(scores: &Scores) {
     );
 }
 
-#[tokio::test(flavor = "multi_thread")]
-async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() {
-    let scores = scenario(0.0, CameraCalibration::Ground).await;
-    report("days 1-2 → day 3, ground camera", &scores);
+async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend) {
+    let scores = scenario(0.0, CameraCalibration::Ground, backend).await;
+    report(&format!("days 1-2 → day 3, ground camera, {backend:?}"), &scores);
     check_modes_and_outliers(&scores);
     for (pair, (_, _, absolute)) in &scores.per_pair {
         assert!(
@@ -409,6 +408,17 @@ async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() 
             scores.reference_relative
         );
     }
+}
+
+#[tokio::test(flavor = "multi_thread")]
+async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() {
+    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite).await;
+}
+
+/// The same job, its absolute version and its answers on PostgreSQL.
+#[tokio::test(flavor = "multi_thread")]
+async fn on_postgres_too() {
+    days_1_2_bring_day_3_onto_the_ground(Backend::Postgres).await;
 }
 
 /// Issue 13's second criterion, with a day-1 camera calibration. The issue expected the
@@ -420,7 +430,7 @@ async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() 
 /// 0.137–0.144 px), within about 1.5×, with the outlier criteria.
 #[tokio::test(flavor = "multi_thread")]
 async fn control_points_of_days_58_59_bring_day_60_onto_the_ground() {
-    let scores = scenario(57.0, CameraCalibration::DayOne).await;
+    let scores = scenario(57.0, CameraCalibration::DayOne, Backend::Sqlite).await;
     report("days 58-59 → day 60, day-1 camera", &scores);
     check_modes_and_outliers(&scores);
     for (pair, (_, relative, absolute)) in &scores.per_pair {
