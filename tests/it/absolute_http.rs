@@ -399,7 +399,10 @@ fn check_modes_and_outliers(scores: &Scores) {
 
 async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend) {
     let scores = scenario(0.0, CameraCalibration::Ground, backend).await;
-    report(&format!("days 1-2 → day 3, ground camera, {backend:?}"), &scores);
+    report(
+        &format!("days 1-2 → day 3, ground camera, {backend:?}"),
+        &scores,
+    );
     check_modes_and_outliers(&scores);
     for (pair, (_, _, absolute)) in &scores.per_pair {
         assert!(
