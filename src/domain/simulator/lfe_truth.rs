@@ -277,15 +277,14 @@ mod tests {
         }
     }
 
-    /// Without thermal error and with the flown installations, the reference mode is the
-    /// truth and the calibrated camera is the true mounting; a constant turn of every
-    /// sensor's pointing (here: of the installations the solver is told) comes back in the
-    /// camera as its inverse.
     /// The angle between two rotations from the vector part (`angle_to`'s arccos is NaN at 0).
     fn apart_arcsec(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
         2.0 * (a.inverse() * b).imag().norm().asin() * ARCSEC_PER_RAD
     }
 
+    /// Without thermal error and with the flown installations, the reference mode is the
+    /// truth and the calibrated camera is the true mounting; a constant turn of every
+    /// sensor's installation comes back in the camera as that turn.
     #[test]
     fn the_reference_mode_camera_absorbs_what_the_reference_mode_gets_wrong() {
         let simulator = Simulator::new(super::super::SimulatorConfig {
