@@ -17,7 +17,7 @@
 # Knobs (environment): HOURS (30), DURATION (seconds per wrk run of the spread, 10), CONNECTIONS
 # ("1 16 64"), TARGET_ROUNDS (5) × TARGET_SECONDS (6) for the 64-connection target, alternated,
 # UPLOAD_CONCURRENCY (4), REPEATS (batch repeats, 5), GCP_COPIES (renamed copies of the simulated
-# control-point batches to ingest, 30), PG_URL (postgres://postgres@127.0.0.1:5432),
+# control-point batches to ingest, 30; 0 leaves control points out, for builds without them), PG_URL (postgres://postgres@127.0.0.1:5432),
 # OUT (target/bench-http), SKIP_BUILD (1 reuses the binaries as built), BACKENDS ("sqlite
 # postgres"), BATCH_ONLY (1 skips the wrk runs and the \copy baseline: a quick batch check),
 # ALFE and BASELINE (other binaries to measure; scripts/bench_ab.sh compares two builds).
@@ -108,7 +108,9 @@ cat "$OUT/simulate.txt" >&2
 log "deriving request bodies"
 $PY bodies "$OUT/sim" "$OUT/bodies" >"$OUT/bodies.json"
 rm -rf "$OUT/gcp"
-log "control-point batches: $GCP_COPIES renamed copies of the simulated ones ($($PY gcp-copies "$OUT/sim" "$OUT/gcp" "$GCP_COPIES") files)"
+if ((GCP_COPIES > 0)); then
+  log "control-point batches: $GCP_COPIES renamed copies of the simulated ones ($($PY gcp-copies "$OUT/sim" "$OUT/gcp" "$GCP_COPIES") files)"
+fi
 
 cat >"$OUT/post.lua" <<'LUA'
 -- POST the file named by WRK_BODY; print one JSON line of results at the end.
@@ -199,9 +201,11 @@ run_backend() {
   SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/sim/star-sensors-*.json >"$dir/ingest_star.json"
   wait "$top_pid" 2>/dev/null || true
   cat "$dir/ingest_star.json" >&2
-  log "$backend: ingest of control points"
-  SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/gcp/control-points-*.json >"$dir/ingest_gcp.json"
-  cat "$dir/ingest_gcp.json" >&2
+  if ((GCP_COPIES > 0)); then
+    log "$backend: ingest of control points"
+    SERVER_PID=$pid $PY upload "$base" "$UPLOAD_CONCURRENCY" "$OUT"/gcp/control-points-*.json >"$dir/ingest_gcp.json"
+    cat "$dir/ingest_gcp.json" >&2
+  fi
 
   log "$backend: recalibration of 2022-01-01"
   $PY recalibrate "$base" "$TOKEN" 2022-01-01T00:00:00Z 2022-01-01T23:59:59.75Z >"$dir/recalibration.json"
