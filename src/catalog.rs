@@ -11,6 +11,7 @@ use nalgebra::{Rotation3, UnitQuaternion};
 
 use crate::domain::attitude::PairSolver;
 use crate::domain::compensation::{PairAttitude, compensate};
+use crate::domain::lifecycle::{StatusEvent, VersionKind, VersionStatus, was_active_at};
 use crate::domain::rotation::YawRollPitch;
 use crate::domain::versions::{VersionChoice, VersionPolicy, choose_version};
 use crate::domain::{Error, Instant, Pair, PerModelPair};
@@ -26,20 +27,174 @@ pub struct InstallationEntry {
     pub attitude: PairAttitude,
 }
 
-/// One immutable view of every stored version.
+/// The versions one request may be served from: every list ascending by epoch.
+///
+/// The catalog's active view holds the active versions; a pinned or `as_of` request gets
+/// a view of its own ([`CatalogSnapshot::view`]).
 #[derive(Debug, Default)]
-pub struct CatalogSnapshot {
-    /// Per non-reference pair, ascending by epoch.
+pub struct VersionView {
+    /// Per non-reference pair.
     models: PerModelPair<Vec<Arc<ModelVersion>>>,
     model_epochs: PerModelPair<Vec<Instant>>,
-    /// Ascending by epoch.
+    /// The installations the reference pair passes through with.
     installations: Vec<Arc<InstallationEntry>>,
     installation_epochs: Vec<Instant>,
-    installations_by_id: HashMap<InstallationId, Arc<InstallationEntry>>,
-    /// Absolute-correction versions, ascending by epoch.
+    /// Every installation a model may name, whatever its status.
+    installations_by_id: Arc<HashMap<InstallationId, Arc<InstallationEntry>>>,
     absolute: Vec<Arc<AbsoluteVersion>>,
     absolute_epochs: Vec<Instant>,
+}
+
+/// How a request chooses its versions (CONTRACT "Reproducible answers").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Selection {
+    /// The versions active now.
+    #[default]
+    Active,
+    /// The versions that were active at that time, by the action log.
+    AsOf(Instant),
+    /// Exactly these versions. The one not named comes from the same calibration as the
+    /// one named (a job's models, installation and absolute version belong together).
+    Pinned {
+        model: Option<ModelId>,
+        absolute: Option<AbsoluteId>,
+    },
+}
+
+/// A pinned version that is not stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum SelectionError {
+    #[error("model version {0} does not exist")]
+    UnknownModel(ModelId),
+    #[error("absolute version {0} does not exist")]
+    UnknownAbsolute(AbsoluteId),
+}
+
+/// Every stored version, whatever its status, with the action log and the active view.
+#[derive(Debug, Default)]
+pub struct CatalogSnapshot {
+    models: Vec<Arc<ModelVersion>>,
+    installations: Vec<Arc<InstallationEntry>>,
+    installations_by_id: Arc<HashMap<InstallationId, Arc<InstallationEntry>>>,
+    absolute: Vec<Arc<AbsoluteVersion>>,
+    events: Vec<StatusEvent>,
+    active: Arc<VersionView>,
+    /// Active model versions.
     pub model_count: usize,
+}
+
+impl CatalogSnapshot {
+    pub fn build(
+        models: Vec<ModelVersion>,
+        installations: Vec<InstallationVersion>,
+        absolute: Vec<AbsoluteVersion>,
+        events: Vec<StatusEvent>,
+        solver: PairSolver,
+    ) -> Result<Self, Error> {
+        let mut entries = Vec::with_capacity(installations.len());
+        for version in installations {
+            let attitude = PairAttitude::new(&version.installations(), solver)?;
+            entries.push(Arc::new(InstallationEntry { version, attitude }));
+        }
+        let installations_by_id = Arc::new(
+            entries
+                .iter()
+                .map(|e| (e.version.id, Arc::clone(e)))
+                .collect(),
+        );
+        let mut snapshot = Self {
+            models: models.into_iter().map(Arc::new).collect(),
+            installations: entries,
+            installations_by_id,
+            absolute: absolute.into_iter().map(Arc::new).collect(),
+            events,
+            ..Self::default()
+        };
+        let active = snapshot.view_where(
+            |m| m.status == VersionStatus::Active,
+            |i| i.status == VersionStatus::Active,
+            |a| a.status == VersionStatus::Active,
+        );
+        snapshot.model_count = active.models.ss12.len() + active.models.ss13.len();
+        snapshot.active = Arc::new(active);
+        Ok(snapshot)
+    }
+
+    /// The versions a request with `selection` is served from.
+    pub fn view(&self, selection: Selection) -> Result<Arc<VersionView>, SelectionError> {
+        match selection {
+            Selection::Active => Ok(Arc::clone(&self.active)),
+            Selection::AsOf(at) => {
+                let active = |kind, id: i64| was_active_at(&self.events, kind, id, at);
+                Ok(Arc::new(self.view_where(
+                    |m| active(VersionKind::Model, m.id.get()),
+                    |i| active(VersionKind::Installation, i.id.get()),
+                    |a| active(VersionKind::Absolute, a.id.get()),
+                )))
+            }
+            Selection::Pinned { model, absolute } => {
+                let model = model
+                    .map(|id| {
+                        self.models
+                            .iter()
+                            .find(|m| m.id == id)
+                            .ok_or(SelectionError::UnknownModel(id))
+                    })
+                    .transpose()?;
+                let absolute = absolute
+                    .map(|id| {
+                        self.absolute
+                            .iter()
+                            .find(|a| a.id == id)
+                            .ok_or(SelectionError::UnknownAbsolute(id))
+                    })
+                    .transpose()?;
+                let calibration = model
+                    .map(|m| m.installation_id)
+                    .or(absolute.map(|a| a.installation_id));
+                let same_calibration = |id: InstallationId| Some(id) == calibration;
+                Ok(Arc::new(self.view_where(
+                    |m| match model {
+                        Some(pinned) if pinned.pair == m.pair => pinned.id == m.id,
+                        _ => same_calibration(m.installation_id),
+                    },
+                    |i| same_calibration(i.id),
+                    |a| match absolute {
+                        Some(pinned) => pinned.id == a.id,
+                        None => same_calibration(a.installation_id),
+                    },
+                )))
+            }
+        }
+    }
+
+    /// The versions that pass the filters, as a view.
+    fn view_where(
+        &self,
+        model: impl Fn(&ModelVersion) -> bool,
+        installation: impl Fn(&InstallationVersion) -> bool,
+        absolute: impl Fn(&AbsoluteVersion) -> bool,
+    ) -> VersionView {
+        VersionView::from_parts(
+            self.models.iter().filter(|m| model(m)).cloned().collect(),
+            self.installations
+                .iter()
+                .filter(|e| installation(&e.version))
+                .cloned()
+                .collect(),
+            Arc::clone(&self.installations_by_id),
+            self.absolute
+                .iter()
+                .filter(|a| absolute(a))
+                .cloned()
+                .collect(),
+        )
+    }
+
+    /// Every stored model version, whatever its status.
+    pub fn models(&self) -> impl Iterator<Item = &ModelVersion> {
+        self.models.iter().map(Arc::as_ref)
+    }
 }
 
 /// What compensation produced for one item.
@@ -83,40 +238,58 @@ pub enum CompensationError {
     Domain(#[from] Error),
 }
 
-impl CatalogSnapshot {
+impl VersionView {
+    /// A view of these versions alone, all of them served (a job's own, before they are
+    /// stored).
     pub fn build(
         models: Vec<ModelVersion>,
         installations: Vec<InstallationVersion>,
         solver: PairSolver,
     ) -> Result<Self, Error> {
-        let mut snapshot = Self {
-            model_count: models.len(),
-            ..Self::default()
-        };
         let mut entries = Vec::with_capacity(installations.len());
         for version in installations {
             let attitude = PairAttitude::new(&version.installations(), solver)?;
             entries.push(Arc::new(InstallationEntry { version, attitude }));
         }
-        entries.sort_by_key(|e| e.version.epoch);
-        snapshot.installation_epochs = entries.iter().map(|e| e.version.epoch).collect();
-        snapshot.installations_by_id = entries
+        let by_id = entries
             .iter()
             .map(|e| (e.version.id, Arc::clone(e)))
             .collect();
-        snapshot.installations = entries;
-        let mut models = models;
+        Ok(Self::from_parts(
+            models.into_iter().map(Arc::new).collect(),
+            entries,
+            Arc::new(by_id),
+            Vec::new(),
+        ))
+    }
+
+    fn from_parts(
+        mut models: Vec<Arc<ModelVersion>>,
+        mut installations: Vec<Arc<InstallationEntry>>,
+        installations_by_id: Arc<HashMap<InstallationId, Arc<InstallationEntry>>>,
+        mut absolute: Vec<Arc<AbsoluteVersion>>,
+    ) -> Self {
         models.sort_by_key(|m| m.epoch);
+        installations.sort_by_key(|e| e.version.epoch);
+        absolute.sort_by_key(|a| a.epoch);
+        let mut per_pair = PerModelPair::<Vec<Arc<ModelVersion>>>::default();
         for model in models {
-            if let Some(list) = snapshot.models.get_mut(model.pair) {
-                list.push(Arc::new(model));
+            if let Some(list) = per_pair.get_mut(model.pair) {
+                list.push(model);
             }
         }
-        snapshot.model_epochs = PerModelPair {
-            ss12: snapshot.models.ss12.iter().map(|m| m.epoch).collect(),
-            ss13: snapshot.models.ss13.iter().map(|m| m.epoch).collect(),
-        };
-        Ok(snapshot)
+        Self {
+            model_epochs: PerModelPair {
+                ss12: per_pair.ss12.iter().map(|m| m.epoch).collect(),
+                ss13: per_pair.ss13.iter().map(|m| m.epoch).collect(),
+            },
+            models: per_pair,
+            installation_epochs: installations.iter().map(|e| e.version.epoch).collect(),
+            installations,
+            installations_by_id,
+            absolute_epochs: absolute.iter().map(|a| a.epoch).collect(),
+            absolute,
+        }
     }
 
     fn installation_of(
@@ -132,7 +305,16 @@ impl CatalogSnapshot {
             })
     }
 
-    /// The absolute versions (CONTRACT "Ground control points") this snapshot serves too.
+    /// The model of `pair` whose epoch is nearest `t`, if any.
+    pub fn nearest_model(&self, pair: Pair, t: Instant) -> Option<&ModelVersion> {
+        let (models, epochs) = (self.models.get(pair)?, self.model_epochs.get(pair)?);
+        match choose_version(epochs, t, VersionPolicy::Nearest)? {
+            VersionChoice::One(i) => Some(&models[i]),
+            VersionChoice::Blend { .. } => None,
+        }
+    }
+
+    /// The absolute versions (CONTRACT "Ground control points") this view serves too.
     pub fn with_absolute(mut self, mut versions: Vec<AbsoluteVersion>) -> Self {
         versions.sort_by_key(|v| v.epoch);
         self.absolute_epochs = versions.iter().map(|v| v.epoch).collect();
@@ -300,10 +482,12 @@ impl Catalog {
             return Ok(false);
         }
         let (models, installations) = (store.models(None).await?, store.installations().await?);
-        let absolute = store.absolute_versions().await?;
-        let snapshot = CatalogSnapshot::build(models, installations, self.solver)
-            .map_err(|e| StoreError::Corrupt(format!("stored installation: {e}")))?
-            .with_absolute(absolute);
+        let (absolute, events) = (
+            store.absolute_versions().await?,
+            store.version_events().await?,
+        );
+        let snapshot = CatalogSnapshot::build(models, installations, absolute, events, self.solver)
+            .map_err(|e| StoreError::Corrupt(format!("stored installation: {e}")))?;
         *self.snapshot.write().unwrap_or_else(|e| e.into_inner()) = Arc::new(snapshot);
         *self.stamp.write().unwrap_or_else(|e| e.into_inner()) = Some(stamp);
         Ok(true)
@@ -351,7 +535,7 @@ mod tests {
         id.map(ToString::to_string)
     }
 
-    fn snapshot() -> (CatalogSnapshot, UnitQuaternion<f64>, UnitQuaternion<f64>) {
+    fn snapshot() -> (VersionView, UnitQuaternion<f64>, UnitQuaternion<f64>) {
         let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
         let installation = |id: &str, epoch| InstallationVersion {
             id: id.parse().unwrap(),
@@ -361,6 +545,8 @@ mod tests {
             q_body_from_sensor: simulator.true_installations(),
             correction_arcsec: Default::default(),
             created_at: epoch,
+            status: VersionStatus::Active,
+            checks: Vec::new(),
         };
         let model = |id: &str, pair, epoch, yaw, installation_id: &str| {
             let m = constant_model(yaw);
@@ -379,9 +565,11 @@ mod tests {
                 model: m,
                 installation_id: installation_id.parse().unwrap(),
                 created_at: epoch,
+                status: VersionStatus::Active,
+                checks: Vec::new(),
             }
         };
-        let snapshot = CatalogSnapshot::build(
+        let snapshot = VersionView::build(
             vec![
                 model(M2, Pair::Ss12, day(2), 20.0, I2),
                 model(M1, Pair::Ss12, day(1), 10.0, I1),
@@ -444,7 +632,7 @@ mod tests {
             Err(CompensationError::NoModel(Pair::Ss13))
         );
         assert_eq!(
-            CatalogSnapshot::default().compensate(
+            VersionView::default().compensate(
                 Pair::Ss23,
                 day(1),
                 &q1,

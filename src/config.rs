@@ -13,6 +13,7 @@ use crate::domain::attitude::PairSolver;
 use crate::domain::calibration::{CalibrationParams, ModelFamily};
 use crate::domain::installation::Installations;
 use crate::domain::lfe::LfeConfig;
+use crate::domain::lifecycle::GateLimits;
 use crate::domain::versions::VersionPolicy;
 use crate::domain::{Error, PerSensor};
 use crate::wire::QuaternionDto;
@@ -29,6 +30,49 @@ pub struct Config {
     pub geolocation: GeolocationConfig,
     pub jobs: JobsConfig,
     pub absolute: AbsoluteSection,
+    pub gates: GatesConfig,
+}
+
+/// The quality gates every recalibration runs (`domain::lifecycle`), and what passing means.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GatesConfig {
+    /// Versions that pass every gate serve at once; when false they wait as `candidate`
+    /// for `POST /v1/admin/models/{id}/activate`.
+    pub auto_activate: bool,
+    /// The widest arc of u a fit may have no LFE data in, degrees.
+    pub max_u_gap_deg: f64,
+    /// The largest residual RMS of a fit on any axis, arcsec.
+    pub max_residual_rms_arcsec: f64,
+    /// The largest change from the active version at the same u on any axis, arcsec.
+    pub max_change_arcsec: f64,
+    /// m_xy on the window's control points with the new versions over m_xy with the active
+    /// ones, at most.
+    pub max_validation_ratio: f64,
+}
+
+impl GatesConfig {
+    pub fn limits(&self) -> GateLimits {
+        GateLimits {
+            max_u_gap_deg: self.max_u_gap_deg,
+            max_residual_rms_arcsec: self.max_residual_rms_arcsec,
+            max_change_arcsec: self.max_change_arcsec,
+            max_validation_ratio: self.max_validation_ratio,
+        }
+    }
+}
+
+impl Default for GatesConfig {
+    fn default() -> Self {
+        let limits = GateLimits::default();
+        Self {
+            auto_activate: true,
+            max_u_gap_deg: limits.max_u_gap_deg,
+            max_residual_rms_arcsec: limits.max_residual_rms_arcsec,
+            max_change_arcsec: limits.max_change_arcsec,
+            max_validation_ratio: limits.max_validation_ratio,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -448,6 +492,18 @@ impl Config {
             ));
         }
         a.fit.validate().map_err(|e| invalid("absolute.fit", e))?;
+        let l = self.gates.limits();
+        if ![
+            l.max_u_gap_deg,
+            l.max_residual_rms_arcsec,
+            l.max_change_arcsec,
+            l.max_validation_ratio,
+        ]
+        .into_iter()
+        .all(positive)
+        {
+            return Err(invalid("gates", "every limit must be a positive number"));
+        }
         if self.server.listen.parse::<std::net::SocketAddr>().is_err() {
             return Err(invalid(
                 "server.listen",

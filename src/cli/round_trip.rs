@@ -9,6 +9,7 @@ use serde::de::DeserializeOwned;
 
 use super::client::Answer;
 use crate::domain::calibration::ModelFamily;
+use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::domain::model::{
     FourierConfig, PerAngle, PiecewiseFourier, ResidualStats, SpatialModel,
 };
@@ -73,6 +74,16 @@ fn model_summary() -> ModelSummary {
         family: ModelFamily::PiecewiseFourier,
         installation_version: "4".parse().unwrap(),
         created_at: t("2022-01-03T00:00:00.000000001Z"),
+        status: VersionStatus::Rejected,
+        checks: vec![Check {
+            name: "coverage".into(),
+            value: 151.0,
+            limit: 30.0,
+            unit: "deg".into(),
+            passed: false,
+            reason: "the widest arc of u without LFE data 151.000 deg exceeds the limit of 30 deg"
+                .into(),
+        }],
     }
 }
 
@@ -176,6 +187,8 @@ fn installations() {
             ss3: sensor(3.0),
         },
         created_at: t("2022-01-03T00:00:00Z"),
+        status: VersionStatus::Retired,
+        checks: Vec::new(),
     }]);
 }
 

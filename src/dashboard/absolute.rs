@@ -7,7 +7,9 @@ use maud::{Markup, html};
 
 use super::Pages;
 use super::error::{PageError, PageResult};
-use super::layout::{Column, Nav, cell, num, page, short_time, table, window_cell};
+use super::layout::{
+    Column, Nav, cell, checks_table, num, page, short_time, table, version_status_cell, window_cell,
+};
 use super::model::u_ticks;
 use super::svg::{self, LineChart, PALETTE, Series, SeriesStyle};
 use crate::domain::absolute::Arc;
@@ -76,6 +78,7 @@ fn body(listed: &[AbsoluteVersion], shown: Option<&(AbsoluteVersion, AbsoluteDet
                     Column::text("u covered"),
                     Column::number("residual m_xy (px)"),
                     Column::number("image offset σ (m)"),
+                    Column::text("status"),
                 ],
                 listed.iter().map(|v| {
                     [
@@ -88,12 +91,15 @@ fn body(listed: &[AbsoluteVersion], shown: Option<&(AbsoluteVersion, AbsoluteDet
                         cell(coverage_text(v.coverage())),
                         cell(num(v.summary.residual_px.m_xy, 3)),
                         cell(num(v.summary.image_offset_sigma_m, 2)),
+                        version_status_cell(v.status),
                     ]
                 }),
             ))
         }
         @if let Some((version, detail)) = shown {
             h2 #absolute-shown { "Version " (version.id) ": R_ABS(u) and the control points" }
+            h2 { "Quality gates" }
+            (checks_table(&version.checks))
             (svg::line_chart(&correction_chart(version)))
             (svg::line_chart(&residual_chart(detail, 0)))
             (svg::line_chart(&residual_chart(detail, 1)))

@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 use maud::{DOCTYPE, Markup, PreEscaped, Render, html};
 
 use crate::domain::Instant;
+use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::domain::model::{PerAngle, ResidualStats};
 use crate::storage::{JobStatus, ModelId};
 
@@ -56,6 +57,7 @@ th{background:#eef1f5}td.num{text-align:right;font-variant-numeric:tabular-nums}
 .note{color:#555;background:#fff8e1;border:1px solid #f0dca0;padding:8px 12px;display:inline-block}\
 .error{color:#8a1c1c;background:#fdecec;border:1px solid #f0b4b4;padding:8px 12px}\
 .status-succeeded{color:#17692f}.status-failed{color:#a11}.status-running{color:#a36b00}.status-queued{color:#555}\
+.version-active{color:#17692f}.version-rejected,.check-failed{color:#a11;font-weight:600}.version-retired{color:#777}.version-candidate{color:#a36b00}\
 svg.chart{display:block;background:#fff;border:1px solid #e2e2e2;margin:8px 0;max-width:100%;height:auto}\
 form.inline{display:inline}\
 footer{color:#777;padding:16px 24px;font-size:12px}";
@@ -155,6 +157,41 @@ pub fn cell(value: impl Render) -> Markup {
 /// A job's status, coloured by its class.
 pub fn status_cell(status: JobStatus) -> Markup {
     html! { span class={ "status-" (status.as_str()) } { (status.as_str()) } }
+}
+
+/// A version's status, coloured by its class (`rejected` and `retired` stand out).
+pub fn version_status_cell(status: VersionStatus) -> Markup {
+    html! { span class={ "version-" (status.as_str()) } { (status.as_str()) } }
+}
+
+/// A version's quality gates, one row each.
+pub fn checks_table(checks: &[Check]) -> Markup {
+    html! {
+        @if checks.is_empty() {
+            p.note { "No quality gates ran for this version (stored before they existed, or outside a job)." }
+        } @else {
+            (table(
+                [
+                    Column::text("gate"),
+                    Column::number("value"),
+                    Column::number("limit"),
+                    Column::text("unit"),
+                    Column::text("passed"),
+                    Column::text("reason"),
+                ],
+                checks.iter().map(|c| {
+                    [
+                        cell(c.name.as_str()),
+                        cell(num(c.value, 3)),
+                        cell(num(c.limit, 3)),
+                        cell(c.unit.as_str()),
+                        html! { span class={ "check-" (if c.passed { "passed" } else { "failed" }) } { (if c.passed { "yes" } else { "no" }) } },
+                        cell(c.reason.as_str()),
+                    ]
+                }),
+            ))
+        }
+    }
 }
 
 /// A link to a model version's page.

@@ -7,7 +7,10 @@ use maud::{Markup, html};
 
 use super::Pages;
 use super::error::{PageError, PageResult};
-use super::layout::{Column, cell, num, page, rms_cell, short_time, table, window_cell};
+use super::layout::{
+    Column, cell, checks_table, num, page, rms_cell, short_time, table, version_status_cell,
+    window_cell,
+};
 use super::svg::{self, LineChart, PALETTE, Series, SeriesStyle};
 use crate::domain::YawRollPitch;
 use crate::service::dashboard::{self as data, LfePlot, ModelCurves};
@@ -47,6 +50,7 @@ pub async fn model_page(State(pages): State<Pages>, Path(id): Path<String>) -> P
                 Column::text("K × J"),
                 Column::text("installation"),
                 Column::text("created (UTC)"),
+                Column::text("status"),
             ],
             [[
                 cell(model.id.to_string()),
@@ -57,8 +61,11 @@ pub async fn model_page(State(pages): State<Pages>, Path(id): Path<String>) -> P
                 cell(format!("{} × {}", model.segments, model.harmonics)),
                 cell(model.installation_id.to_string()),
                 cell(short_time(model.created_at)),
+                version_status_cell(model.status),
             ]],
         ))
+        h2 #quality-gates { "Quality gates" }
+        (checks_table(&model.checks))
         h2 { "Residuals over the calibration data (″)" }
         (residuals_table(&model))
         @match &lfe {

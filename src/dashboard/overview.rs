@@ -9,7 +9,7 @@ use super::Pages;
 use super::error::{PageError, PageResult};
 use super::layout::{
     Column, Nav, cell, date, model_link, num, page, rms_cell, short_time, status_cell, table,
-    window_cell,
+    version_status_cell, window_cell,
 };
 use super::svg::{self, BandChart, BandRow, LineChart, PALETTE, Series, SeriesStyle};
 use crate::domain::{Instant, Sensor};
@@ -90,6 +90,7 @@ fn latest_models(overview: &Overview) -> Markup {
                     Column::text("family"),
                     Column::number("residual RMS yaw / roll / pitch (″)"),
                     Column::text("installation"),
+                    Column::text("status"),
                 ],
                 latest.iter().map(|m| {
                     [
@@ -100,6 +101,7 @@ fn latest_models(overview: &Overview) -> Markup {
                         cell(m.model.kind()),
                         rms_cell(&m.residual_arcsec),
                         cell(m.installation_id.to_string()),
+                        version_status_cell(m.status),
                     ]
                 }),
             ))

@@ -14,6 +14,7 @@ pub mod frames;
 pub mod geolocation;
 pub mod installation;
 pub mod lfe;
+pub mod lifecycle;
 pub mod model;
 pub mod orbit;
 pub mod rotation;

@@ -12,6 +12,7 @@ use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::Instant;
 use crate::domain::absolute::AbsoluteCorrection;
+use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::service::versions;
 use crate::storage::{AbsoluteDetail, AbsoluteId, AbsoluteVersion, InstallationId};
 
@@ -58,6 +59,13 @@ pub struct AbsoluteVersionSummary {
     pub installation_version: InstallationId,
     #[schema(value_type = String)]
     pub created_at: Instant,
+    /// `candidate`, `active`, `rejected` (failed a gate; served only when pinned) or
+    /// `retired` (CONTRACT "Reproducible answers").
+    #[schema(value_type = String, example = "active")]
+    pub status: VersionStatus,
+    /// The quality gates of the job that stored it.
+    #[schema(value_type = Vec<Object>)]
+    pub checks: Vec<Check>,
 }
 
 /// One absolute version with its correction and every point's and image's residual.
@@ -98,6 +106,8 @@ impl From<&AbsoluteVersion> for AbsoluteVersionSummary {
             image_offset_sigma_m: s.image_offset_sigma_m,
             installation_version: v.installation_id,
             created_at: v.created_at,
+            status: v.status,
+            checks: v.checks.clone(),
         }
     }
 }

@@ -18,6 +18,7 @@ use utoipa_axum::routes;
 use super::body::ChunkedBody;
 use super::error::ErrorBody;
 use super::extract::{self, ApiJson};
+use super::pin::Pin;
 use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::orbit::Pass;
@@ -76,9 +77,24 @@ pub struct CompensationRequestDto {
     #[schema(value_type = Option<String>)]
     pub pass: Option<Parsed<Pass>>,
     pub q_j2000_from_sensor: Option<SensorQuaternionsDto>,
+    /// Serve with exactly this LFE version (and the rest of its calibration), whatever its
+    /// status (CONTRACT "Reproducible answers").
+    pub model_version: Option<String>,
+    /// Serve with exactly this absolute version.
+    pub absolute_version: Option<String>,
+    /// Serve with the versions that were active at this time (RFC 3339).
+    pub as_of: Option<String>,
 }
 
 impl CompensationRequestDto {
+    fn pin(&self) -> Pin<'_> {
+        Pin {
+            model_version: self.model_version.as_deref(),
+            absolute_version: self.absolute_version.as_deref(),
+            as_of: self.as_of.as_deref(),
+        }
+    }
+
     /// The items of a batch, or the request itself as one item.
     fn into_items(self) -> (Vec<CompensationItemDto>, bool) {
         match self.items {
@@ -418,6 +434,7 @@ impl<S: Send + Sync> FromRequest<S> for CompensationBody {
             body = CompensationResponseDto),
         (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody),
+        (status = 404, description = "A pinned version that does not exist", body = ErrorBody),
         (status = 409, description = "No model version yet", body = ErrorBody),
         (status = 413, body = ErrorBody),
         (status = 415, description = "Body not sent as application/json", body = ErrorBody),
@@ -430,6 +447,7 @@ async fn compensate(
     State(app): State<App>,
     CompensationBody(request): CompensationBody,
 ) -> ApiResult<Response> {
+    let selection = request.pin().selection()?;
     let (dtos, single) = request.into_items();
     let max = app.config().server.max_compensation_items;
     if dtos.len() > max {
@@ -452,7 +470,7 @@ async fn compensate(
         .with_details(errors));
     }
     let count = items.len() as u64;
-    let prepared = Prepared::load(&app, items).await?;
+    let prepared = Prepared::load(&app, items, selection).await?;
     if single {
         let item = &prepared.items()[0];
         let result = prepared

@@ -180,6 +180,16 @@ impl From<StoreError> for ApiError {
     }
 }
 
+impl From<crate::service::compensation::LoadError> for ApiError {
+    fn from(e: crate::service::compensation::LoadError) -> Self {
+        use crate::service::compensation::LoadError;
+        match e {
+            LoadError::Store(e) => e.into(),
+            LoadError::Selection(e) => e.into(),
+        }
+    }
+}
+
 impl From<JsonRejection> for ApiError {
     fn from(rejection: JsonRejection) -> Self {
         match rejection {

@@ -23,6 +23,7 @@ use utoipa_axum::routes;
 
 use super::attitude::{CompensationBatchDto, CompensationResultDto, item_error, refused_with};
 use super::error::ErrorBody;
+use super::pin::Pin;
 use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::ccsds::{AEM_MEDIA_TYPE, Aem, AemSegment, CcsdsError, Header, OEM_MEDIA_TYPE, Oem};
@@ -65,6 +66,13 @@ pub struct ExportQuery {
     /// absolute version applies (else 409 `not_covered`), and an AEM carries
     /// `q_j2000_from_body_absolute` instead of the relatively compensated attitude.
     pub absolute: Option<bool>,
+    /// Serve with exactly this LFE version (and the rest of its calibration), whatever its
+    /// status (CONTRACT "Reproducible answers").
+    pub model_version: Option<String>,
+    /// Serve with exactly this absolute version.
+    pub absolute_version: Option<String>,
+    /// Serve with the versions that were active at this time (RFC 3339).
+    pub as_of: Option<String>,
 }
 
 /// A parameter that cannot be used, for the 422 `details`.
@@ -380,6 +388,7 @@ fn aem(satellite: &str, results: &[CompensationResultDto], absolute: bool) -> Ae
         )),
         (status = 400, description = "Missing or malformed query parameters", body = ErrorBody),
         (status = 401, body = ErrorBody),
+        (status = 404, description = "A pinned version that does not exist", body = ErrorBody),
         (status = 406, description = "Accept names no format this route has", body = ErrorBody),
         (status = 409, description = "No model version yet (no_model), or `absolute=true` with epochs no absolute version covers (not_covered, their indices in details)", body = ErrorBody),
         (status = 413, description = "More epochs than `max_compensation_items`", body = ErrorBody),
@@ -406,8 +415,14 @@ async fn export_attitude(
         )
     })?;
     let absolute = query.absolute.unwrap_or(false);
+    let selection = Pin {
+        model_version: query.model_version.as_deref(),
+        absolute_version: query.absolute_version.as_deref(),
+        as_of: query.as_of.as_deref(),
+    }
+    .selection()?;
     let (pair, epochs) = parse_query(query, app.config().server.max_compensation_items)?;
-    let prepared = attitude_series(&app, pair, &epochs).await?;
+    let prepared = attitude_series(&app, pair, &epochs, selection).await?;
     let satellite = app.config().satellite.name.clone();
     let count = epochs.len() as u64;
     let body = tokio::task::spawn_blocking(move || {
@@ -583,7 +598,7 @@ mod tests {
             start: Some(start.into()),
             end: Some(end.into()),
             step_s: Some(step.into()),
-            absolute: None,
+            ..ExportQuery::default()
         };
         let (_, epochs) = parse_query(
             query("2022-01-01T00:00:00Z", "2022-01-01T00:00:01Z", "0.25"),

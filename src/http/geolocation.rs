@@ -10,8 +10,10 @@ use utoipa_axum::routes;
 
 use super::error::ErrorBody;
 use super::extract::ApiJson;
+use super::pin::Pin;
 use super::{ApiError, ApiResult};
 use crate::app::App;
+use crate::catalog::Selection;
 use crate::domain::geolocation::{AccuracyStats, Camera, Geodetic};
 use crate::domain::{Instant, Pair};
 use crate::service::geolocation::{self, AttitudeChoice, GeolocationError, PointFailure, Target};
@@ -55,6 +57,13 @@ pub struct GeolocateRequestDto {
     /// Geolocate with the absolute correction on top of the compensation (default false);
     /// 409 `not_covered` naming the points no absolute version covers.
     pub absolute: Option<bool>,
+    /// Serve with exactly this LFE version (and the rest of its calibration), whatever its
+    /// status (CONTRACT "Reproducible answers").
+    pub model_version: Option<String>,
+    /// Serve with exactly this absolute version.
+    pub absolute_version: Option<String>,
+    /// Serve with the versions that were active at this time (RFC 3339).
+    pub as_of: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, Serialize, utoipa::ToSchema)]
@@ -107,6 +116,13 @@ pub struct AccuracyRequestDto {
     #[schema(example = 20.0)]
     pub gsd_m: f64,
     pub check_points: Vec<CheckPointDto>,
+    /// Serve with exactly this LFE version (and the rest of its calibration), whatever its
+    /// status (CONTRACT "Reproducible answers").
+    pub model_version: Option<String>,
+    /// Serve with exactly this absolute version.
+    pub absolute_version: Option<String>,
+    /// Serve with the versions that were active at this time (RFC 3339).
+    pub as_of: Option<String>,
 }
 
 /// Eq (16–17) in pixels: means `d_*` and RMS `m_*`, x across track (positive to the right
@@ -145,6 +161,19 @@ pub struct AccuracyResponseDto {
     /// With the absolute correction on top, when an absolute version covers every check point.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub absolute: Option<AccuracyStatsDto>,
+}
+
+fn pin(
+    model_version: &Option<String>,
+    absolute_version: &Option<String>,
+    as_of: &Option<String>,
+) -> ApiResult<Selection> {
+    Pin {
+        model_version: model_version.as_deref(),
+        absolute_version: absolute_version.as_deref(),
+        as_of: as_of.as_deref(),
+    }
+    .selection()
 }
 
 fn parse_pair(pair: &str) -> ApiResult<Pair> {
@@ -217,6 +246,7 @@ fn invalid(errors: Vec<SampleError>, what: &str) -> ApiError {
 fn refused(e: GeolocationError, what: &str) -> ApiError {
     match e {
         GeolocationError::Store(e) => e.into(),
+        GeolocationError::Selection(e) => e.into(),
         GeolocationError::NoModel(message) => ApiError::no_model(message),
         GeolocationError::Task(message) => ApiError::internal(message),
         GeolocationError::NotCovered(indices) => ApiError::not_covered(indices, what),
@@ -251,6 +281,7 @@ fn refused(e: GeolocationError, what: &str) -> ApiError {
         (status = 200, description = "One ground point per requested point, in request order", body = GeolocateResponseDto),
         (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody),
+        (status = 404, description = "A pinned version that does not exist", body = ErrorBody),
         (status = 409, description = "No model version yet, or (`absolute`) no absolute version covers the points in `details`", body = ErrorBody),
         (status = 413, body = ErrorBody),
         (status = 415, description = "Body not sent as application/json", body = ErrorBody),
@@ -265,6 +296,11 @@ async fn geolocate_points(
 ) -> ApiResult<Json<GeolocateResponseDto>> {
     check_count(&app, request.points.len())?;
     let pair = parse_pair(&request.pair)?;
+    let selection = pin(
+        &request.model_version,
+        &request.absolute_version,
+        &request.as_of,
+    )?;
     let camera = app.settings().camera;
     let mut errors = Vec::new();
     let targets: Vec<Target> = request
@@ -298,7 +334,7 @@ async fn geolocate_points(
         (Some(false), _) => AttitudeChoice::Initial,
         _ => AttitudeChoice::Compensated,
     };
-    let geolocated = geolocation::geolocate_points(&app, pair, targets, attitude)
+    let geolocated = geolocation::geolocate_points(&app, pair, targets, attitude, selection)
         .await
         .map_err(|e| refused(e, "points"))?;
     Ok(Json(GeolocateResponseDto {
@@ -325,6 +361,7 @@ async fn geolocate_points(
         (status = 200, description = "Statistics in pixels of gsd_m; errors are geolocated minus reference", body = AccuracyResponseDto),
         (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody),
+        (status = 404, description = "A pinned version that does not exist", body = ErrorBody),
         (status = 409, description = "No model version yet", body = ErrorBody),
         (status = 413, body = ErrorBody),
         (status = 415, description = "Body not sent as application/json", body = ErrorBody),
@@ -339,6 +376,11 @@ async fn accuracy(
 ) -> ApiResult<Json<AccuracyResponseDto>> {
     check_count(&app, request.check_points.len())?;
     let pair = parse_pair(&request.pair)?;
+    let selection = pin(
+        &request.model_version,
+        &request.absolute_version,
+        &request.as_of,
+    )?;
     let gsd_m = request.gsd_m;
     if !(gsd_m.is_finite() && gsd_m > 0.0) {
         return Err(ApiError::unprocessable(
@@ -387,7 +429,7 @@ async fn accuracy(
     if !errors.is_empty() {
         return Err(invalid(errors, "check points"));
     }
-    let accuracy = geolocation::accuracy(&app, pair, targets, references, gsd_m)
+    let accuracy = geolocation::accuracy(&app, pair, targets, references, gsd_m, selection)
         .await
         .map_err(|e| refused(e, "check points"))?;
     Ok(Json(AccuracyResponseDto {

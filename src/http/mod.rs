@@ -25,8 +25,10 @@ pub mod error;
 pub mod export;
 pub mod extract;
 pub mod geolocation;
+pub mod lifecycle;
 pub mod models;
 pub mod ops;
+pub mod pin;
 pub mod telemetry;
 
 pub use error::{ApiError, ApiResult};
@@ -79,10 +81,13 @@ pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
             app.clone(),
             auth::require_read,
         ));
-    let v1_admin = admin::router().route_layer(middleware::from_fn_with_state(
-        app.clone(),
-        auth::require_admin,
-    ));
+    let v1_admin =
+        admin::router()
+            .merge(lifecycle::router())
+            .route_layer(middleware::from_fn_with_state(
+                app.clone(),
+                auth::require_admin,
+            ));
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .merge(ops::router())
         .merge(v1_read)

@@ -10,6 +10,7 @@ use super::error::ErrorBody;
 use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::calibration::ModelFamily;
+use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, Pair, PerSensor};
 use crate::service::versions;
@@ -50,6 +51,13 @@ pub struct ModelSummary {
     pub installation_version: InstallationId,
     #[schema(value_type = String)]
     pub created_at: Instant,
+    /// `candidate`, `active`, `rejected` (failed a gate; served only when pinned) or
+    /// `retired` (CONTRACT "Reproducible answers").
+    #[schema(value_type = String, example = "active")]
+    pub status: VersionStatus,
+    /// The quality gates of the job that stored it.
+    #[schema(value_type = Vec<Object>)]
+    pub checks: Vec<Check>,
 }
 
 /// One model version with its coefficients.
@@ -81,6 +89,8 @@ impl From<&ModelVersion> for ModelSummary {
             family: m.family,
             installation_version: m.installation_id,
             created_at: m.created_at,
+            status: m.status,
+            checks: m.checks.clone(),
         }
     }
 }
@@ -165,6 +175,13 @@ pub struct InstallationSummary {
     pub sensors: PerSensor<SensorInstallation>,
     #[schema(value_type = String)]
     pub created_at: Instant,
+    /// `candidate`, `active`, `rejected` (failed a gate; served only when pinned) or
+    /// `retired` (CONTRACT "Reproducible answers").
+    #[schema(value_type = String, example = "active")]
+    pub status: VersionStatus,
+    /// The quality gates of the job that stored it.
+    #[schema(value_type = Vec<Object>)]
+    pub checks: Vec<Check>,
 }
 
 impl From<&InstallationVersion> for InstallationSummary {
@@ -179,6 +196,8 @@ impl From<&InstallationVersion> for InstallationSummary {
                 correction_arcsec: *v.correction_arcsec.get(s),
             }),
             created_at: v.created_at,
+            status: v.status,
+            checks: v.checks.clone(),
         }
     }
 }

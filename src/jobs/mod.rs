@@ -88,6 +88,30 @@ pub async fn worker(app: App, worker_id: String, mut shutdown: watch::Receiver<b
     }
 }
 
+/// Wake this process's worker when another replica queues a job (PostgreSQL `LISTEN`), so
+/// a job starts within milliseconds rather than at the next poll; listen again after a
+/// lost connection. The poll stays as the fallback.
+pub async fn job_listener(app: App, mut shutdown: watch::Receiver<bool>) {
+    let wake = {
+        let app = app.clone();
+        move || app.notify_job_queued()
+    };
+    while !*shutdown.borrow() {
+        tokio::select! {
+            outcome = app.store().listen_for_jobs(&wake) => {
+                if let Err(e) = outcome {
+                    tracing::warn!(error = %e, "job notifications lost; listening again");
+                }
+            }
+            _ = shutdown.changed() => break,
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_secs(1)) => {}
+            _ = shutdown.changed() => {}
+        }
+    }
+}
+
 /// Keep the catalog in step with the database: at once when this process stores a
 /// calibration, and every `catalog_refresh_s` for versions other replicas stored.
 pub async fn catalog_refresher(app: App, mut shutdown: watch::Receiver<bool>) {
@@ -140,6 +164,7 @@ pub fn spawn_all(app: &App, shutdown: &watch::Receiver<bool>) -> Vec<tokio::task
             worker_id,
             shutdown.clone(),
         )));
+        tasks.push(tokio::spawn(job_listener(app.clone(), shutdown.clone())));
     }
     if app.config().jobs.schedule_daily {
         tasks.push(tokio::spawn(scheduler(

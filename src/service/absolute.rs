@@ -12,10 +12,11 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use crate::app::App;
-use crate::catalog::CatalogSnapshot;
+use crate::catalog::VersionView;
 use crate::domain::absolute::{self, AbsoluteFit, Observation};
 use crate::domain::control_points::ControlPoint;
 use crate::domain::geolocation::LightModel;
+use crate::domain::lifecycle::VersionStatus;
 use crate::domain::{Instant, Pair};
 use crate::service::geolocation::{GeolocationError, compensated_lines};
 use crate::storage::{
@@ -43,7 +44,7 @@ pub enum AbsoluteError {
 fn provisional_snapshot(
     calibration: &NewCalibration,
     app: &App,
-) -> Result<CatalogSnapshot, crate::domain::Error> {
+) -> Result<VersionView, crate::domain::Error> {
     let created_at = now();
     let installation = &calibration.installation;
     let installation = InstallationVersion {
@@ -54,6 +55,8 @@ fn provisional_snapshot(
         q_body_from_sensor: installation.q_body_from_sensor,
         correction_arcsec: installation.correction_arcsec,
         created_at,
+        status: VersionStatus::Candidate,
+        checks: Vec::new(),
     };
     let models = calibration
         .models
@@ -73,9 +76,11 @@ fn provisional_snapshot(
             fourier_residual_arcsec: m.fourier_residual_arcsec,
             installation_id: InstallationId::PROVISIONAL,
             created_at,
+            status: VersionStatus::Candidate,
+            checks: Vec::new(),
         })
         .collect();
-    CatalogSnapshot::build(
+    VersionView::build(
         models,
         vec![installation],
         app.settings().calibration.lfe.solver,

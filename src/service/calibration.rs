@@ -5,7 +5,12 @@
 use std::time::Instant as WallInstant;
 
 use crate::app::App;
+use crate::catalog::Selection;
 use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
+use crate::domain::lifecycle::{
+    Check, GateLimits, VersionStatus, change_check, coverage_check, max_change_arcsec,
+    residual_check, status_after_gates, verdict,
+};
 use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
 use crate::service::absolute::{self, AbsoluteOutcome};
@@ -121,6 +126,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     let load_s = loading.elapsed().as_secs_f64();
     let ground = app.settings().ground_installations;
     let params = job_params(app, &request);
+    let limits = app.config().gates.limits();
     let job_id = job.id;
     let calibration = tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
@@ -140,11 +146,64 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
             fit_s = fitting.elapsed().as_secs_f64(),
             "calibration computed"
         );
-        Ok::<_, CalibrationError>(new_calibration(&calibration, &params))
+        let mut stored = new_calibration(&calibration, &params);
+        stored.checks = fit_checks(&calibration, &stored, &limits);
+        Ok::<_, CalibrationError>(stored)
     })
     .await
     .map_err(|e| CalibrationError::Task(e.to_string()))??;
-    with_absolute(app, &request, calibration).await
+    let mut calibration = with_absolute(app, &request, calibration).await?;
+    calibration
+        .checks
+        .extend(change_checks(app, &calibration, &limits));
+    calibration.status = status_after_gates(&calibration.checks, app.config().gates.auto_activate);
+    tracing::info!(
+        job = %job_id,
+        status = %calibration.status,
+        verdict = %verdict(&calibration.checks),
+        "quality gates"
+    );
+    Ok(calibration)
+}
+
+/// The gates on the fit itself: coverage of u and each pair's residual RMS.
+fn fit_checks(
+    calibration: &Calibration,
+    stored: &NewCalibration,
+    limits: &GateLimits,
+) -> Vec<Check> {
+    let mut checks = vec![coverage_check(&calibration.lfe.arg_lat_deg, limits)];
+    for model in &stored.models {
+        let r = &model.residual_arcsec;
+        checks.push(residual_check(
+            model.pair.as_str(),
+            [r.yaw.rms, r.roll.rms, r.pitch.rms],
+            limits,
+        ));
+    }
+    checks
+}
+
+/// The change gate of each pair against the active model nearest the new epoch (none when
+/// nothing is active yet).
+fn change_checks(app: &App, calibration: &NewCalibration, limits: &GateLimits) -> Vec<Check> {
+    let active = app.catalog().snapshot().view(Selection::Active);
+    let Ok(active) = active else {
+        return Vec::new();
+    };
+    calibration
+        .models
+        .iter()
+        .filter_map(|new| {
+            let current = active.nearest_model(new.pair, new.epoch)?;
+            Some(change_check(
+                new.pair.as_str(),
+                current.id.get(),
+                max_change_arcsec(&new.model, &current.model),
+                limits,
+            ))
+        })
+        .collect()
 }
 
 /// The job's absolute correction added to its calibration (or why there is none).
@@ -214,6 +273,9 @@ pub fn new_calibration(calibration: &Calibration, params: &CalibrationParams) ->
         models,
         absolute: None,
         absolute_skipped: None,
+        // The job's gates decide (`calibrate_job`); a calibration stored otherwise serves.
+        status: VersionStatus::Active,
+        checks: Vec::new(),
     }
 }
 

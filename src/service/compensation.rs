@@ -9,7 +9,7 @@ use std::sync::Arc;
 use nalgebra::UnitQuaternion;
 
 use crate::app::{App, CompensationSettings};
-use crate::catalog::{CatalogSnapshot, Compensated, CompensationError};
+use crate::catalog::{Compensated, CompensationError, Selection, SelectionError, VersionView};
 use crate::domain::orbit::{
     OrbitTrack, Pass, arg_lat_deg_from_latitude, pass_of_arg_lat, wrap_deg,
 };
@@ -241,8 +241,17 @@ pub struct Prepared {
     items: Vec<Item>,
     context: Context,
     track: Option<OrbitTrack>,
-    snapshot: Arc<CatalogSnapshot>,
+    versions: Arc<VersionView>,
     settings: CompensationSettings,
+}
+
+/// Why a request's items could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Selection(#[from] SelectionError),
 }
 
 /// Below this many items a batch is answered on the request's own task.
@@ -252,10 +261,15 @@ pub const BLOCKING_THRESHOLD: usize = 256;
 const MIN_ITEMS_PER_THREAD: usize = 4096;
 
 impl Prepared {
-    /// Load what `items` leave out, with star samples within `max_telemetry_gap_s`.
-    pub async fn load(app: &App, items: Vec<Item>) -> Result<Self, StoreError> {
+    /// Load what `items` leave out, with star samples within `max_telemetry_gap_s`, and
+    /// the versions `selection` chooses.
+    pub async fn load(
+        app: &App,
+        items: Vec<Item>,
+        selection: Selection,
+    ) -> Result<Self, LoadError> {
         let margin = app.settings().compensation.max_telemetry_gap_s;
-        Self::load_around(app, items, margin).await
+        Self::load_around(app, items, margin, selection).await
     }
 
     /// [`Prepared::load`] with the star samples within `star_margin_s` of each item.
@@ -263,7 +277,10 @@ impl Prepared {
         app: &App,
         items: Vec<Item>,
         star_margin_s: f64,
-    ) -> Result<Self, StoreError> {
+        selection: Selection,
+    ) -> Result<Self, LoadError> {
+        // An unknown pinned version is refused before any telemetry is read.
+        let versions = app.catalog().snapshot().view(selection)?;
         let context = load_context(app, &items, star_margin_s).await?;
         let settings = app.settings().compensation;
         let track = if context.orbit.is_empty() {
@@ -275,7 +292,7 @@ impl Prepared {
             items,
             context,
             track,
-            snapshot: app.catalog().snapshot(),
+            versions,
             settings,
         })
     }
@@ -284,10 +301,10 @@ impl Prepared {
         &self.items
     }
 
-    /// The same items and telemetry, resolved with `snapshot`'s versions instead of the
-    /// catalog's (a recalibration job's own, before they are stored).
-    pub fn with_snapshot(self, snapshot: Arc<CatalogSnapshot>) -> Self {
-        Self { snapshot, ..self }
+    /// The same items and telemetry, resolved with `versions` instead of the catalog's
+    /// (a recalibration job's own, before they are stored).
+    pub fn with_versions(self, versions: Arc<VersionView>) -> Self {
+        Self { versions, ..self }
     }
 
     pub fn context(&self) -> &Context {
@@ -361,7 +378,7 @@ impl Prepared {
             }
         };
         match self
-            .snapshot
+            .versions
             .compensate(item.pair, item.t, &qa, &qb, u, policy)
         {
             Ok(compensated) => Ok(Resolved {

@@ -2,9 +2,9 @@
 //! (`GET /v1/attitude`, rendered as JSON, CSV or a CCSDS AEM by `http`).
 
 use crate::app::App;
+use crate::catalog::Selection;
 use crate::domain::{Instant, Pair};
-use crate::service::compensation::{Item, Prepared};
-use crate::storage::StoreError;
+use crate::service::compensation::{Item, LoadError, Prepared};
 
 /// A grid with more epochs than a request may hold.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -47,12 +47,13 @@ pub async fn attitude_series(
     app: &App,
     pair: Pair,
     epochs: &[Instant],
-) -> Result<Prepared, StoreError> {
+    selection: Selection,
+) -> Result<Prepared, LoadError> {
     let items = epochs
         .iter()
         .map(|&t| Item::from_storage(pair, t))
         .collect();
-    Prepared::load(app, items).await
+    Prepared::load(app, items, selection).await
 }
 
 #[cfg(test)]

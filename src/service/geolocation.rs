@@ -11,7 +11,7 @@
 use std::sync::Arc;
 
 use crate::app::{AccuracyRecord, App};
-use crate::catalog::CatalogSnapshot;
+use crate::catalog::{Selection, SelectionError, VersionView};
 use crate::domain::eop::EopTable;
 use crate::domain::frames::{self, EarthOrientation};
 use crate::domain::geolocation::{
@@ -20,7 +20,9 @@ use crate::domain::geolocation::{
 };
 use crate::domain::smoothing::smoothed_at;
 use crate::domain::{Instant, Pair, Sensor};
-use crate::service::compensation::{Failures, Item, ItemFailure, Position, Prepared, Refusal};
+use crate::service::compensation::{
+    Failures, Item, ItemFailure, LoadError, Position, Prepared, Refusal,
+};
 use crate::storage::StoreError;
 
 /// Requests at least this large are computed on a blocking thread: each point costs a
@@ -53,6 +55,9 @@ pub enum PointFailure {
 pub enum GeolocationError {
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// A pinned version that is not stored.
+    #[error(transparent)]
+    Selection(#[from] SelectionError),
     /// No model or installation version yet.
     #[error("{0}")]
     NoModel(String),
@@ -65,6 +70,15 @@ pub enum GeolocationError {
     /// The computation's thread failed.
     #[error("geolocation task failed: {0}")]
     Task(String),
+}
+
+impl From<LoadError> for GeolocationError {
+    fn from(e: LoadError) -> Self {
+        match e {
+            LoadError::Store(e) => Self::Store(e),
+            LoadError::Selection(e) => Self::Selection(e),
+        }
+    }
 }
 
 impl From<Refusal<PointFailure>> for GeolocationError {
@@ -84,13 +98,13 @@ pub struct Geolocated {
 }
 
 /// The compensated line geometry of `pair` and u at each of `times`, with the versions of
-/// `snapshot` instead of the catalog's (a recalibration job's own, before they are
+/// `versions` instead of the catalog's (a recalibration job's own, before they are
 /// stored); for a time without telemetry or orbit, why.
 pub async fn compensated_lines(
     app: &App,
     pair: Pair,
     times: Vec<Instant>,
-    snapshot: Arc<CatalogSnapshot>,
+    versions: Arc<VersionView>,
 ) -> Result<Vec<Result<(LineGeometry, f64), String>>, GeolocationError> {
     let targets = times
         .into_iter()
@@ -100,8 +114,8 @@ pub async fn compensated_lines(
             height_m: 0.0,
         })
         .collect();
-    let mut job = Job::load(app, pair, targets).await?;
-    job.prepared = job.prepared.with_snapshot(snapshot);
+    let mut job = Job::load(app, pair, targets, Selection::Active).await?;
+    job.prepared = job.prepared.with_versions(versions);
     job.run(|job| {
         let mut lines = job.lines();
         Ok(job
@@ -132,8 +146,9 @@ pub async fn geolocate_points(
     pair: Pair,
     targets: Vec<Target>,
     attitude: AttitudeChoice,
+    selection: Selection,
 ) -> Result<Geolocated, GeolocationError> {
-    let job = Job::load(app, pair, targets).await?;
+    let job = Job::load(app, pair, targets, selection).await?;
     let eop_applied = job.eop_covers_targets();
     let points = job.run(move |job| job.geolocate(attitude)).await?;
     metrics::counter!("alfe_geolocations_total").increment(points.len() as u64);
@@ -151,8 +166,9 @@ pub async fn accuracy(
     targets: Vec<Target>,
     references: Vec<Geodetic>,
     gsd_m: f64,
+    selection: Selection,
 ) -> Result<Accuracy, GeolocationError> {
-    let job = Job::load(app, pair, targets).await?;
+    let job = Job::load(app, pair, targets, selection).await?;
     let result = job.run(move |job| job.accuracy(&references, gsd_m)).await?;
     app.record_accuracy(AccuracyRecord {
         at: crate::storage::now(),
@@ -298,7 +314,12 @@ struct Job {
 }
 
 impl Job {
-    async fn load(app: &App, pair: Pair, targets: Vec<Target>) -> Result<Self, StoreError> {
+    async fn load(
+        app: &App,
+        pair: Pair,
+        targets: Vec<Target>,
+        selection: Selection,
+    ) -> Result<Self, LoadError> {
         let settings = app.settings();
         let smoothing_s = settings.attitude_smoothing_s;
         let items = targets
@@ -309,7 +330,7 @@ impl Job {
         Ok(Self {
             pair,
             eop: app.eop_table(),
-            prepared: Prepared::load_around(app, items, margin).await?,
+            prepared: Prepared::load_around(app, items, margin, selection).await?,
             smoothing_s,
             targets,
             camera: settings.camera,

@@ -10,5 +10,6 @@ pub mod control_points;
 pub mod dashboard;
 pub mod export;
 pub mod geolocation;
+pub mod lifecycle;
 pub mod telemetry;
 pub mod versions;

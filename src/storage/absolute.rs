@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 use super::{AbsoluteId, InstallationId};
 use crate::domain::absolute::{AbsoluteCorrection, Arc};
 use crate::domain::geolocation::AccuracyStats;
+use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::domain::{Instant, Pair};
 
 /// One fitted absolute correction, as stored.
@@ -20,6 +21,9 @@ pub struct AbsoluteVersion {
     /// The installation version of the job that fitted it (its relative compensation).
     pub installation_id: InstallationId,
     pub created_at: Instant,
+    pub status: VersionStatus,
+    /// The quality gates of the job that stored it.
+    pub checks: Vec<Check>,
 }
 
 /// The counts and scores of a fit.

@@ -31,11 +31,12 @@ use tokio::sync::OnceCell;
 use super::{
     AbsoluteDetail, AbsoluteId, AbsoluteVersion, Batch, ControlPointStore, DailyControlPoints,
     DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
-    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration, Store,
-    StoreError, TelemetryStore, VersionStore,
+    JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
+    StatusChange, StatusTransition, Store, StoreError, TelemetryStore, VersionStore,
 };
 use crate::domain::control_points::ControlPoint;
 use crate::domain::eop::EopSample;
+use crate::domain::lifecycle::StatusEvent;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
 
 /// Seconds of telemetry per block: ~7 200 star-sensor and 600 orbit samples at 4 Hz / 1 Hz.
@@ -432,12 +433,27 @@ impl VersionStore for CachedStore {
     ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError> {
         self.inner.absolute_version(id).await
     }
+
+    async fn change_statuses(
+        &self,
+        changes: &[StatusChange],
+    ) -> Result<Vec<StatusTransition>, StoreError> {
+        self.inner.change_statuses(changes).await
+    }
+
+    async fn version_events(&self) -> Result<Vec<StatusEvent>, StoreError> {
+        self.inner.version_events().await
+    }
 }
 
 #[async_trait]
 impl JobStore for CachedStore {
     async fn enqueue_job(&self, request: &JobRequest) -> Result<(Job, bool), StoreError> {
         self.inner.enqueue_job(request).await
+    }
+
+    async fn listen_for_jobs(&self, on_job: &(dyn Fn() + Send + Sync)) -> Result<(), StoreError> {
+        self.inner.listen_for_jobs(on_job).await
     }
 
     async fn claim_job(

@@ -38,6 +38,11 @@ macro_rules! id_type {
             /// The id of a version not stored yet (a job's own, while it runs): stored
             /// rows are keyed from 1, so it names none of them.
             pub const PROVISIONAL: Self = Self(0);
+
+            /// The row's key, as the action log records it.
+            pub fn get(self) -> i64 {
+                self.0
+            }
         }
 
         impl fmt::Display for $name {

@@ -14,6 +14,7 @@ use crate::domain::calibration::ModelFamily;
 use crate::domain::control_points::ControlPoint;
 use crate::domain::eop::EopSample;
 use crate::domain::installation::Installations;
+use crate::domain::lifecycle::{Check, StatusEvent, VersionKind, VersionStatus};
 use crate::domain::model::{PerAngle, ResidualStats, SpatialModel};
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
@@ -76,6 +77,9 @@ pub struct InstallationVersion {
     /// Correction from the ground value per sensor, arcsec.
     pub correction_arcsec: PerSensor<f64>,
     pub created_at: Instant,
+    pub status: VersionStatus,
+    /// The quality gates of the job that stored it.
+    pub checks: Vec<Check>,
 }
 
 impl InstallationVersion {
@@ -129,6 +133,9 @@ pub struct ModelVersion {
     /// The installation version the model was extracted with.
     pub installation_id: InstallationId,
     pub created_at: Instant,
+    pub status: VersionStatus,
+    /// The quality gates of the job that stored it.
+    pub checks: Vec<Check>,
 }
 
 /// A model version to store; its id, installation and creation time are assigned by the
@@ -168,13 +175,41 @@ impl From<ModelVersion> for NewModel {
 }
 
 /// A calibration to store: one installation version, both pairs' models and, when the
-/// job fitted one, an absolute correction (else why not).
+/// job fitted one, an absolute correction (else why not). Its versions share one status
+/// and one list of checks: a job's absolute version describes what is left after its own
+/// models, so they serve together or not at all.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NewCalibration {
     pub installation: NewInstallation,
     pub models: Vec<NewModel>,
     pub absolute: Option<NewAbsolute>,
     pub absolute_skipped: Option<String>,
+    pub status: VersionStatus,
+    pub checks: Vec<Check>,
+}
+
+/// An operator's (or a cascade's) move of one version to a new status.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StatusChange {
+    pub kind: VersionKind,
+    pub version: i64,
+    pub to: VersionStatus,
+    /// The request that asked for it, e.g. `POST /v1/admin/models/3/activate`.
+    pub route: String,
+    pub reason: String,
+}
+
+/// What became of one [`StatusChange`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StatusTransition {
+    Changed {
+        from: VersionStatus,
+    },
+    /// The version's status may not move there ([`VersionStatus::may_become`]).
+    Refused {
+        current: VersionStatus,
+    },
+    NotFound,
 }
 
 /// Ids the store assigned to a saved calibration (`model_ids` in the order of `models`).
@@ -341,7 +376,7 @@ pub trait ControlPointStore: Send + Sync + std::fmt::Debug + 'static {
 }
 
 /// Model and installation versions. They are written only with a job
-/// ([`JobStore::complete_job`]).
+/// ([`JobStore::complete_job`]); afterwards only their status changes.
 #[async_trait]
 pub trait VersionStore: Send + Sync + std::fmt::Debug + 'static {
     /// A value that changes whenever a model or installation version is stored:
@@ -364,6 +399,16 @@ pub trait VersionStore: Send + Sync + std::fmt::Debug + 'static {
         &self,
         id: AbsoluteId,
     ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError>;
+
+    /// Apply status changes all-or-nothing, each logged in `version_events`: the outcome of
+    /// each, in order; nothing is written unless every one is `Changed`.
+    async fn change_statuses(
+        &self,
+        changes: &[StatusChange],
+    ) -> Result<Vec<StatusTransition>, StoreError>;
+
+    /// The action log: every status change of every version, oldest first.
+    async fn version_events(&self) -> Result<Vec<StatusEvent>, StoreError>;
 }
 
 /// The recalibration queue.
@@ -403,6 +448,15 @@ pub trait JobStore: Send + Sync + std::fmt::Debug + 'static {
     async fn job(&self, id: JobId) -> Result<Option<Job>, StoreError>;
     /// Most recent jobs first.
     async fn jobs(&self, limit: u32) -> Result<Vec<Job>, StoreError>;
+
+    /// Call `on_job` whenever any process sharing the database queues a job, until the
+    /// connection fails (an error: the caller listens again). `on_job` is also called on
+    /// connecting, for jobs queued while nobody listened. A backend with one process per
+    /// database (SQLite) has nobody else to hear: it never returns.
+    async fn listen_for_jobs(&self, on_job: &(dyn Fn() + Send + Sync)) -> Result<(), StoreError> {
+        let _ = on_job;
+        std::future::pending().await
+    }
 }
 
 /// Earth orientation parameters.

@@ -35,15 +35,19 @@ use super::{
     AbsoluteDetail, AbsoluteId, AbsoluteVersion, Batch, ControlPointStore, DailyControlPoints,
     DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
-    StoreError, TelemetryStore, VersionStore, now,
+    StatusChange, StatusTransition, StoreError, TelemetryStore, VersionStore, now,
 };
 use crate::domain::control_points::ControlPoint;
+use crate::domain::lifecycle::StatusEvent;
 use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
 
 static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/postgres");
 
 /// Serialises partition creation across replicas (`pg_advisory_xact_lock`).
 const PARTITION_LOCK: i64 = 0x616c_6665_7061_7274; // "alfepart"
+
+/// The channel `enqueue_job` notifies and `listen_for_jobs` listens on.
+const JOBS_CHANNEL: &str = "alfe_jobs";
 
 /// The PostgreSQL backend.
 #[derive(Debug)]
@@ -298,7 +302,9 @@ impl PgStore {
         calibration: &NewCalibration,
     ) -> Result<SavedCalibration, StoreError> {
         let mut tx = self.pool.begin().await.map_err(map_err)?;
-        let saved = sql::insert_calibration::<Postgres>(&mut tx, calibration).await?;
+        let saved =
+            sql::insert_calibration::<Postgres>(&mut tx, calibration, "stored outside a job")
+                .await?;
         tx.commit().await.map_err(map_err)?;
         Ok(saved)
     }
@@ -745,12 +751,13 @@ impl Dialect for Postgres {
     const MODEL_COLUMNS: &'static str = "id, pair, epoch, window_start, window_end, segments, \
         harmonics, family, model::text AS model, residual_arcsec::text AS residual_arcsec, \
         fourier::text AS fourier, fourier_residual_arcsec::text AS fourier_residual_arcsec, \
-        installation_id, created_at";
+        installation_id, created_at, status, checks::text AS checks";
     const JOB_COLUMNS: &'static str = "id, window_start, window_end, segments, harmonics, \
         status, attempts, worker, lease_until, installation_id, model_ids::text AS model_ids, \
         absolute, absolute_version, absolute_skipped, error, created_at, updated_at";
     const ABSOLUTE_COLUMNS: &'static str = "id, epoch, window_start, window_end, \
-        summary::text AS summary, correction::text AS correction, installation_id, created_at";
+        summary::text AS summary, correction::text AS correction, installation_id, created_at, status, checks::text AS checks";
+    const REVIEW_COLUMNS: &'static str = "status, checks::text AS checks";
     const ABSOLUTE_DETAIL: &'static str = "detail::text";
     const AS_JSON: &'static str = "::json";
     const LOCK_ROW: &'static str = " FOR UPDATE";
@@ -1047,7 +1054,8 @@ impl VersionStore for PgStore {
         let (stamp,): (String,) = sqlx::query_as(
             "SELECT (SELECT COUNT(*) FROM model_versions)::text || ':' || \
              COALESCE((SELECT MAX(id) FROM model_versions), 0)::text || ':' || \
-             (SELECT COUNT(*) FROM installation_versions)::text",
+             (SELECT COUNT(*) FROM installation_versions)::text || ':' || \
+             (SELECT COUNT(*) FROM version_events)::text",
         )
         .fetch_one(&self.pool)
         .await
@@ -1094,6 +1102,27 @@ impl VersionStore for PgStore {
         let mut conn = self.pool.acquire().await.map_err(map_err)?;
         sql::absolute_version::<Postgres>(&mut conn, id).await
     }
+
+    async fn change_statuses(
+        &self,
+        changes: &[StatusChange],
+    ) -> Result<Vec<StatusTransition>, StoreError> {
+        let mut tx = self.pool.begin().await.map_err(map_err)?;
+        let outcomes = sql::change_statuses::<Postgres>(&mut tx, changes).await?;
+        if outcomes
+            .iter()
+            .all(|o| matches!(o, StatusTransition::Changed { .. }))
+        {
+            tx.commit().await.map_err(map_err)?;
+        } else {
+            tx.rollback().await.map_err(map_err)?;
+        }
+        Ok(outcomes)
+    }
+
+    async fn version_events(&self) -> Result<Vec<StatusEvent>, StoreError> {
+        sql::version_events(&self.pool).await
+    }
 }
 
 #[async_trait]
@@ -1104,12 +1133,35 @@ impl JobStore for PgStore {
         let mut conn = self.pool.acquire().await.map_err(map_err)?;
         for _ in 0..8 {
             if let Some(enqueued) = sql::enqueue_job::<Postgres>(&mut conn, request).await? {
+                if enqueued.1 {
+                    // The row is committed: every replica's listener may claim it now.
+                    sqlx::query("SELECT pg_notify($1, $2)")
+                        .bind(JOBS_CHANNEL)
+                        .bind(enqueued.0.id.to_string())
+                        .execute(&mut *conn)
+                        .await
+                        .map_err(map_err)?;
+                }
                 return Ok(enqueued);
             }
         }
         Err(StoreError::Unavailable(
             "identical jobs kept finishing while enqueuing; retry".into(),
         ))
+    }
+
+    async fn listen_for_jobs(&self, on_job: &(dyn Fn() + Send + Sync)) -> Result<(), StoreError> {
+        let mut listener = sqlx::postgres::PgListener::connect_with(&self.pool)
+            .await
+            .map_err(map_err)?;
+        listener.listen(JOBS_CHANNEL).await.map_err(map_err)?;
+        on_job();
+        loop {
+            // `None`: the connection dropped and notifications may have been lost; the next
+            // call reconnects, so wake the worker to look for itself.
+            listener.try_recv().await.map_err(map_err)?;
+            on_job();
+        }
     }
 
     async fn claim_job(

@@ -18,6 +18,7 @@ use crate::domain::absolute::AbsoluteCorrection;
 use crate::domain::calibration::ModelFamily;
 use crate::domain::control_points::{ControlPoint, ImageId};
 use crate::domain::geolocation::Geodetic;
+use crate::domain::lifecycle::{StatusEvent, VersionStatus};
 use crate::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 
 /// The stored code of a sensor: 1, 2, 3 for ss1, ss2, ss3 (the `sensor` column).
@@ -332,11 +333,13 @@ pub(super) struct InstallationRow {
     ss2_correction_arcsec: f64,
     ss3_correction_arcsec: f64,
     created_at: i64,
+    status: String,
+    checks: String,
 }
 
 impl InstallationRow {
-    pub fn into_version(self) -> InstallationVersion {
-        InstallationVersion {
+    pub fn into_version(self) -> Result<InstallationVersion, StoreError> {
+        Ok(InstallationVersion {
             id: self.id,
             epoch: Instant::from_tai_nanos(self.epoch),
             window_start: Instant::from_tai_nanos(self.window_start),
@@ -352,7 +355,9 @@ impl InstallationRow {
                 ss3: self.ss3_correction_arcsec,
             },
             created_at: Instant::from_tai_nanos(self.created_at),
-        }
+            status: status_from_name(&self.status)?,
+            checks: from_json(&self.checks, "installation checks")?,
+        })
     }
 }
 
@@ -388,6 +393,8 @@ pub(super) struct ModelRow {
     fourier_residual_arcsec: String,
     installation_id: InstallationId,
     created_at: i64,
+    status: String,
+    checks: String,
 }
 
 impl ModelRow {
@@ -413,6 +420,8 @@ impl ModelRow {
             )?,
             installation_id: self.installation_id,
             created_at: Instant::from_tai_nanos(self.created_at),
+            status: status_from_name(&self.status)?,
+            checks: from_json(&self.checks, "model checks")?,
         })
     }
 }
@@ -513,6 +522,8 @@ pub(super) struct AbsoluteRow {
     correction: String,
     installation_id: InstallationId,
     created_at: i64,
+    status: String,
+    checks: String,
 }
 
 impl AbsoluteRow {
@@ -530,6 +541,47 @@ impl AbsoluteRow {
             correction,
             installation_id: self.installation_id,
             created_at: Instant::from_tai_nanos(self.created_at),
+            status: status_from_name(&self.status)?,
+            checks: from_json(&self.checks, "absolute checks")?,
+        })
+    }
+}
+
+/// A stored version status.
+pub(super) fn status_from_name(name: &str) -> Result<VersionStatus, StoreError> {
+    name.parse()
+        .map_err(|e| StoreError::Corrupt(format!("version status: {e}")))
+}
+
+/// The stored row of a status change.
+#[derive(Debug, sqlx::FromRow)]
+pub(super) struct EventRow {
+    at: i64,
+    kind: String,
+    version: i64,
+    from_status: Option<String>,
+    to_status: String,
+    route: String,
+    reason: String,
+}
+
+impl EventRow {
+    pub fn into_event(self) -> Result<StatusEvent, StoreError> {
+        Ok(StatusEvent {
+            at: Instant::from_tai_nanos(self.at),
+            kind: self
+                .kind
+                .parse()
+                .map_err(|e| StoreError::Corrupt(format!("version event: {e}")))?,
+            version: self.version,
+            from: self
+                .from_status
+                .as_deref()
+                .map(status_from_name)
+                .transpose()?,
+            to: status_from_name(&self.to_status)?,
+            route: self.route,
+            reason: self.reason,
         })
     }
 }

@@ -12,16 +12,17 @@
 use sqlx::{Database, Decode, Encode, Executor, FromRow, IntoArguments, Type};
 
 use super::shared::{
-    self, AbsoluteRow, ControlPointColumns, InstallationRow, JobRow, ModelJson, ModelRow,
+    self, AbsoluteRow, ControlPointColumns, EventRow, InstallationRow, JobRow, ModelJson, ModelRow,
     exhausted_message, from_json, installation_numbers, nanos_after, to_json,
 };
 use super::{
     AbsoluteDetail, AbsoluteId, AbsoluteVersion, DailyControlPoints, InstallationId,
     InstallationVersion, Job, JobId, JobRequest, ModelId, ModelVersion, NewCalibration,
-    SavedCalibration, StoreError, now,
+    SavedCalibration, StatusChange, StatusTransition, StoreError, now,
 };
 use crate::domain::control_points::ControlPoint;
 use crate::domain::eop::EopSample;
+use crate::domain::lifecycle::{StatusEvent, VersionKind, VersionStatus, verdict};
 use crate::domain::{Instant, OrbitSample};
 
 /// What sets one SQL dialect apart for the shared statements.
@@ -34,6 +35,8 @@ pub(super) trait Dialect: Database<Arguments: IntoArguments<Self>> {
     const ABSOLUTE_COLUMNS: &'static str;
     /// The `detail` column as text.
     const ABSOLUTE_DETAIL: &'static str;
+    /// The lifecycle columns every version table ends with (`checks` as text).
+    const REVIEW_COLUMNS: &'static str;
     /// Appended to a text parameter stored in a JSON column.
     const AS_JSON: &'static str;
     /// Appended to the read of the job row a completion is about to update.
@@ -188,16 +191,16 @@ where
     for<'r> InstallationRow: FromRow<'r, D::Row>,
 {
     let rows: Vec<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {INSTALLATION_COLUMNS} FROM installation_versions \
-         ORDER BY epoch DESC, created_at DESC, id DESC"
+        "SELECT {INSTALLATION_COLUMNS}, {} FROM installation_versions \
+         ORDER BY epoch DESC, created_at DESC, id DESC",
+        D::REVIEW_COLUMNS
     )))
     .fetch_all(db)
     .await
     .map_err(D::map_err)?;
-    Ok(rows
-        .into_iter()
+    rows.into_iter()
         .map(InstallationRow::into_version)
-        .collect())
+        .collect()
 }
 
 pub(super) async fn installation<'c, D: Dialect>(
@@ -209,13 +212,14 @@ where
     for<'r> InstallationRow: FromRow<'r, D::Row>,
 {
     let row: Option<InstallationRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
-        "SELECT {INSTALLATION_COLUMNS} FROM installation_versions WHERE id = $1"
+        "SELECT {INSTALLATION_COLUMNS}, {} FROM installation_versions WHERE id = $1",
+        D::REVIEW_COLUMNS
     )))
     .bind(id)
     .fetch_optional(db)
     .await
     .map_err(D::map_err)?;
-    Ok(row.map(InstallationRow::into_version))
+    row.map(InstallationRow::into_version).transpose()
 }
 
 /// The stored columns of an installation version, in [`InstallationRow`] order.
@@ -224,10 +228,13 @@ const INSTALLATION_COLUMNS: &str = "id, epoch, window_start, window_end, \
     ss3_qw, ss3_qx, ss3_qy, ss3_qz, \
     ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at";
 
-/// Store a calibration's installation version and models in the caller's transaction.
+/// Store a calibration's installation version, models and absolute version in the caller's
+/// transaction, with the calibration's status and checks, and log each version's status as
+/// set by `route`.
 pub(super) async fn insert_calibration<D: Dialect>(
     tx: &mut D::Connection,
     calibration: &NewCalibration,
+    route: &str,
 ) -> Result<SavedCalibration, StoreError>
 where
     for<'c> &'c mut D::Connection: Executor<'c, Database = D>,
@@ -245,14 +252,18 @@ where
 {
     let created_at = now().tai_nanos();
     let installation = &calibration.installation;
-    let mut query = sqlx::query_scalar(
+    let status = calibration.status.as_str();
+    let checks = to_json(&calibration.checks, "checks")?;
+    let mut query = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
         "INSERT INTO installation_versions (epoch, window_start, window_end, \
          ss1_qw, ss1_qx, ss1_qy, ss1_qz, ss2_qw, ss2_qx, ss2_qy, ss2_qz, \
          ss3_qw, ss3_qx, ss3_qy, ss3_qz, \
-         ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at) \
+         ss1_correction_arcsec, ss2_correction_arcsec, ss3_correction_arcsec, created_at, \
+         status, checks) \
          VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17, \
-         $18, $19) RETURNING id",
-    )
+         $18, $19, $20, $21{}) RETURNING id",
+        D::AS_JSON
+    )))
     .bind(installation.epoch.tai_nanos())
     .bind(installation.window_start.tai_nanos())
     .bind(installation.window_end.tai_nanos());
@@ -261,6 +272,8 @@ where
     }
     let installation_id: InstallationId = query
         .bind(created_at)
+        .bind(status)
+        .bind(checks.as_str())
         .fetch_one(&mut *tx)
         .await
         .map_err(D::map_err)?;
@@ -268,9 +281,9 @@ where
     let insert_model = format!(
         "INSERT INTO model_versions (pair, epoch, window_start, window_end, segments, \
          harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
-         installation_id, created_at) \
+         installation_id, created_at, status, checks) \
          VALUES ($1, $2, $3, $4, $5, $6, $7, $8{json}, $9{json}, $10{json}, $11{json}, \
-         $12, $13) RETURNING id"
+         $12, $13, $14, $15{json}) RETURNING id"
     );
     let mut model_ids = Vec::with_capacity(calibration.models.len());
     for model in &calibration.models {
@@ -289,6 +302,8 @@ where
             .bind(json.fourier_residual_arcsec)
             .bind(installation_id)
             .bind(created_at)
+            .bind(status)
+            .bind(checks.as_str())
             .fetch_one(&mut *tx)
             .await
             .map_err(D::map_err)?;
@@ -299,8 +314,9 @@ where
         Some(absolute) => Some(
             sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
                 "INSERT INTO absolute_versions (epoch, window_start, window_end, summary, \
-                 correction, detail, installation_id, created_at) \
-                 VALUES ($1, $2, $3, $4{json}, $5{json}, $6{json}, $7, $8) RETURNING id"
+                 correction, detail, installation_id, created_at, status, checks) \
+                 VALUES ($1, $2, $3, $4{json}, $5{json}, $6{json}, $7, $8, $9, $10{json}) \
+                 RETURNING id"
             )))
             .bind(absolute.epoch.tai_nanos())
             .bind(absolute.window_start.tai_nanos())
@@ -310,16 +326,157 @@ where
             .bind(to_json(&absolute.detail, "absolute detail")?)
             .bind(installation_id)
             .bind(created_at)
+            .bind(status)
+            .bind(checks.as_str())
             .fetch_one(&mut *tx)
             .await
             .map_err(D::map_err)?,
         ),
     };
+    let reason = verdict(&calibration.checks);
+    let stored = std::iter::once((VersionKind::Installation, installation_id.get()))
+        .chain(model_ids.iter().map(|id| (VersionKind::Model, id.get())))
+        .chain(
+            absolute_id
+                .iter()
+                .map(|id: &AbsoluteId| (VersionKind::Absolute, id.get())),
+        );
+    for (kind, version) in stored {
+        insert_event::<D>(
+            &mut *tx,
+            &StatusEvent {
+                at: Instant::from_tai_nanos(created_at),
+                kind,
+                version,
+                from: None,
+                to: calibration.status,
+                route: route.to_owned(),
+                reason: reason.clone(),
+            },
+        )
+        .await?;
+    }
     Ok(SavedCalibration {
         installation_id,
         model_ids,
         absolute_id,
     })
+}
+
+/// Append one status change to the action log.
+async fn insert_event<D: Dialect>(
+    tx: &mut D::Connection,
+    event: &StatusEvent,
+) -> Result<(), StoreError>
+where
+    for<'c> &'c mut D::Connection: Executor<'c, Database = D>,
+    for<'q> i64: Encode<'q, D> + Type<D>,
+    for<'q> &'q str: Encode<'q, D> + Type<D>,
+    for<'q> Option<&'q str>: Encode<'q, D> + Type<D>,
+{
+    sqlx::query(
+        "INSERT INTO version_events (at, kind, version, from_status, to_status, route, reason) \
+         VALUES ($1, $2, $3, $4, $5, $6, $7)",
+    )
+    .bind(event.at.tai_nanos())
+    .bind(event.kind.as_str())
+    .bind(event.version)
+    .bind(event.from.map(VersionStatus::as_str))
+    .bind(event.to.as_str())
+    .bind(event.route.as_str())
+    .bind(event.reason.as_str())
+    .execute(&mut *tx)
+    .await
+    .map_err(D::map_err)?;
+    Ok(())
+}
+
+/// The table a kind of version lives in.
+fn version_table(kind: VersionKind) -> &'static str {
+    match kind {
+        VersionKind::Installation => "installation_versions",
+        VersionKind::Model => "model_versions",
+        VersionKind::Absolute => "absolute_versions",
+    }
+}
+
+/// Apply `changes` in the caller's transaction, each only if its version exists and may
+/// move to its status; the outcome of each, in order. The caller commits only when all of
+/// them changed.
+pub(super) async fn change_statuses<D: Dialect>(
+    tx: &mut D::Connection,
+    changes: &[StatusChange],
+) -> Result<Vec<StatusTransition>, StoreError>
+where
+    for<'c> &'c mut D::Connection: Executor<'c, Database = D>,
+    for<'q> i64: Encode<'q, D> + Type<D>,
+    for<'q> &'q str: Encode<'q, D> + Type<D>,
+    for<'q> Option<&'q str>: Encode<'q, D> + Type<D>,
+    for<'r> String: Decode<'r, D> + Type<D>,
+    usize: sqlx::ColumnIndex<D::Row>,
+{
+    let at = now();
+    let mut outcomes = Vec::with_capacity(changes.len());
+    for change in changes {
+        let table = version_table(change.kind);
+        let current: Option<String> = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
+            "SELECT status FROM {table} WHERE id = $1{}",
+            D::LOCK_ROW
+        )))
+        .bind(change.version)
+        .fetch_optional(&mut *tx)
+        .await
+        .map_err(D::map_err)?;
+        let Some(current) = current else {
+            outcomes.push(StatusTransition::NotFound);
+            continue;
+        };
+        let from = shared::status_from_name(&current)?;
+        if !from.may_become(change.to) {
+            outcomes.push(StatusTransition::Refused { current: from });
+            continue;
+        }
+        sqlx::query(sqlx::AssertSqlSafe(format!(
+            "UPDATE {table} SET status = $1 WHERE id = $2"
+        )))
+        .bind(change.to.as_str())
+        .bind(change.version)
+        .execute(&mut *tx)
+        .await
+        .map_err(D::map_err)?;
+        insert_event::<D>(
+            &mut *tx,
+            &StatusEvent {
+                at,
+                kind: change.kind,
+                version: change.version,
+                from: Some(from),
+                to: change.to,
+                route: change.route.clone(),
+                reason: change.reason.clone(),
+            },
+        )
+        .await?;
+        outcomes.push(StatusTransition::Changed { from });
+    }
+    Ok(outcomes)
+}
+
+/// Every status change, oldest first.
+pub(super) async fn version_events<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+) -> Result<Vec<StatusEvent>, StoreError>
+where
+    for<'r> EventRow: FromRow<'r, D::Row>,
+{
+    let rows: Vec<EventRow> = sqlx::query_as(
+        "SELECT at, kind, version, from_status, to_status, route, reason \
+         FROM version_events ORDER BY id",
+    )
+    .fetch_all(db)
+    .await
+    .map_err(D::map_err)?;
+    rows.into_iter().map(EventRow::into_event).collect()
 }
 
 pub(super) async fn absolute_versions<'c, D: Dialect>(
@@ -555,7 +712,7 @@ where
     if held.is_none() {
         return Ok(None);
     }
-    let saved = insert_calibration::<D>(&mut *tx, calibration).await?;
+    let saved = insert_calibration::<D>(&mut *tx, calibration, &format!("job {job}")).await?;
     sqlx::query(sqlx::AssertSqlSafe(format!(
         "UPDATE recalibration_jobs SET status = 'succeeded', installation_id = $1, \
          model_ids = $2{}, absolute_version = $3, absolute_skipped = $4, lease_until = NULL, \

@@ -37,9 +37,10 @@ use super::{
     AbsoluteDetail, AbsoluteId, AbsoluteVersion, Batch, ControlPointStore, DailyControlPoints,
     DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
     JobRequest, JobStore, ModelId, ModelVersion, NewCalibration, Ping, SavedCalibration,
-    StoreError, TelemetryStore, VersionStore, now,
+    StatusChange, StatusTransition, StoreError, TelemetryStore, VersionStore, now,
 };
 use crate::domain::control_points::ControlPoint;
+use crate::domain::lifecycle::StatusEvent;
 use crate::domain::{Instant, OrbitSample, Pair, Sensor, StarSample};
 
 static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations/sqlite");
@@ -307,7 +308,8 @@ impl SqliteStore {
         calibration: &NewCalibration,
     ) -> Result<SavedCalibration, StoreError> {
         let mut tx = self.begin_write().await?;
-        let saved = sql::insert_calibration::<Sqlite>(&mut tx, calibration).await?;
+        let saved =
+            sql::insert_calibration::<Sqlite>(&mut tx, calibration, "stored outside a job").await?;
         tx.commit().await.map_err(map_err)?;
         Ok(saved)
     }
@@ -354,12 +356,13 @@ fn star_from_columns(
 impl Dialect for Sqlite {
     const MODEL_COLUMNS: &'static str = "id, pair, epoch, window_start, window_end, segments, \
         harmonics, family, model, residual_arcsec, fourier, fourier_residual_arcsec, \
-        installation_id, created_at";
+        installation_id, created_at, status, checks";
     const JOB_COLUMNS: &'static str = "id, window_start, window_end, segments, harmonics, \
         status, attempts, worker, lease_until, installation_id, model_ids, absolute, \
         absolute_version, absolute_skipped, error, created_at, updated_at";
     const ABSOLUTE_COLUMNS: &'static str = "id, epoch, window_start, window_end, summary, \
-        correction, installation_id, created_at";
+        correction, installation_id, created_at, status, checks";
+    const REVIEW_COLUMNS: &'static str = "status, checks";
     const ABSOLUTE_DETAIL: &'static str = "detail";
     // JSON is stored as text, and every write holds the one write lock from `BEGIN IMMEDIATE`.
     const AS_JSON: &'static str = "";
@@ -658,7 +661,8 @@ impl VersionStore for SqliteStore {
         let (stamp,): (String,) = sqlx::query_as(
             "SELECT (SELECT COUNT(*) FROM model_versions) || ':' || \
              COALESCE((SELECT MAX(id) FROM model_versions), 0) || ':' || \
-             (SELECT COUNT(*) FROM installation_versions)",
+             (SELECT COUNT(*) FROM installation_versions) || ':' || \
+             (SELECT COUNT(*) FROM version_events)",
         )
         .fetch_one(&self.reader)
         .await
@@ -714,6 +718,27 @@ impl VersionStore for SqliteStore {
     ) -> Result<Option<(AbsoluteVersion, AbsoluteDetail)>, StoreError> {
         let mut conn = self.reader.acquire().await.map_err(map_err)?;
         sql::absolute_version::<Sqlite>(&mut conn, id).await
+    }
+
+    async fn change_statuses(
+        &self,
+        changes: &[StatusChange],
+    ) -> Result<Vec<StatusTransition>, StoreError> {
+        let mut tx = self.begin_write().await?;
+        let outcomes = sql::change_statuses::<Sqlite>(&mut tx, changes).await?;
+        if outcomes
+            .iter()
+            .all(|o| matches!(o, StatusTransition::Changed { .. }))
+        {
+            tx.commit().await.map_err(map_err)?;
+        } else {
+            tx.rollback().await.map_err(map_err)?;
+        }
+        Ok(outcomes)
+    }
+
+    async fn version_events(&self) -> Result<Vec<StatusEvent>, StoreError> {
+        sql::version_events(&self.reader).await
     }
 }
 

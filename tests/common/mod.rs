@@ -141,15 +141,21 @@ pub struct TestApp {
 }
 
 impl TestApp {
-    /// Serve `config` (its database URL replaced by `database`'s).
+    /// Serve `config` (its database URL replaced by `database`'s), polling for jobs and
+    /// versions faster than the defaults.
     pub async fn spawn(mut config: Config, database: &Database) -> Self {
+        config.jobs.poll_interval_s = 0.2;
+        config.compensation.catalog_refresh_s = 0.5;
+        Self::spawn_as_configured(config, database).await
+    }
+
+    /// Serve `config` with its own poll intervals.
+    pub async fn spawn_as_configured(mut config: Config, database: &Database) -> Self {
         config.database.url = database.url();
         config.server.listen = "127.0.0.1:0".into();
         if config.auth.admin_token.is_empty() {
             config.auth.admin_token = ADMIN_TOKEN.into();
         }
-        config.jobs.poll_interval_s = 0.2;
-        config.compensation.catalog_refresh_s = 0.5;
         let service = Background::start(config)
             .await
             .unwrap_or_else(|e| panic!("starting the service on {}: {e:#}", database.url()));

@@ -20,6 +20,7 @@ use serde_json::json;
 
 use crate::common::{Backend, Database, TestApp, ingest_span, post_json, recalibrate};
 use alfe::checkpoints::{camera_of, optics_of};
+use alfe::domain::lifecycle::VersionStatus;
 use alfe::domain::simulator::{EpochTruth, Simulator, SimulatorConfig};
 use alfe::domain::{Instant, Pair};
 use alfe::report::config_for;
@@ -336,6 +337,8 @@ async fn dashboard_pages_render_over_http_and_in_a_browser() {
             models: vec![old_model.into()],
             absolute: None,
             absolute_skipped: None,
+            status: VersionStatus::Active,
+            checks: Vec::new(),
         },
     )
     .await;

@@ -9,6 +9,7 @@ use crate::common::{Backend, Database, TestApp, fourier_model, post_json};
 use alfe::ccsds::{Aem, Header, OEM_MEDIA_TYPE, Oem, OemSegment, OrbitFrame};
 use alfe::config::Config;
 use alfe::domain::calibration::ModelFamily;
+use alfe::domain::lifecycle::VersionStatus;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor};
 use alfe::storage::{NewCalibration, NewInstallation, NewModel};
 use alfe::wire::{StarBatchDto, StarSampleDto};
@@ -126,6 +127,8 @@ fn calibration() -> NewCalibration {
             .collect(),
         absolute: None,
         absolute_skipped: None,
+        status: VersionStatus::Active,
+        checks: Vec::new(),
     }
 }
 

@@ -20,4 +20,6 @@ mod frames_erfa;
 mod geolocation_http;
 mod http_api;
 mod http_e2e;
+mod job_start;
+mod lifecycle_http;
 mod storage_contract;

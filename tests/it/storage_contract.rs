@@ -17,6 +17,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use sqlx::Connection;
 
 use alfe::domain::calibration::ModelFamily;
+use alfe::domain::lifecycle::VersionStatus;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 use alfe::storage::prelude::*;
 use alfe::storage::{
@@ -233,6 +234,7 @@ contract!(
     check_orbit_samples_around,
     check_models_and_installations,
     check_versions_stamp_changes_with_each_calibration,
+    check_status_changes_are_all_or_nothing_and_logged,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -346,6 +348,8 @@ fn calibration(epoch: Instant, scale: f64) -> NewCalibration {
         models,
         absolute: None,
         absolute_skipped: None,
+        status: VersionStatus::Active,
+        checks: Vec::new(),
     }
 }
 
@@ -981,6 +985,8 @@ fn expected_model(input: &NewModel, stored: &ModelVersion) -> ModelVersion {
         residual_arcsec: input.residual_arcsec,
         fourier: input.fourier,
         fourier_residual_arcsec: input.fourier_residual_arcsec,
+        status: VersionStatus::Active,
+        checks: Vec::new(),
     }
 }
 
@@ -1154,6 +1160,141 @@ async fn check_models_and_installations(store: &dyn Store, direct: &dyn Direct) 
     let ss12 = store.models(Some(Pair::Ss12)).await.unwrap();
     assert_eq!(ss12[1].id, again.model_ids[0]);
     assert_eq!(ss12[2].id, saved_old.model_ids[0]);
+}
+
+async fn check_status_changes_are_all_or_nothing_and_logged(
+    store: &dyn Store,
+    direct: &dyn Direct,
+) {
+    use alfe::domain::lifecycle::{Check, VersionKind};
+    use alfe::storage::{StatusChange, StatusTransition};
+    let mut rejected = calibration(utc("2022-06-01T12:00:00Z"), 1.0);
+    rejected.status = VersionStatus::Rejected;
+    rejected.checks = vec![Check {
+        name: "coverage".into(),
+        value: 151.0,
+        limit: 30.0,
+        unit: "deg".into(),
+        passed: false,
+        reason: "the widest arc of u without LFE data 151.000 deg exceeds the limit".into(),
+    }];
+    let saved = direct.save_calibration(&rejected).await;
+    let model = saved.model_ids[0];
+    let stored = store.model(model).await.unwrap().unwrap();
+    assert_eq!(
+        (stored.status, &stored.checks),
+        (VersionStatus::Rejected, &rejected.checks)
+    );
+    let installation = store
+        .installation(saved.installation_id)
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(installation.status, VersionStatus::Rejected);
+    // Stored: one event per version, from nothing, with the verdict.
+    let events = store.version_events().await.unwrap();
+    assert_eq!(events.len(), 3, "{events:?}");
+    assert!(
+        events
+            .iter()
+            .all(|e| e.from.is_none() && e.to == VersionStatus::Rejected)
+    );
+    assert!(
+        events[0].reason.starts_with("failed: the widest arc"),
+        "{events:?}"
+    );
+
+    let change = |kind, version: i64, to| StatusChange {
+        kind,
+        version,
+        to,
+        route: "test".into(),
+        reason: "because".into(),
+    };
+    let stamp = store.versions_stamp().await.unwrap();
+    // One refused move leaves the others unwritten.
+    let outcomes = store
+        .change_statuses(&[
+            change(VersionKind::Model, model.get(), VersionStatus::Active),
+            change(
+                VersionKind::Model,
+                saved.model_ids[1].get(),
+                VersionStatus::Retired,
+            ),
+        ])
+        .await
+        .unwrap();
+    assert_eq!(
+        outcomes,
+        [
+            StatusTransition::Changed {
+                from: VersionStatus::Rejected
+            },
+            StatusTransition::Refused {
+                current: VersionStatus::Rejected
+            }
+        ]
+    );
+    assert_eq!(
+        store.model(model).await.unwrap().unwrap().status,
+        VersionStatus::Rejected
+    );
+    assert_eq!(store.version_events().await.unwrap().len(), 3);
+    assert_eq!(store.versions_stamp().await.unwrap(), stamp);
+    let outcomes = store
+        .change_statuses(&[change(
+            VersionKind::Absolute,
+            987_654,
+            VersionStatus::Active,
+        )])
+        .await
+        .unwrap();
+    assert_eq!(outcomes, [StatusTransition::NotFound]);
+
+    // Moves that may happen do, each logged, and the stamp says so.
+    let outcomes = store
+        .change_statuses(&[
+            change(VersionKind::Model, model.get(), VersionStatus::Active),
+            change(
+                VersionKind::Installation,
+                saved.installation_id.get(),
+                VersionStatus::Active,
+            ),
+        ])
+        .await
+        .unwrap();
+    assert!(
+        outcomes
+            .iter()
+            .all(|o| matches!(o, StatusTransition::Changed { .. }))
+    );
+    assert_eq!(
+        store.model(model).await.unwrap().unwrap().status,
+        VersionStatus::Active
+    );
+    assert_ne!(store.versions_stamp().await.unwrap(), stamp);
+    let events = store.version_events().await.unwrap();
+    assert_eq!(events.len(), 5);
+    let last = &events[3];
+    assert_eq!(
+        (
+            last.kind,
+            last.version,
+            last.from,
+            last.to,
+            last.route.as_str(),
+            last.reason.as_str()
+        ),
+        (
+            VersionKind::Model,
+            model.get(),
+            Some(VersionStatus::Rejected),
+            VersionStatus::Active,
+            "test",
+            "because"
+        )
+    );
+    assert!(events[3].at >= events[0].at);
 }
 
 async fn check_unknown_ids(store: &dyn Store) {

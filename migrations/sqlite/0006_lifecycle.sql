@@ -1,0 +1,35 @@
+-- Version lifecycle (CONTRACT "Reproducible answers"): every version has a status and the
+-- quality gates' results; `version_events` logs every status change and is what `as_of`
+-- reads. Versions stored before this migration were served, so they are active.
+ALTER TABLE installation_versions ADD COLUMN status TEXT NOT NULL DEFAULT 'active'
+    CHECK (status IN ('candidate', 'active', 'rejected', 'retired'));
+ALTER TABLE installation_versions ADD COLUMN checks TEXT NOT NULL DEFAULT '[]' CHECK (json_valid(checks));
+ALTER TABLE model_versions ADD COLUMN status TEXT NOT NULL DEFAULT 'active'
+    CHECK (status IN ('candidate', 'active', 'rejected', 'retired'));
+ALTER TABLE model_versions ADD COLUMN checks TEXT NOT NULL DEFAULT '[]' CHECK (json_valid(checks));
+ALTER TABLE absolute_versions ADD COLUMN status TEXT NOT NULL DEFAULT 'active'
+    CHECK (status IN ('candidate', 'active', 'rejected', 'retired'));
+ALTER TABLE absolute_versions ADD COLUMN checks TEXT NOT NULL DEFAULT '[]' CHECK (json_valid(checks));
+
+-- Append-only: what changed, when, by which route and why.
+CREATE TABLE version_events (
+    id          INTEGER PRIMARY KEY AUTOINCREMENT,
+    at          INTEGER NOT NULL,
+    kind        TEXT    NOT NULL CHECK (kind IN ('installation', 'model', 'absolute')),
+    version     INTEGER NOT NULL,
+    from_status TEXT CHECK (from_status IN ('candidate', 'active', 'rejected', 'retired')),
+    to_status   TEXT    NOT NULL CHECK (to_status IN ('candidate', 'active', 'rejected', 'retired')),
+    route       TEXT    NOT NULL,
+    reason      TEXT    NOT NULL
+);
+CREATE INDEX version_events_of_version ON version_events (kind, version, at);
+
+INSERT INTO version_events (at, kind, version, from_status, to_status, route, reason)
+SELECT created_at, 'installation', id, NULL, 'active', 'migration 0006', 'stored before version statuses existed'
+FROM installation_versions;
+INSERT INTO version_events (at, kind, version, from_status, to_status, route, reason)
+SELECT created_at, 'model', id, NULL, 'active', 'migration 0006', 'stored before version statuses existed'
+FROM model_versions;
+INSERT INTO version_events (at, kind, version, from_status, to_status, route, reason)
+SELECT created_at, 'absolute', id, NULL, 'active', 'migration 0006', 'stored before version statuses existed'
+FROM absolute_versions;

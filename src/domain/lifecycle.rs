@@ -1,0 +1,423 @@
+//! The life of a version (CONTRACT "Reproducible answers"): its status, the quality gates a
+//! recalibration runs before its versions may serve, and which versions were active when.
+//!
+//! A job stores its versions as [`VersionStatus::Candidate`] with the gates' [`Check`]s, then
+//! moves them to `rejected` when a check failed, or to `active`. Operators activate and retire
+//! versions by hand. Every move is a [`StatusEvent`]; the events alone say what served at any
+//! past time, which is how `as_of` answers are reproduced.
+
+use serde::{Deserialize, Serialize};
+
+use super::Instant;
+use super::model::SpatialModel;
+
+/// Where a version stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VersionStatus {
+    /// Stored, gates passed, waiting for an operator (`[gates] auto_activate = false`).
+    Candidate,
+    /// Serves requests that do not pin a version.
+    Active,
+    /// Failed a quality gate: served only when pinned.
+    Rejected,
+    /// Taken out of service by an operator: served only when pinned.
+    Retired,
+}
+
+impl VersionStatus {
+    pub const ALL: [VersionStatus; 4] = [
+        VersionStatus::Candidate,
+        VersionStatus::Active,
+        VersionStatus::Rejected,
+        VersionStatus::Retired,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VersionStatus::Candidate => "candidate",
+            VersionStatus::Active => "active",
+            VersionStatus::Rejected => "rejected",
+            VersionStatus::Retired => "retired",
+        }
+    }
+
+    /// Whether an operator may move a version from `self` to `to`: any version not active
+    /// may be activated (a rejected one too: the operator overrides the gate, with a reason
+    /// in the log), and a serving or waiting one may be retired.
+    pub fn may_become(self, to: VersionStatus) -> bool {
+        use VersionStatus::{Active, Candidate, Rejected, Retired};
+        match to {
+            Active => self != Active,
+            Retired => matches!(self, Active | Candidate),
+            Candidate | Rejected => false,
+        }
+    }
+}
+
+impl std::fmt::Display for VersionStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for VersionStatus {
+    type Err = super::Error;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|status| status.as_str() == s)
+            .ok_or_else(|| super::Error::UnknownName {
+                what: "version status",
+                name: s.to_owned(),
+            })
+    }
+}
+
+/// The three kinds of version a calibration stores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VersionKind {
+    Installation,
+    Model,
+    Absolute,
+}
+
+impl VersionKind {
+    pub const ALL: [VersionKind; 3] = [
+        VersionKind::Installation,
+        VersionKind::Model,
+        VersionKind::Absolute,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            VersionKind::Installation => "installation",
+            VersionKind::Model => "model",
+            VersionKind::Absolute => "absolute",
+        }
+    }
+}
+
+impl std::fmt::Display for VersionKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for VersionKind {
+    type Err = super::Error;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|kind| kind.as_str() == s)
+            .ok_or_else(|| super::Error::UnknownName {
+                what: "version kind",
+                name: s.to_owned(),
+            })
+    }
+}
+
+/// One status change of one version, as the action log keeps it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusEvent {
+    pub at: Instant,
+    pub kind: VersionKind,
+    /// The version's id as stored (each kind numbers its own).
+    pub version: i64,
+    /// `None` when the version was stored by this event.
+    pub from: Option<VersionStatus>,
+    pub to: VersionStatus,
+    /// What made the change: `job 17`, `POST /v1/admin/models/3/activate`, `migration 0006`.
+    pub route: String,
+    pub reason: String,
+}
+
+/// Whether, by `events` (any order, any versions), version `version` of `kind` was active at
+/// `at`: its last change at or before `at` made it active.
+pub fn was_active_at(events: &[StatusEvent], kind: VersionKind, version: i64, at: Instant) -> bool {
+    events
+        .iter()
+        .filter(|e| e.kind == kind && e.version == version && e.at <= at)
+        .max_by_key(|e| e.at)
+        .is_some_and(|e| e.to == VersionStatus::Active)
+}
+
+/// The result of one quality gate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Check {
+    /// `coverage`, `residual`, `change` or `validation`, with the pair where there is one.
+    pub name: String,
+    /// What was measured, in `unit`.
+    pub value: f64,
+    pub limit: f64,
+    pub unit: String,
+    pub passed: bool,
+    /// One sentence a reader of `/v1/models` understands without the code.
+    pub reason: String,
+}
+
+impl Check {
+    /// A check that passes when `value <= limit`.
+    fn at_most(name: String, value: f64, limit: f64, unit: &str, what: &str) -> Self {
+        let passed = value <= limit;
+        let verdict = if passed { "within" } else { "exceeds" };
+        Self {
+            reason: format!("{what} {value:.3} {unit} {verdict} the limit of {limit} {unit}"),
+            name,
+            value,
+            limit,
+            unit: unit.to_owned(),
+            passed,
+        }
+    }
+}
+
+/// The gates' limits (`[gates]` in the config).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GateLimits {
+    /// The widest arc of u with no LFE row, degrees.
+    pub max_u_gap_deg: f64,
+    /// The fit's residual RMS on any axis, arcsec.
+    pub max_residual_rms_arcsec: f64,
+    /// The largest change from the active version at the same u on any axis, arcsec.
+    pub max_change_arcsec: f64,
+    /// m_xy of the window's control points with the new versions over m_xy with the active
+    /// ones (1.0: not worse).
+    pub max_validation_ratio: f64,
+}
+
+impl Default for GateLimits {
+    fn default() -> Self {
+        Self {
+            max_u_gap_deg: 30.0,
+            max_residual_rms_arcsec: 2.0,
+            max_change_arcsec: 5.0,
+            max_validation_ratio: 1.0,
+        }
+    }
+}
+
+/// The widest arc of the circle of u (degrees, any range) that holds none of `arg_lat_deg`,
+/// wrap-around included; 360 when there are none.
+///
+/// ```
+/// use alfe::domain::lifecycle::widest_u_gap_deg;
+/// assert_eq!(widest_u_gap_deg(&[10.0, 20.0, 350.0]), 330.0);
+/// assert_eq!(widest_u_gap_deg(&[0.0, 90.0, 180.0, 270.0]), 90.0);
+/// assert_eq!(widest_u_gap_deg(&[]), 360.0);
+/// ```
+pub fn widest_u_gap_deg(arg_lat_deg: &[f64]) -> f64 {
+    let mut u: Vec<f64> = arg_lat_deg
+        .iter()
+        .filter(|u| u.is_finite())
+        .map(|u| u.rem_euclid(360.0))
+        .collect();
+    if u.is_empty() {
+        return 360.0;
+    }
+    u.sort_by(f64::total_cmp);
+    let wrap = u[0] + 360.0 - u[u.len() - 1];
+    u.windows(2).map(|w| w[1] - w[0]).fold(wrap, f64::max)
+}
+
+/// The coverage gate: the widest arc of u the fit had no LFE row in. Both non-reference
+/// pairs are fitted to the same rows (a row needs all three sensors), so one check
+/// covers both.
+pub fn coverage_check(arg_lat_deg: &[f64], limits: &GateLimits) -> Check {
+    Check::at_most(
+        "coverage".into(),
+        widest_u_gap_deg(arg_lat_deg),
+        limits.max_u_gap_deg,
+        "deg",
+        "the widest arc of u without LFE data",
+    )
+}
+
+/// The residual gate of one pair's fit: its worst axis RMS.
+pub fn residual_check(pair: &str, rms_arcsec: [f64; 3], limits: &GateLimits) -> Check {
+    Check::at_most(
+        format!("residual {pair}"),
+        rms_arcsec.into_iter().fold(0.0, f64::max),
+        limits.max_residual_rms_arcsec,
+        "arcsec",
+        "the fit's largest residual RMS",
+    )
+}
+
+/// The change gate of one pair: the largest |new − active| over any axis at the same u.
+pub fn change_check(pair: &str, active: i64, max_change_arcsec: f64, limits: &GateLimits) -> Check {
+    Check::at_most(
+        format!("change {pair}"),
+        max_change_arcsec,
+        limits.max_change_arcsec,
+        "arcsec",
+        &format!("the largest change from active model {active} at the same u is"),
+    )
+}
+
+/// The largest |a − b| of two models over a 1° grid of u, on any axis, arcsec.
+pub fn max_change_arcsec(a: &SpatialModel, b: &SpatialModel) -> f64 {
+    (0..360)
+        .map(|k| {
+            let (x, y) = (a.eval(f64::from(k)), b.eval(f64::from(k)));
+            (x.yaw - y.yaw)
+                .abs()
+                .max((x.roll - y.roll).abs())
+                .max((x.pitch - y.pitch).abs())
+        })
+        .fold(0.0, f64::max)
+}
+
+/// The validation gate: the window's control points geolocated with the new versions
+/// against the active ones.
+pub fn validation_check(new_m_xy_px: f64, active_m_xy_px: f64, limits: &GateLimits) -> Check {
+    let ratio = new_m_xy_px / active_m_xy_px;
+    let mut check = Check::at_most(
+        "validation".into(),
+        ratio,
+        limits.max_validation_ratio,
+        "×",
+        "m_xy on the window's control points, new over active,",
+    );
+    check.reason = format!(
+        "{} (new {new_m_xy_px:.3} px, active {active_m_xy_px:.3} px)",
+        check.reason
+    );
+    check
+}
+
+/// The status a job gives its versions after the gates.
+pub fn status_after_gates(checks: &[Check], auto_activate: bool) -> VersionStatus {
+    if checks.iter().any(|c| !c.passed) {
+        VersionStatus::Rejected
+    } else if auto_activate {
+        VersionStatus::Active
+    } else {
+        VersionStatus::Candidate
+    }
+}
+
+/// What the action log says about a job's verdict.
+pub fn verdict(checks: &[Check]) -> String {
+    let failed: Vec<&str> = checks
+        .iter()
+        .filter(|c| !c.passed)
+        .map(|c| c.reason.as_str())
+        .collect();
+    if failed.is_empty() {
+        format!("passed {} quality checks", checks.len())
+    } else {
+        format!("failed: {}", failed.join("; "))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(hour: u8) -> Instant {
+        Instant::from_utc(2022, 1, 1, hour, 0, 0, 0).unwrap()
+    }
+
+    fn event(hour: u8, version: i64, to: VersionStatus) -> StatusEvent {
+        StatusEvent {
+            at: at(hour),
+            kind: VersionKind::Model,
+            version,
+            from: None,
+            to,
+            route: "test".into(),
+            reason: String::new(),
+        }
+    }
+
+    #[test]
+    fn activity_at_a_time_follows_the_last_change_before_it() {
+        let events = [
+            event(1, 7, VersionStatus::Candidate),
+            event(3, 7, VersionStatus::Active),
+            event(5, 7, VersionStatus::Retired),
+            event(2, 8, VersionStatus::Active),
+        ];
+        let active = |hour, version| was_active_at(&events, VersionKind::Model, version, at(hour));
+        assert!(!active(0, 7), "before it was stored");
+        assert!(!active(2, 7), "a candidate");
+        assert!(active(3, 7) && active(4, 7), "from its activation");
+        assert!(!active(6, 7), "after its retirement");
+        assert!(active(6, 8));
+        assert!(!was_active_at(&events, VersionKind::Absolute, 8, at(6)));
+    }
+
+    #[test]
+    fn operators_activate_anything_inactive_and_retire_what_serves_or_waits() {
+        use VersionStatus::*;
+        let allowed: Vec<(VersionStatus, VersionStatus)> = VersionStatus::ALL
+            .into_iter()
+            .flat_map(|from| VersionStatus::ALL.map(|to| (from, to)))
+            .filter(|(from, to)| from.may_become(*to))
+            .collect();
+        assert_eq!(
+            allowed,
+            [
+                (Candidate, Active),
+                (Candidate, Retired),
+                (Active, Retired),
+                (Rejected, Active),
+                (Retired, Active),
+            ]
+        );
+    }
+
+    #[test]
+    fn a_gap_in_u_of_150_degrees_fails_the_coverage_gate() {
+        // Rows every 0.5° except over [100°, 250°].
+        let u: Vec<f64> = (0..720)
+            .map(|k| k as f64 * 0.5)
+            .filter(|u| !(100.0..=250.0).contains(u))
+            .collect();
+        let check = coverage_check(&u, &GateLimits::default());
+        assert!((check.value - 151.0).abs() < 1e-9, "{check:?}");
+        assert!(!check.passed);
+        assert!(check.reason.contains("exceeds"), "{}", check.reason);
+        let full: Vec<f64> = (0..720).map(|k| k as f64 * 0.5).collect();
+        assert!(coverage_check(&full, &GateLimits::default()).passed);
+    }
+
+    #[test]
+    fn any_failed_check_rejects_and_passing_ones_activate_when_configured() {
+        let limits = GateLimits::default();
+        let good = residual_check("ss12", [0.1, 0.2, 0.3], &limits);
+        let bad = residual_check("ss13", [0.1, 9.0, 0.3], &limits);
+        assert!(good.passed && !bad.passed);
+        assert_eq!(bad.value, 9.0);
+        assert_eq!(
+            status_after_gates(&[good.clone(), bad.clone()], true),
+            VersionStatus::Rejected
+        );
+        assert_eq!(
+            status_after_gates(std::slice::from_ref(&good), true),
+            VersionStatus::Active
+        );
+        assert_eq!(
+            status_after_gates(std::slice::from_ref(&good), false),
+            VersionStatus::Candidate
+        );
+        assert_eq!(
+            verdict(std::slice::from_ref(&good)),
+            "passed 1 quality checks"
+        );
+        assert!(verdict(&[good, bad]).starts_with("failed: the fit's largest residual RMS 9.000"));
+    }
+
+    #[test]
+    fn validation_compares_new_against_active() {
+        let limits = GateLimits::default();
+        assert!(validation_check(0.09, 0.10, &limits).passed);
+        let worse = validation_check(0.12, 0.10, &limits);
+        assert!(!worse.passed && (worse.value - 1.2).abs() < 1e-12);
+        assert!(worse.reason.contains("new 0.120 px, active 0.100 px"));
+    }
+}

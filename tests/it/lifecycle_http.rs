@@ -1,0 +1,281 @@
+//! The version lifecycle over real HTTP, on SQLite and on PostgreSQL (issue 14's "Done
+//! when"): a window whose ss1 samples are missing over u ∈ [100°, 250°] on every orbit is
+//! rejected by the coverage gate and the previous version keeps serving; activate and retire
+//! change what serves; `as_of` before a job gives the older version's answer exactly; pinned
+//! answers are byte-identical across a restart; every move is in the action log.
+
+use std::sync::OnceLock;
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+use crate::common::{
+    ADMIN_TOKEN, Backend, Database, TestApp, get_json, ingest_span, post_json, recalibrate,
+};
+use alfe::config::Config;
+use alfe::domain::simulator::{SimulatedSpan, Simulator, SimulatorConfig};
+use alfe::domain::{Instant, Sensor};
+use alfe::report::config_for;
+
+/// Each window is half a day (about eight orbits).
+const WINDOW_S: f64 = 12.0 * 3600.0;
+
+/// ss1 is blind over this arc of u on every orbit of the second window.
+const BLIND_U_DEG: std::ops::RangeInclusive<f64> = 100.0..=250.0;
+
+struct Fixture {
+    simulator: Simulator,
+    span: SimulatedSpan,
+    /// A time in the second window where every sensor reports (u ≈ 30°).
+    probe_t: Instant,
+}
+
+fn start() -> Instant {
+    SimulatorConfig::default().reference_epoch
+}
+
+fn fixture() -> &'static Fixture {
+    static FIXTURE: OnceLock<Fixture> = OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
+        let mut span = simulator.run(start(), 2.0 * WINDOW_S);
+        let second = start().plus_seconds(WINDOW_S);
+        let blind: std::collections::HashSet<i64> = span
+            .truth
+            .iter()
+            .filter(|e| e.t >= second && BLIND_U_DEG.contains(&e.arg_lat_deg))
+            .map(|e| e.t.tai_nanos())
+            .collect();
+        span.star_samples
+            .retain(|s| !(s.sensor == Sensor::Ss1 && blind.contains(&s.t.tai_nanos())));
+        let probe_t = span
+            .truth
+            .iter()
+            .find(|e| {
+                e.t >= second.plus_seconds(3600.0)
+                    && (25.0..35.0).contains(&e.arg_lat_deg)
+                    && !e.in_gap
+                    && e.valid.ss1
+                    && e.valid.ss2
+                    && e.valid.ss3
+            })
+            .expect("a probe epoch")
+            .t;
+        Fixture {
+            simulator,
+            span,
+            probe_t,
+        }
+    })
+}
+
+fn config() -> Config {
+    config_for(&fixture().simulator)
+}
+
+/// The body of a compensation, as bytes: pinned answers are compared byte for byte.
+async fn compensate(app: &TestApp, selection: Value) -> (StatusCode, String) {
+    let mut body = json!({"pair": "ss12", "t": fixture().probe_t.to_string()});
+    if let (Some(body), Some(selection)) = (body.as_object_mut(), selection.as_object()) {
+        body.extend(selection.clone());
+    }
+    let response = app
+        .client
+        .post(app.url("/v1/attitude/compensate"))
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    (response.status(), response.text().await.unwrap())
+}
+
+async fn serving_model(app: &TestApp, selection: Value) -> String {
+    let (status, text) = compensate(app, selection).await;
+    assert_eq!(status, StatusCode::OK, "{text}");
+    let answer: Value = serde_json::from_str(&text).unwrap();
+    answer["model_version"].as_str().unwrap().to_owned()
+}
+
+async fn admin(app: &TestApp, path: &str, reason: &str) -> (StatusCode, Value) {
+    post_json(app, path, &json!({"reason": reason}), Some(ADMIN_TOKEN)).await
+}
+
+/// The ss12 model of a finished job, and its listing in `/v1/models`.
+async fn ss12_model_of(app: &TestApp, job: &Value) -> (String, Value) {
+    let (status, models) = get_json(app, "/v1/models?pair=ss12", None).await;
+    assert_eq!(status, StatusCode::OK);
+    let ids: Vec<&str> = job["model_versions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    let model = models
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|m| ids.contains(&m["id"].as_str().unwrap()))
+        .unwrap_or_else(|| panic!("job {job} has no ss12 model in {models}"))
+        .clone();
+    (model["id"].as_str().unwrap().to_owned(), model)
+}
+
+fn check<'a>(model: &'a Value, name: &str) -> &'a Value {
+    model["checks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["name"] == name)
+        .unwrap_or_else(|| panic!("no {name} check in {model}"))
+}
+
+async fn lifecycle(backend: Backend) {
+    let database = Database::fresh(backend).await;
+    let mut app = TestApp::spawn(config(), &database).await;
+    let f = fixture();
+    ingest_span(&app, &f.span, "lifecycle").await;
+    let second = start().plus_seconds(WINDOW_S);
+
+    // The first window is whole: every gate passes and its versions serve.
+    let job = recalibrate(&app, start(), second.plus_seconds(-1e-9)).await;
+    let (first, listed) = ss12_model_of(&app, &job).await;
+    assert_eq!(listed["status"], "active", "{listed}");
+    let coverage = check(&listed, "coverage");
+    assert_eq!(coverage["passed"], true, "{listed}");
+    println!("{backend:?}: first window's checks {}", listed["checks"]);
+    let (status, before) = compensate(&app, json!({})).await;
+    assert_eq!(status, StatusCode::OK, "{before}");
+    assert_eq!(serving_model(&app, json!({})).await, first);
+    let before_second_job = alfe::storage::now();
+
+    // The second window lacks ss1 over 150° of u: rejected, with the coverage reason, and
+    // the first version still serves, with the same answer.
+    let job = recalibrate(&app, second, second.plus_seconds(WINDOW_S - 1e-9)).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let (rejected, listed) = ss12_model_of(&app, &job).await;
+    assert_eq!(listed["status"], "rejected", "{listed}");
+    let coverage = check(&listed, "coverage");
+    println!("{backend:?}: second window's checks {}", listed["checks"]);
+    assert_eq!(coverage["passed"], false, "{coverage}");
+    let gap = coverage["value"].as_f64().unwrap();
+    assert!((150.0..155.0).contains(&gap), "widest gap {gap}°");
+    assert!(
+        coverage["reason"].as_str().unwrap().contains("exceeds"),
+        "{coverage}"
+    );
+    let (status, detail) = get_json(&app, &format!("/v1/models/{rejected}"), None).await;
+    assert_eq!(
+        (status, &detail["status"]),
+        (StatusCode::OK, &json!("rejected"))
+    );
+    assert_eq!(
+        compensate(&app, json!({})).await,
+        (StatusCode::OK, before.clone())
+    );
+
+    // An operator overrides the gate: the rejected version serves (its epoch is nearer).
+    let (status, moved) = admin(
+        &app,
+        &format!("/v1/admin/models/{rejected}/activate"),
+        "checked by hand",
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{moved}");
+    assert_eq!(moved["changes"][0]["from"], "rejected", "{moved}");
+    assert_eq!(serving_model(&app, json!({})).await, rejected);
+    let (status, again) = admin(
+        &app,
+        &format!("/v1/admin/models/{rejected}/activate"),
+        "twice",
+    )
+    .await;
+    assert_eq!(status, StatusCode::CONFLICT, "{again}");
+    assert_eq!(again["error"]["code"], "invalid_transition");
+
+    // `as_of` before the second job: exactly the first answer.
+    let as_of = json!({"as_of": before_second_job.to_string()});
+    assert_eq!(
+        compensate(&app, as_of.clone()).await,
+        (StatusCode::OK, before.clone())
+    );
+
+    // Retired, it no longer serves; pinned, it still does.
+    let (status, moved) = admin(
+        &app,
+        &format!("/v1/admin/models/{rejected}/retire"),
+        "superseded",
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{moved}");
+    assert_eq!(
+        compensate(&app, json!({})).await,
+        (StatusCode::OK, before.clone())
+    );
+    let pinned = json!({"model_version": rejected});
+    assert_eq!(serving_model(&app, pinned.clone()).await, rejected);
+    let (status, pinned_answer) = compensate(&app, pinned.clone()).await;
+    assert_eq!(status, StatusCode::OK);
+
+    // A pinned version that does not exist is a 404 naming it.
+    let (status, text) = compensate(&app, json!({"model_version": "987654321"})).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{text}");
+    assert!(text.contains("987654321"), "{text}");
+    let (status, text) = compensate(
+        &app,
+        json!({"model_version": first, "as_of": before_second_job.to_string()}),
+    )
+    .await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
+
+    // The action log has every move, with its route and reason.
+    let (status, events) = get_json(&app, "/v1/admin/version-events", Some(ADMIN_TOKEN)).await;
+    assert_eq!(status, StatusCode::OK);
+    let of_rejected: Vec<(&str, &str, &str)> = events
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == "model" && e["version"] == rejected.as_str())
+        .map(|e| {
+            (
+                e["to"].as_str().unwrap(),
+                e["route"].as_str().unwrap(),
+                e["reason"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(of_rejected.len(), 3, "{events}");
+    assert_eq!(of_rejected[0].0, "retired");
+    assert_eq!(
+        of_rejected[0].1,
+        format!("POST /v1/admin/models/{rejected}/retire")
+    );
+    assert_eq!(of_rejected[0].2, "superseded");
+    assert_eq!(of_rejected[1].2, "checked by hand");
+    assert!(of_rejected[2].1.starts_with("job "), "{events}");
+    assert!(of_rejected[2].2.contains("failed"), "{events}");
+
+    // A restart serves the same bytes, pinned, as of, and by default.
+    app.stop().await;
+    app = TestApp::spawn(config(), &database).await;
+    assert_eq!(
+        compensate(&app, pinned).await,
+        (StatusCode::OK, pinned_answer)
+    );
+    assert_eq!(
+        compensate(&app, as_of).await,
+        (StatusCode::OK, before.clone())
+    );
+    assert_eq!(compensate(&app, json!({})).await, (StatusCode::OK, before));
+    app.stop().await;
+    database.drop_it().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_window_with_a_blind_arc_is_rejected_and_operators_decide_on_sqlite() {
+    lifecycle(Backend::Sqlite).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_window_with_a_blind_arc_is_rejected_and_operators_decide_on_postgres() {
+    lifecycle(Backend::Postgres).await;
+}
