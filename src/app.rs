@@ -133,11 +133,17 @@ impl App {
         })))
     }
 
-    /// [`App::new`], then the stored EOP loaded into memory.
+    /// [`App::new`], then the stored EOP and versions loaded into memory.
     pub async fn start(store: Arc<dyn Store>, config: Config) -> anyhow::Result<Self> {
         use anyhow::Context as _;
         let app = Self::new(store, config).context("the configuration")?;
         app.reload_eop().await.context("loading the stored EOP")?;
+        // Before the first request: a restarted replica answers as it did before it stopped,
+        // pinned versions included.
+        app.catalog()
+            .refresh(app.store())
+            .await
+            .context("loading the stored versions")?;
         Ok(app)
     }
 

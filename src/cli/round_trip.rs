@@ -81,7 +81,7 @@ fn model_summary() -> ModelSummary {
             limit: 30.0,
             unit: "deg".into(),
             passed: false,
-            reason: "the widest arc of u without LFE data 151.000 deg exceeds the limit of 30 deg"
+            reason: "widest arc of u without LFE data: 151.000 deg, over the limit of 30 deg"
                 .into(),
         }],
     }

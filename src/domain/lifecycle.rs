@@ -163,9 +163,9 @@ impl Check {
     /// A check that passes when `value <= limit`.
     fn at_most(name: String, value: f64, limit: f64, unit: &str, what: &str) -> Self {
         let passed = value <= limit;
-        let verdict = if passed { "within" } else { "exceeds" };
+        let verdict = if passed { "within" } else { "over" };
         Self {
-            reason: format!("{what} {value:.3} {unit} {verdict} the limit of {limit} {unit}"),
+            reason: format!("{what}: {value:.3} {unit}, {verdict} the limit of {limit} {unit}"),
             name,
             value,
             limit,
@@ -232,7 +232,7 @@ pub fn coverage_check(arg_lat_deg: &[f64], limits: &GateLimits) -> Check {
         widest_u_gap_deg(arg_lat_deg),
         limits.max_u_gap_deg,
         "deg",
-        "the widest arc of u without LFE data",
+        "widest arc of u without LFE data",
     )
 }
 
@@ -243,7 +243,7 @@ pub fn residual_check(pair: &str, rms_arcsec: [f64; 3], limits: &GateLimits) -> 
         rms_arcsec.into_iter().fold(0.0, f64::max),
         limits.max_residual_rms_arcsec,
         "arcsec",
-        "the fit's largest residual RMS",
+        "largest residual RMS of the fit",
     )
 }
 
@@ -254,7 +254,7 @@ pub fn change_check(pair: &str, active: i64, max_change_arcsec: f64, limits: &Ga
         max_change_arcsec,
         limits.max_change_arcsec,
         "arcsec",
-        &format!("the largest change from active model {active} at the same u is"),
+        &format!("largest change from active model {active} at the same u"),
     )
 }
 
@@ -280,7 +280,7 @@ pub fn validation_check(new_m_xy_px: f64, active_m_xy_px: f64, limits: &GateLimi
         ratio,
         limits.max_validation_ratio,
         "×",
-        "m_xy on the window's control points, new over active,",
+        "m_xy on the window's control points, new over active",
     );
     check.reason = format!(
         "{} (new {new_m_xy_px:.3} px, active {active_m_xy_px:.3} px)",
@@ -381,7 +381,7 @@ mod tests {
         let check = coverage_check(&u, &GateLimits::default());
         assert!((check.value - 151.0).abs() < 1e-9, "{check:?}");
         assert!(!check.passed);
-        assert!(check.reason.contains("exceeds"), "{}", check.reason);
+        assert!(check.reason.contains("over the limit"), "{}", check.reason);
         let full: Vec<f64> = (0..720).map(|k| k as f64 * 0.5).collect();
         assert!(coverage_check(&full, &GateLimits::default()).passed);
     }
@@ -409,7 +409,10 @@ mod tests {
             verdict(std::slice::from_ref(&good)),
             "passed 1 quality checks"
         );
-        assert!(verdict(&[good, bad]).starts_with("failed: the fit's largest residual RMS 9.000"));
+        assert_eq!(
+            verdict(&[good, bad]),
+            "failed: largest residual RMS of the fit: 9.000 arcsec, over the limit of 2 arcsec"
+        );
     }
 
     #[test]

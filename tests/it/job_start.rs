@@ -5,7 +5,8 @@
 //!
 //! A job's start is when its status first leaves `queued`, seen by polling it every 2 ms
 //! from just before its POST. The jobs cover windows without telemetry, so each fails at
-//! once and the worker is idle again for the next.
+//! once; the next is queued only once the worker is idle again (waiting on its poll), so
+//! that a worker finishing one job cannot pick up the next without being woken.
 
 use std::time::{Duration, Instant as WallInstant};
 
@@ -43,20 +44,27 @@ async fn start_latencies(queue: &TestApp) -> Vec<Duration> {
             "/v1/admin/recalibrations/{}",
             job["job_id"].as_str().unwrap()
         );
+        let mut started = None;
         loop {
             let (status, job) = get_json(queue, &path, Some(ADMIN_TOKEN)).await;
             assert_eq!(status, StatusCode::OK);
             if job["status"] != "queued" {
+                started.get_or_insert(posted.elapsed());
+            }
+            if job["status"] == "failed" || job["status"] == "succeeded" {
                 break;
             }
             assert!(
                 posted.elapsed() < Duration::from_secs_f64(2.0 * POLL_S),
-                "job {k} still queued after {:?}",
+                "job {k} not done after {:?}",
                 posted.elapsed()
             );
             tokio::time::sleep(Duration::from_millis(2)).await;
         }
-        latencies.push(posted.elapsed());
+        latencies.push(started.expect("the job started"));
+        // The worker looks for another job once it has stored this one's outcome; by now
+        // it has found none and waits.
+        tokio::time::sleep(Duration::from_millis(50)).await;
     }
     latencies.sort();
     latencies

@@ -1,6 +1,7 @@
 //! The version lifecycle over real HTTP, on SQLite and on PostgreSQL (issue 14's "Done
-//! when"): a window whose ss1 samples are missing over u ∈ [100°, 250°] on every orbit is
-//! rejected by the coverage gate and the previous version keeps serving; activate and retire
+//! when"): two whole windows pass every gate (the change gate included); a third whose ss1
+//! samples are missing over u ∈ [100°, 250°] on every orbit is rejected by the coverage gate
+//! and the previous version keeps serving; activate and retire
 //! change what serves; `as_of` before a job gives the older version's answer exactly; pinned
 //! answers are byte-identical across a restart; every move is in the action log.
 
@@ -20,13 +21,13 @@ use alfe::report::config_for;
 /// Each window is half a day (about eight orbits).
 const WINDOW_S: f64 = 12.0 * 3600.0;
 
-/// ss1 is blind over this arc of u on every orbit of the second window.
+/// ss1 is blind over this arc of u on every orbit of the third window.
 const BLIND_U_DEG: std::ops::RangeInclusive<f64> = 100.0..=250.0;
 
 struct Fixture {
     simulator: Simulator,
     span: SimulatedSpan,
-    /// A time in the second window where every sensor reports (u ≈ 30°).
+    /// A time in the third window where every sensor reports (u ≈ 30°).
     probe_t: Instant,
 }
 
@@ -38,12 +39,12 @@ fn fixture() -> &'static Fixture {
     static FIXTURE: OnceLock<Fixture> = OnceLock::new();
     FIXTURE.get_or_init(|| {
         let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
-        let mut span = simulator.run(start(), 2.0 * WINDOW_S);
-        let second = start().plus_seconds(WINDOW_S);
+        let mut span = simulator.run(start(), 3.0 * WINDOW_S);
+        let third = start().plus_seconds(2.0 * WINDOW_S);
         let blind: std::collections::HashSet<i64> = span
             .truth
             .iter()
-            .filter(|e| e.t >= second && BLIND_U_DEG.contains(&e.arg_lat_deg))
+            .filter(|e| e.t >= third && BLIND_U_DEG.contains(&e.arg_lat_deg))
             .map(|e| e.t.tai_nanos())
             .collect();
         span.star_samples
@@ -52,7 +53,7 @@ fn fixture() -> &'static Fixture {
             .truth
             .iter()
             .find(|e| {
-                e.t >= second.plus_seconds(3600.0)
+                e.t >= third.plus_seconds(3600.0)
                     && (25.0..35.0).contains(&e.arg_lat_deg)
                     && !e.in_gap
                     && e.valid.ss1
@@ -134,33 +135,51 @@ async fn lifecycle(backend: Backend) {
     let mut app = TestApp::spawn(config(), &database).await;
     let f = fixture();
     ingest_span(&app, &f.span, "lifecycle").await;
-    let second = start().plus_seconds(WINDOW_S);
+    let window = |k: f64| {
+        let start = start().plus_seconds(k * WINDOW_S);
+        (start, start.plus_seconds(WINDOW_S - 1e-9))
+    };
 
-    // The first window is whole: every gate passes and its versions serve.
-    let job = recalibrate(&app, start(), second.plus_seconds(-1e-9)).await;
+    // The first two windows are whole: every gate passes and their versions serve. The
+    // second is checked against the first, so a normal change passes the change gate.
+    let (a, b) = window(0.0);
+    recalibrate(&app, a, b).await;
+    let (a, b) = window(1.0);
+    let job = recalibrate(&app, a, b).await;
     let (first, listed) = ss12_model_of(&app, &job).await;
+    println!("{backend:?}: second window's checks {}", listed["checks"]);
     assert_eq!(listed["status"], "active", "{listed}");
-    let coverage = check(&listed, "coverage");
-    assert_eq!(coverage["passed"], true, "{listed}");
-    println!("{backend:?}: first window's checks {}", listed["checks"]);
+    for name in [
+        "coverage",
+        "residual ss12",
+        "residual ss13",
+        "change ss12",
+        "change ss13",
+    ] {
+        assert_eq!(check(&listed, name)["passed"], true, "{listed}");
+    }
     let (status, before) = compensate(&app, json!({})).await;
     assert_eq!(status, StatusCode::OK, "{before}");
     assert_eq!(serving_model(&app, json!({})).await, first);
-    let before_second_job = alfe::storage::now();
+    let before_third_job = alfe::storage::now();
 
-    // The second window lacks ss1 over 150° of u: rejected, with the coverage reason, and
-    // the first version still serves, with the same answer.
-    let job = recalibrate(&app, second, second.plus_seconds(WINDOW_S - 1e-9)).await;
+    // The third window lacks ss1 over 150° of u: rejected, with the coverage reason, and
+    // the second window's version still serves, with the same answer.
+    let (a, b) = window(2.0);
+    let job = recalibrate(&app, a, b).await;
     assert_eq!(job["status"], "succeeded", "{job}");
     let (rejected, listed) = ss12_model_of(&app, &job).await;
     assert_eq!(listed["status"], "rejected", "{listed}");
     let coverage = check(&listed, "coverage");
-    println!("{backend:?}: second window's checks {}", listed["checks"]);
+    println!("{backend:?}: third window's checks {}", listed["checks"]);
     assert_eq!(coverage["passed"], false, "{coverage}");
     let gap = coverage["value"].as_f64().unwrap();
     assert!((150.0..155.0).contains(&gap), "widest gap {gap}°");
     assert!(
-        coverage["reason"].as_str().unwrap().contains("exceeds"),
+        coverage["reason"]
+            .as_str()
+            .unwrap()
+            .contains("over the limit"),
         "{coverage}"
     );
     let (status, detail) = get_json(&app, &format!("/v1/models/{rejected}"), None).await;
@@ -192,8 +211,8 @@ async fn lifecycle(backend: Backend) {
     assert_eq!(status, StatusCode::CONFLICT, "{again}");
     assert_eq!(again["error"]["code"], "invalid_transition");
 
-    // `as_of` before the second job: exactly the first answer.
-    let as_of = json!({"as_of": before_second_job.to_string()});
+    // `as_of` before the third job: exactly the answer it gave then.
+    let as_of = json!({"as_of": before_third_job.to_string()});
     assert_eq!(
         compensate(&app, as_of.clone()).await,
         (StatusCode::OK, before.clone())
@@ -222,7 +241,7 @@ async fn lifecycle(backend: Backend) {
     assert!(text.contains("987654321"), "{text}");
     let (status, text) = compensate(
         &app,
-        json!({"model_version": first, "as_of": before_second_job.to_string()}),
+        json!({"model_version": first, "as_of": before_third_job.to_string()}),
     )
     .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");

@@ -1176,7 +1176,7 @@ async fn check_status_changes_are_all_or_nothing_and_logged(
         limit: 30.0,
         unit: "deg".into(),
         passed: false,
-        reason: "the widest arc of u without LFE data 151.000 deg exceeds the limit".into(),
+        reason: "widest arc of u without LFE data: 151.000 deg, over the limit of 30 deg".into(),
     }];
     let saved = direct.save_calibration(&rejected).await;
     let model = saved.model_ids[0];
@@ -1200,7 +1200,7 @@ async fn check_status_changes_are_all_or_nothing_and_logged(
             .all(|e| e.from.is_none() && e.to == VersionStatus::Rejected)
     );
     assert!(
-        events[0].reason.starts_with("failed: the widest arc"),
+        events[0].reason.starts_with("failed: widest arc"),
         "{events:?}"
     );
 
