@@ -46,8 +46,8 @@ pub struct GatesConfig {
     pub max_residual_rms_arcsec: f64,
     /// The largest change from the active version at the same u on any axis, arcsec.
     pub max_change_arcsec: f64,
-    /// m_xy on the window's control points with the new versions over m_xy with the active
-    /// ones, at most.
+    /// RMS ground error on the window's control points with the new versions over that with
+    /// the active ones, at most.
     pub max_validation_ratio: f64,
 }
 

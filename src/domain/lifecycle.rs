@@ -184,8 +184,8 @@ pub struct GateLimits {
     pub max_residual_rms_arcsec: f64,
     /// The largest change from the active version at the same u on any axis, arcsec.
     pub max_change_arcsec: f64,
-    /// m_xy of the window's control points with the new versions over m_xy with the active
-    /// ones (1.0: not worse).
+    /// RMS ground error of the window's control points with the new versions over that with
+    /// the active ones (1.05: not worse by more than 5 %, which the fit's own noise can be).
     pub max_validation_ratio: f64,
 }
 
@@ -195,7 +195,7 @@ impl Default for GateLimits {
             max_u_gap_deg: 30.0,
             max_residual_rms_arcsec: 2.0,
             max_change_arcsec: 5.0,
-            max_validation_ratio: 1.0,
+            max_validation_ratio: 1.05,
         }
     }
 }
@@ -271,20 +271,78 @@ pub fn max_change_arcsec(a: &SpatialModel, b: &SpatialModel) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// The validation gate: the window's control points geolocated with the new versions
-/// against the active ones.
-pub fn validation_check(new_m_xy_px: f64, active_m_xy_px: f64, limits: &GateLimits) -> Check {
-    let ratio = new_m_xy_px / active_m_xy_px;
+/// The window's control points geolocated with the new and with the active relative
+/// compensation, as ground errors.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Validation {
+    /// RMS ground error with the new versions, m.
+    pub new_rms_m: f64,
+    /// RMS ground error with the active versions, m.
+    pub active_rms_m: f64,
+    /// Points compared.
+    pub points: usize,
+    /// Points left out as gross mismatches (see [`compare_errors`]).
+    pub left_out: usize,
+}
+
+/// Points whose error exceeds this many times the median error are gross mismatches of
+/// the reference imagery, not attitude: they are left out of both RMS values.
+pub const GROSS_ERROR_FACTOR: f64 = 5.0;
+
+/// Compare each point's ground error (m) with the new versions and with the active ones,
+/// `(new, active)`; `None` when no point can be compared. A gross mismatch would add the
+/// same large error to both sides and pull the ratio to 1, so points whose larger error
+/// exceeds [`GROSS_ERROR_FACTOR`] × the median of the larger errors are left out.
+///
+/// ```
+/// use alfe::domain::lifecycle::compare_errors;
+/// let errors = [(3.0, 4.0), (3.0, 4.0), (3.0, 4.0), (900.0, 900.0)];
+/// let v = compare_errors(&errors).unwrap();
+/// assert_eq!((v.new_rms_m, v.active_rms_m, v.points, v.left_out), (3.0, 4.0, 3, 1));
+/// ```
+pub fn compare_errors(errors_m: &[(f64, f64)]) -> Option<Validation> {
+    let finite: Vec<(f64, f64)> = errors_m
+        .iter()
+        .copied()
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .collect();
+    let mut larger: Vec<f64> = finite.iter().map(|(a, b)| a.max(*b)).collect();
+    if larger.is_empty() {
+        return None;
+    }
+    larger.sort_by(f64::total_cmp);
+    let cutoff = GROSS_ERROR_FACTOR * larger[larger.len() / 2];
+    let kept: Vec<&(f64, f64)> = finite.iter().filter(|(a, b)| a.max(*b) <= cutoff).collect();
+    let rms = |pick: fn(&(f64, f64)) -> f64| {
+        (kept.iter().map(|e| pick(e).powi(2)).sum::<f64>() / kept.len() as f64).sqrt()
+    };
+    Some(Validation {
+        new_rms_m: rms(|e| e.0),
+        active_rms_m: rms(|e| e.1),
+        points: kept.len(),
+        left_out: finite.len() - kept.len(),
+    })
+}
+
+/// The validation gate: the new versions must not geolocate the window's control points
+/// worse than the active ones (relative compensation on both sides: the job's absolute
+/// correction is fitted to these very points, so it cannot be judged on them).
+pub fn validation_check(validation: &Validation, limits: &GateLimits) -> Check {
+    let ratio = validation.new_rms_m / validation.active_rms_m;
     let mut check = Check::at_most(
         "validation".into(),
         ratio,
         limits.max_validation_ratio,
         "×",
-        "m_xy on the window's control points, new over active",
+        "RMS ground error on the window's control points, new over active",
     );
     check.reason = format!(
-        "{} (new {new_m_xy_px:.3} px, active {active_m_xy_px:.3} px)",
-        check.reason
+        "{} (new {:.2} m, active {:.2} m, {} points, {} gross mismatches left out)",
+        check.reason,
+        validation.new_rms_m,
+        validation.active_rms_m,
+        validation.points,
+        validation.left_out
     );
     check
 }
@@ -418,9 +476,19 @@ mod tests {
     #[test]
     fn validation_compares_new_against_active() {
         let limits = GateLimits::default();
-        assert!(validation_check(0.09, 0.10, &limits).passed);
-        let worse = validation_check(0.12, 0.10, &limits);
+        let validation = |new: f64, active: f64| {
+            compare_errors(&[(new, active), (new, active)]).expect("two points")
+        };
+        assert!(validation_check(&validation(9.0, 10.0), &limits).passed);
+        let worse = validation_check(&validation(12.0, 10.0), &limits);
         assert!(!worse.passed && (worse.value - 1.2).abs() < 1e-12);
-        assert!(worse.reason.contains("new 0.120 px, active 0.100 px"));
+        assert!(
+            worse
+                .reason
+                .contains("new 12.00 m, active 10.00 m, 2 points"),
+            "{}",
+            worse.reason
+        );
+        assert_eq!(compare_errors(&[(f64::NAN, 1.0)]), None);
     }
 }

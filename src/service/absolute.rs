@@ -12,11 +12,11 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use crate::app::App;
-use crate::catalog::VersionView;
+use crate::catalog::{Selection, VersionView};
 use crate::domain::absolute::{self, AbsoluteFit, Observation};
 use crate::domain::control_points::ControlPoint;
-use crate::domain::geolocation::LightModel;
-use crate::domain::lifecycle::VersionStatus;
+use crate::domain::geolocation::{Camera, LightModel, LineGeometry, ecef_from_geodetic, geolocate};
+use crate::domain::lifecycle::{Validation, VersionStatus, compare_errors};
 use crate::domain::{Instant, Pair};
 use crate::service::geolocation::{GeolocationError, compensated_lines};
 use crate::storage::{
@@ -87,30 +87,53 @@ fn provisional_snapshot(
     )
 }
 
+/// What a job's control points gave: the absolute correction (or why none), and the
+/// validation of the job's relative versions against the active ones on the same points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlPointOutcome {
+    pub absolute: AbsoluteOutcome,
+    /// `None` when there were too few points, or no active version to compare with.
+    pub validation: Option<Validation>,
+}
+
 /// Fit the absolute correction for a job that has computed `calibration` for a window
-/// ending at `end`.
+/// ending at `end`, and validate its versions on the window's control points.
 pub async fn fit_for_job(
     app: &App,
     end: Instant,
     calibration: &NewCalibration,
-) -> Result<AbsoluteOutcome, AbsoluteError> {
+) -> Result<ControlPointOutcome, AbsoluteError> {
     let section = app.config().absolute.clone();
     let start = end.plus_seconds(-section.window_days * 86_400.0);
     let points = app.store().control_points(start, end).await?;
+    let skipped = |reason: String, validation| ControlPointOutcome {
+        absolute: AbsoluteOutcome::Skipped(reason),
+        validation,
+    };
     if points.len() < section.min_points {
-        return Ok(AbsoluteOutcome::Skipped(format!(
-            "{} control points in [{start}, {end}), at least {} needed",
-            points.len(),
-            section.min_points
-        )));
+        return Ok(skipped(
+            format!(
+                "{} control points in [{start}, {end}), at least {} needed",
+                points.len(),
+                section.min_points
+            ),
+            None,
+        ));
     }
     let snapshot = match provisional_snapshot(calibration, app) {
         Ok(snapshot) => Arc::new(snapshot),
-        Err(e) => return Ok(AbsoluteOutcome::Skipped(format!("the job's versions: {e}"))),
+        Err(e) => return Ok(skipped(format!("the job's versions: {e}"), None)),
     };
+    let active = app
+        .catalog()
+        .snapshot()
+        .view(Selection::Active)
+        .expect("the active view needs no pinned id");
 
-    // Each mode's points geolocated with the job's versions, in that mode.
+    // Each mode's points geolocated with the job's versions, in that mode, and with the
+    // active ones.
     let mut lines = Vec::with_capacity(points.len());
+    let mut active_lines = Vec::with_capacity(points.len());
     for pair in Pair::ALL {
         let indices: Vec<usize> = (0..points.len())
             .filter(|&i| points[i].pair == pair)
@@ -119,15 +142,22 @@ pub async fn fit_for_job(
             continue;
         }
         let times = indices.iter().map(|&i| points[i].t).collect();
-        let found = compensated_lines(app, pair, times, Arc::clone(&snapshot))
+        let views = vec![Arc::clone(&snapshot), Arc::clone(&active)];
+        let mut found = compensated_lines(app, pair, times, views)
             .await
             .map_err(|e| match e {
                 GeolocationError::Store(e) => AbsoluteError::Store(e),
                 other => AbsoluteError::Task(other.to_string()),
             })?;
-        lines.extend(indices.into_iter().zip(found));
+        let with_active = found.pop().expect("one list per view");
+        let with_new = found.pop().expect("one list per view");
+        active_lines.extend(indices.iter().copied().zip(with_active));
+        lines.extend(indices.into_iter().zip(with_new));
     }
     lines.sort_by_key(|(i, _)| *i);
+    active_lines.sort_by_key(|(i, _)| *i);
+    let camera = app.settings().camera;
+    let validation = validate(&points, &lines, &active_lines, &camera);
 
     let mut image_index: BTreeMap<&str, usize> = BTreeMap::new();
     // Each image's first point, in the order the fit numbers them (it counts their points).
@@ -158,14 +188,16 @@ pub async fn fit_for_job(
         used.push(i);
     }
     if observations.len() < section.min_points {
-        return Ok(AbsoluteOutcome::Skipped(format!(
-            "{} usable control points in [{start}, {end}) ({unusable} without telemetry or orbit at their time), at least {} needed",
-            observations.len(),
-            section.min_points
-        )));
+        return Ok(skipped(
+            format!(
+                "{} usable control points in [{start}, {end}) ({unusable} without telemetry or orbit at their time), at least {} needed",
+                observations.len(),
+                section.min_points
+            ),
+            validation,
+        ));
     }
 
-    let camera = app.settings().camera;
     let config = section.fit;
     let image_count = images.len();
     let fitted = tokio::task::spawn_blocking(move || {
@@ -182,7 +214,7 @@ pub async fn fit_for_job(
     .map_err(|e| AbsoluteError::Task(e.to_string()))?;
     let (fit, observations) = match fitted {
         Ok(done) => done,
-        Err(e) => return Ok(AbsoluteOutcome::Skipped(e.to_string())),
+        Err(e) => return Ok(skipped(e.to_string(), validation)),
     };
     let summary_images: Vec<ImageSummary> = images
         .iter()
@@ -197,14 +229,50 @@ pub async fn fit_for_job(
         })
         .collect();
     let times: Vec<Instant> = used.iter().map(|&i| points[i].t).collect();
-    Ok(AbsoluteOutcome::Fitted(Box::new(new_absolute(
-        (start, end),
-        &fit,
-        &observations,
-        &times,
-        summary_images,
-        unusable,
-    ))))
+    Ok(ControlPointOutcome {
+        absolute: AbsoluteOutcome::Fitted(Box::new(new_absolute(
+            (start, end),
+            &fit,
+            &observations,
+            &times,
+            summary_images,
+            unusable,
+        ))),
+        validation,
+    })
+}
+
+/// Each point's ground error with the job's lines and with the active ones, compared
+/// over the points both can geolocate.
+fn validate(
+    points: &[ControlPoint],
+    new: &[(usize, Result<(LineGeometry, f64), String>)],
+    active: &[(usize, Result<(LineGeometry, f64), String>)],
+    camera: &Camera,
+) -> Option<Validation> {
+    let error_m = |point: &ControlPoint, line: &LineGeometry| {
+        geolocate(
+            line,
+            camera,
+            point.sample,
+            point.ground.height_m,
+            LightModel::default(),
+        )
+        .ok()
+        .map(|g| (ecef_from_geodetic(&g) - ecef_from_geodetic(&point.ground)).norm())
+    };
+    let errors: Vec<(f64, f64)> = new
+        .iter()
+        .zip(active)
+        .filter_map(|((i, new), (_, active))| {
+            let (Ok((new, _)), Ok((active, _))) = (new, active) else {
+                return None;
+            };
+            let point = &points[*i];
+            Some((error_m(point, new)?, error_m(point, active)?))
+        })
+        .collect();
+    compare_errors(&errors)
 }
 
 fn new_absolute(

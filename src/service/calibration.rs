@@ -9,7 +9,7 @@ use crate::catalog::Selection;
 use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
 use crate::domain::lifecycle::{
     Check, GateLimits, VersionStatus, change_check, coverage_check, max_change_arcsec,
-    residual_check, status_after_gates, verdict,
+    residual_check, status_after_gates, validation_check, verdict,
 };
 use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, OrbitSample, Pair, StarSample};
@@ -217,7 +217,8 @@ async fn with_absolute(
         return Ok(calibration);
     }
     let fitting = WallInstant::now();
-    match absolute::fit_for_job(app, request.end, &calibration).await? {
+    let outcome = absolute::fit_for_job(app, request.end, &calibration).await?;
+    match outcome.absolute {
         AbsoluteOutcome::Fitted(fitted) => {
             tracing::info!(
                 points = fitted.summary.points,
@@ -233,6 +234,12 @@ async fn with_absolute(
             tracing::info!(%reason, "no absolute correction");
             calibration.absolute_skipped = Some(reason);
         }
+    }
+    if let Some(validation) = outcome.validation {
+        let limits = app.config().gates.limits();
+        calibration
+            .checks
+            .push(validation_check(&validation, &limits));
     }
     Ok(calibration)
 }

@@ -307,6 +307,11 @@ impl Prepared {
         Self { versions, ..self }
     }
 
+    /// The versions the items are resolved with.
+    pub fn versions(&self) -> &VersionView {
+        &self.versions
+    }
+
     pub fn context(&self) -> &Context {
         &self.context
     }
@@ -324,6 +329,15 @@ impl Prepared {
     /// item or the stored telemetry, then the catalog. Compensation and geolocation both
     /// go through here, so both see the same attitude for the same `(pair, t)`.
     pub fn resolve(&self, item: &Item) -> Result<Resolved<'_>, ItemFailure> {
+        self.resolve_with(item, &self.versions)
+    }
+
+    /// [`Prepared::resolve`] with other versions than the request's.
+    pub fn resolve_with<'v>(
+        &self,
+        item: &Item,
+        versions: &'v VersionView,
+    ) -> Result<Resolved<'v>, ItemFailure> {
         let CompensationSettings {
             policy,
             inclination_deg,
@@ -377,10 +391,7 @@ impl Prepared {
                 (at(a)?, at(b)?)
             }
         };
-        match self
-            .versions
-            .compensate(item.pair, item.t, &qa, &qb, u, policy)
-        {
+        match versions.compensate(item.pair, item.t, &qa, &qb, u, policy) {
             Ok(compensated) => Ok(Resolved {
                 compensated,
                 arg_lat_deg: u,

@@ -97,15 +97,16 @@ pub struct Geolocated {
     pub eop_applied: bool,
 }
 
-/// The compensated line geometry of `pair` and u at each of `times`, with the versions of
-/// `versions` instead of the catalog's (a recalibration job's own, before they are
-/// stored); for a time without telemetry or orbit, why.
+/// The compensated line geometry of `pair` and u at each of `times`, with each of
+/// `versions` instead of the catalog's (a recalibration job's own, before they are stored,
+/// and the active ones to compare): one list per view, and for a time without telemetry or
+/// orbit, why. The telemetry is loaded once for all views.
 pub async fn compensated_lines(
     app: &App,
     pair: Pair,
     times: Vec<Instant>,
-    versions: Arc<VersionView>,
-) -> Result<Vec<Result<(LineGeometry, f64), String>>, GeolocationError> {
+    versions: Vec<Arc<VersionView>>,
+) -> Result<Vec<Vec<Result<(LineGeometry, f64), String>>>, GeolocationError> {
     let targets = times
         .into_iter()
         .map(|t| Target {
@@ -114,17 +115,20 @@ pub async fn compensated_lines(
             height_m: 0.0,
         })
         .collect();
-    let mut job = Job::load(app, pair, targets, Selection::Active).await?;
-    job.prepared = job.prepared.with_versions(versions);
-    job.run(|job| {
-        let mut lines = job.lines();
-        Ok(job
-            .targets
+    let job = Job::load(app, pair, targets, Selection::Active).await?;
+    job.run(move |job| {
+        Ok(versions
             .iter()
-            .map(|target| match lines.at(target.t) {
-                Ok(line) => Ok((line.compensated, line.arg_lat_deg)),
-                Err(Refused::NoModel(reason)) => Err(reason),
-                Err(Refused::Point(failure)) => Err(failure.to_string()),
+            .map(|view| {
+                let mut lines = job.lines_with(view);
+                job.targets
+                    .iter()
+                    .map(|target| match lines.at(target.t) {
+                        Ok(line) => Ok((line.compensated, line.arg_lat_deg)),
+                        Err(Refused::NoModel(reason)) => Err(reason),
+                        Err(Refused::Point(failure)) => Err(failure.to_string()),
+                    })
+                    .collect()
             })
             .collect())
     })
@@ -205,6 +209,7 @@ pub enum AttitudeChoice {
 /// pixels of one image line share their time, and the frame rotation dominates the cost.
 struct Lines<'a> {
     job: &'a Job,
+    versions: &'a VersionView,
     last: Option<(Instant, Line)>,
 }
 
@@ -240,15 +245,19 @@ impl Lines<'_> {
             position: Position::FromOrbit,
             quaternions: Some((smoothed(a)?, smoothed(b)?)),
         };
-        let resolved = prepared.resolve(&item).map_err(|failure| match failure {
-            ItemFailure::NoModel(message) => Refused::NoModel(message),
-            // Both the orbit and the star telemetry are looked up by the point's time:
-            // that is what the client can change.
-            ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
-                PointFailure::Time(format!("outside the ingested telemetry: {reason}")).into()
-            }
-            ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
-        })?;
+        let resolved =
+            prepared
+                .resolve_with(&item, self.versions)
+                .map_err(|failure| match failure {
+                    ItemFailure::NoModel(message) => Refused::NoModel(message),
+                    // Both the orbit and the star telemetry are looked up by the point's time:
+                    // that is what the client can change.
+                    ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
+                        PointFailure::Time(format!("outside the ingested telemetry: {reason}"))
+                            .into()
+                    }
+                    ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
+                })?;
         let (compensated, arg_lat_deg) = (resolved.compensated, resolved.arg_lat_deg);
         let base = LineGeometry {
             r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
@@ -352,8 +361,13 @@ impl Job {
     }
 
     fn lines(&self) -> Lines<'_> {
+        self.lines_with(self.prepared.versions())
+    }
+
+    fn lines_with<'a>(&'a self, versions: &'a VersionView) -> Lines<'a> {
         Lines {
             job: self,
+            versions,
             last: None,
         }
     }

@@ -348,6 +348,23 @@ async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -
             entry.2 += absolute;
         }
     }
+    if backend == Backend::Postgres {
+        // The same window again: its versions equal the active ones, so the validation gate
+        // (RMS ground error on the window's control points, new over active) is exactly 1.
+        let again = recalibrate_within(&app, start, holdout.plus_seconds(-0.25), 300).await;
+        let id = again["model_versions"][0].as_str().unwrap();
+        let (status, model) = get_json(&app, &format!("/v1/models/{id}"), None).await;
+        assert_eq!(status, StatusCode::OK, "{model}");
+        let validation = model["checks"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == "validation")
+            .unwrap_or_else(|| panic!("no validation check: {model}"));
+        println!("validation of a repeated job: {validation}");
+        assert_eq!(validation["value"], 1.0, "{validation}");
+        assert_eq!(model["status"], "active", "{model}");
+    }
     app.stop().await;
     database.drop_it().await;
     let per_pair: HashMap<Pair, (usize, f64, f64)> = sums
