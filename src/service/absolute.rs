@@ -18,7 +18,7 @@ use crate::domain::control_points::ControlPoint;
 use crate::domain::geolocation::{Camera, LightModel, LineGeometry, ecef_from_geodetic, geolocate};
 use crate::domain::lifecycle::{Validation, VersionStatus, compare_errors};
 use crate::domain::{Instant, Pair};
-use crate::service::geolocation::{GeolocationError, compensated_lines};
+use crate::service::geolocation::{GeolocationError, LineAt, compensated_lines};
 use crate::storage::{
     AbsoluteDetail, AbsoluteSummary, ImageSummary, InstallationId, InstallationVersion, ModelId,
     ModelVersion, NewAbsolute, NewCalibration, PointResidual, StoreError, now,
@@ -246,8 +246,8 @@ pub async fn fit_for_job(
 /// over the points both can geolocate.
 fn validate(
     points: &[ControlPoint],
-    new: &[(usize, Result<(LineGeometry, f64), String>)],
-    active: &[(usize, Result<(LineGeometry, f64), String>)],
+    new: &[(usize, LineAt)],
+    active: &[(usize, LineAt)],
     camera: &Camera,
 ) -> Option<Validation> {
     let error_m = |point: &ControlPoint, line: &LineGeometry| {

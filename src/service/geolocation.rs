@@ -97,6 +97,9 @@ pub struct Geolocated {
     pub eop_applied: bool,
 }
 
+/// A line's compensated geometry and u at a time, or why there is none.
+pub type LineAt = Result<(LineGeometry, f64), String>;
+
 /// The compensated line geometry of `pair` and u at each of `times`, with each of
 /// `versions` instead of the catalog's (a recalibration job's own, before they are stored,
 /// and the active ones to compare): one list per view, and for a time without telemetry or
@@ -106,7 +109,7 @@ pub async fn compensated_lines(
     pair: Pair,
     times: Vec<Instant>,
     versions: Vec<Arc<VersionView>>,
-) -> Result<Vec<Vec<Result<(LineGeometry, f64), String>>>, GeolocationError> {
+) -> Result<Vec<Vec<LineAt>>, GeolocationError> {
     let targets = times
         .into_iter()
         .map(|t| Target {
