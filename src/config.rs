@@ -31,6 +31,17 @@ pub struct Config {
     pub jobs: JobsConfig,
     pub absolute: AbsoluteSection,
     pub gates: GatesConfig,
+    pub storage: StorageConfig,
+}
+
+/// What the store keeps.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StorageConfig {
+    /// Keep the telemetry (star samples and orbit) of this many UTC days before today and
+    /// drop older days, hourly; unset keeps everything. Versions, jobs and control points
+    /// are never dropped.
+    pub retain_days: Option<u32>,
 }
 
 /// The quality gates every recalibration runs (`domain::lifecycle`), and what passing means.
@@ -492,6 +503,12 @@ impl Config {
             ));
         }
         a.fit.validate().map_err(|e| invalid("absolute.fit", e))?;
+        if self.storage.retain_days == Some(0) {
+            return Err(invalid(
+                "storage.retain_days",
+                "must be at least 1 (leave it out to keep everything)",
+            ));
+        }
         let l = self.gates.limits();
         if ![
             l.max_u_gap_deg,

@@ -102,6 +102,22 @@ pub enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Copy the database to a file while the service runs (SQLite); PostgreSQL: pg_dump.
+    #[command(
+        long_about = "Copy an SQLite database to FILE with VACUUM INTO: a consistent snapshot, \
+            taken while the service keeps serving and ingesting. Restore by serving the copy \
+            (database.url = \"sqlite://FILE\"). For PostgreSQL use its own tools, which this \
+            command names and does not run: pg_dump -Fc to back up, pg_restore to restore.",
+        after_help = "Example:\n  alfe backup --out /backups/alfe-2022-06-01.db"
+    )]
+    Backup {
+        /// Configuration file; the shipped profile (and ALFE_DATABASE_URL) when absent.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// The copy to write; it must not exist yet.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Simulate GF-5B-like telemetry into CONTRACT-shaped JSON batches and a matching config.
     #[command(
         long_about = "Simulate GF-5B-like telemetry: star-sensors-NNNNN.json and orbit-NNNNN.json \
@@ -366,6 +382,16 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
                     .with_context(|| format!("migrating {url}"))
             })?;
             println!("migrations applied to {url}");
+        }
+        Command::Backup { config, out } => {
+            let config = config_from_env(config.as_deref())?;
+            let url = config.database.redacted_url();
+            runtime()?.block_on(async {
+                crate::storage::backup(&config.database.url, &out)
+                    .await
+                    .with_context(|| format!("backing up {url} to {}", out.display()))
+            })?;
+            println!("{url} copied to {}", out.display());
         }
         Command::Simulate {
             start,

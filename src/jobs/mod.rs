@@ -8,6 +8,7 @@ use tokio::sync::watch;
 
 use crate::app::App;
 use crate::service::calibration::{calibrate_job, schedule_daily};
+use crate::service::telemetry::apply_retention;
 use crate::storage::Job;
 
 /// Run one claimed job to its end: success stored with the job in one transaction,
@@ -145,6 +146,28 @@ pub async fn scheduler(app: App, period: Duration, mut shutdown: watch::Receiver
     }
 }
 
+/// Apply `[storage] retain_days` at start and every hour until shutdown.
+pub async fn retention(app: App, mut shutdown: watch::Receiver<bool>) {
+    while !*shutdown.borrow() {
+        match apply_retention(&app).await {
+            Ok(Some(dropped)) if !dropped.days.is_empty() || dropped.orbit_samples > 0 => {
+                tracing::info!(
+                    days = dropped.days.len(),
+                    star_samples = dropped.star_samples,
+                    orbit_samples = dropped.orbit_samples,
+                    "retention dropped old telemetry"
+                );
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(error = %e, "retention failed; trying again later"),
+        }
+        tokio::select! {
+            _ = tokio::time::sleep(Duration::from_secs(3600)) => {}
+            _ = shutdown.changed() => {}
+        }
+    }
+}
+
 /// Start the background loops a service process runs.
 pub fn spawn_all(app: &App, shutdown: &watch::Receiver<bool>) -> Vec<tokio::task::JoinHandle<()>> {
     let mut tasks = vec![tokio::spawn(catalog_refresher(
@@ -165,6 +188,9 @@ pub fn spawn_all(app: &App, shutdown: &watch::Receiver<bool>) -> Vec<tokio::task
             shutdown.clone(),
         )));
         tasks.push(tokio::spawn(job_listener(app.clone(), shutdown.clone())));
+        if app.config().storage.retain_days.is_some() {
+            tasks.push(tokio::spawn(retention(app.clone(), shutdown.clone())));
+        }
     }
     if app.config().jobs.schedule_daily {
         tasks.push(tokio::spawn(scheduler(

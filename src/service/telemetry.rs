@@ -1,10 +1,11 @@
 //! Ingest of star-sensor and orbit batches, and of Earth orientation parameters.
 
 use crate::app::App;
+use crate::domain::Instant;
 use crate::domain::eop::EopTable;
 use crate::domain::frames;
 use crate::domain::{OrbitSample, StarSample};
-use crate::storage::{Batch, BatchDigest, IngestOutcome, StoreError};
+use crate::storage::{Batch, BatchDigest, IngestOutcome, Retention, StoreError, now};
 
 /// The frame an orbit batch arrives in; every orbit is stored in J2000.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -94,4 +95,44 @@ pub async fn load_eop(app: &App, table: &EopTable) -> Result<u64, StoreError> {
     let rows = app.store().store_eop(table.samples()).await?;
     app.reload_eop().await?;
     Ok(rows)
+}
+
+/// The first UTC day `[storage] retain_days` keeps, counted back from today's UTC midnight.
+pub fn retention_cutoff(today: Instant, retain_days: u32) -> Instant {
+    const DAY_NS: i64 = 86_400 * 1_000_000_000;
+    let today = today.utc_day_start().expect("a calendar day");
+    // Whole UTC days: a leap second inside the span moves the cutoff by a second, which
+    // still falls on the same day's first second after `utc_day_start`.
+    Instant::from_tai_nanos(today.tai_nanos() - i64::from(retain_days) * DAY_NS)
+        .utc_day_start()
+        .expect("a calendar day")
+}
+
+/// Drop the telemetry `[storage] retain_days` no longer keeps; `None` when it keeps
+/// everything.
+pub async fn apply_retention(app: &App) -> Result<Option<Retention>, StoreError> {
+    let Some(retain_days) = app.config().storage.retain_days else {
+        return Ok(None);
+    };
+    let cutoff = retention_cutoff(now(), retain_days);
+    app.store().drop_telemetry_before(cutoff).await.map(Some)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cutoff_is_a_utc_midnight_whole_days_back() {
+        let t = |s: &str| s.parse::<Instant>().unwrap();
+        assert_eq!(
+            retention_cutoff(t("2022-03-10T17:45:00Z"), 30).to_string(),
+            "2022-02-08T00:00:00Z"
+        );
+        // Across the leap second of 2016-12-31.
+        assert_eq!(
+            retention_cutoff(t("2017-01-01T00:30:00Z"), 1).to_string(),
+            "2016-12-31T00:00:00Z"
+        );
+    }
 }

@@ -28,6 +28,7 @@ use std::time::{Duration, Instant as WallInstant};
 use async_trait::async_trait;
 use tokio::sync::OnceCell;
 
+use super::Retention;
 use super::{
     AbsoluteDetail, AbsoluteId, AbsoluteVersion, Batch, ControlPointStore, DailyControlPoints,
     DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
@@ -367,6 +368,16 @@ impl TelemetryStore for CachedStore {
 
     async fn telemetry_stamp(&self) -> Result<String, StoreError> {
         self.inner.telemetry_stamp().await
+    }
+
+    async fn drop_telemetry_before(&self, cutoff: Instant) -> Result<Retention, StoreError> {
+        let retention = self.inner.drop_telemetry_before(cutoff).await;
+        // Whatever was dropped must not be served from memory: start again from the store.
+        let mut blocks = self.lock();
+        blocks.slots.clear();
+        blocks.stamp = None;
+        drop(blocks);
+        retention
     }
 }
 

@@ -344,6 +344,21 @@ pub trait TelemetryStore: Send + Sync + std::fmt::Debug + 'static {
     /// A value that changes whenever a telemetry batch is stored: cheap enough to poll,
     /// so a replica's telemetry cache notices another's batches.
     async fn telemetry_stamp(&self) -> Result<String, StoreError>;
+
+    /// Retention (`[storage] retain_days`): remove the star-sensor and orbit telemetry of
+    /// every UTC day before `cutoff` (a UTC midnight), a day per transaction. Batch ids stay
+    /// stored, so a replay of a dropped batch is answered `replayed` and does not bring its
+    /// samples back. Versions, jobs and control points are never touched.
+    async fn drop_telemetry_before(&self, cutoff: Instant) -> Result<Retention, StoreError>;
+}
+
+/// What a retention pass removed.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Retention {
+    /// The UTC days whose star samples were dropped, ascending.
+    pub days: Vec<Instant>,
+    pub star_samples: u64,
+    pub orbit_samples: u64,
 }
 
 /// Ground control points: ingest and reads (CONTRACT "Ground control points").
@@ -495,6 +510,27 @@ pub fn now() -> Instant {
         .unwrap_or_default();
     Instant::from_unix(since_unix.as_secs() as i64, since_unix.subsec_nanos())
         .expect("the clock reads a date within ±292 years of 1900")
+}
+
+/// Copy the database `url` names to `out` (`alfe backup`): SQLite's `VACUUM INTO`, a
+/// consistent snapshot while the service keeps writing. PostgreSQL is backed up with its own
+/// tools; this says which and does nothing.
+pub async fn backup(url: &str, out: &std::path::Path) -> Result<(), StoreError> {
+    if url.starts_with("sqlite:") {
+        if out.exists() {
+            return Err(StoreError::Other(format!(
+                "{} exists: a backup never overwrites a file",
+                out.display()
+            )));
+        }
+        SqliteStore::backup(url, out).await
+    } else {
+        Err(StoreError::Other(
+            "a PostgreSQL database is backed up with its own tools: \
+             pg_dump -Fc -f alfe.dump DATABASE_URL, and restored with pg_restore -d DATABASE_URL alfe.dump"
+                .into(),
+        ))
+    }
 }
 
 /// Open the store a database URL names (`sqlite:` or `postgres:`), applying migrations.

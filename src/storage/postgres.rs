@@ -25,6 +25,7 @@ use crate::domain::eop::EopSample;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgQueryResult};
 use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
+use super::Retention;
 use super::batch::{REPLAYED, check_replay};
 use super::shared::{
     self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_control_point_batch, plan_coverage,
@@ -925,6 +926,18 @@ impl TelemetryStore for PgStore {
         .await
         .map_err(map_err)?;
         Ok(stamp)
+    }
+
+    async fn drop_telemetry_before(&self, cutoff: Instant) -> Result<Retention, StoreError> {
+        let mut retention = Retention::default();
+        for (day, samples) in sql::star_days_before(&self.pool, cutoff).await? {
+            let day = Instant::from_tai_nanos(day);
+            self.drop_star_day(day).await?;
+            retention.days.push(day);
+            retention.star_samples += samples.max(0) as u64;
+        }
+        retention.orbit_samples = sql::delete_orbit_before(&self.pool, cutoff).await?;
+        Ok(retention)
     }
 }
 

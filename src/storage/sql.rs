@@ -363,6 +363,42 @@ where
     })
 }
 
+/// The UTC days before `cutoff` that hold star samples, with their sample counts (from
+/// `star_coverage`, which every ingest keeps), ascending.
+pub(super) async fn star_days_before<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+    cutoff: Instant,
+) -> Result<Vec<(i64, i64)>, StoreError>
+where
+    for<'q> i64: Encode<'q, D> + Type<D>,
+    for<'r> (i64, i64): FromRow<'r, D::Row>,
+{
+    sqlx::query_as(
+        "SELECT day, CAST(SUM(samples) AS BIGINT) FROM star_coverage WHERE day < $1 \
+         GROUP BY day ORDER BY day",
+    )
+    .bind(cutoff.tai_nanos())
+    .fetch_all(db)
+    .await
+    .map_err(D::map_err)
+}
+
+/// Delete the orbit samples before `cutoff`; how many.
+pub(super) async fn delete_orbit_before<'c, D: Dialect>(
+    db: impl Executor<'c, Database = D>,
+    cutoff: Instant,
+) -> Result<u64, StoreError>
+where
+    for<'q> i64: Encode<'q, D> + Type<D>,
+{
+    let deleted = sqlx::query("DELETE FROM orbit_samples WHERE t < $1")
+        .bind(cutoff.tai_nanos())
+        .execute(db)
+        .await
+        .map_err(D::map_err)?;
+    Ok(D::rows_affected(&deleted))
+}
+
 /// Append one status change to the action log.
 async fn insert_event<D: Dialect>(
     tx: &mut D::Connection,

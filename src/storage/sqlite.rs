@@ -27,6 +27,7 @@ use sqlx::sqlite::{
 };
 use sqlx::{Sqlite, SqlitePool, Transaction};
 
+use super::Retention;
 use super::batch::{REPLAYED, check_replay};
 use super::shared::{
     self, CoverageDelta, ModelRow, chunk_sizes, gap_nanos, plan_control_point_batch, plan_coverage,
@@ -303,6 +304,30 @@ impl SqliteStore {
     }
 
     /// Store a calibration outside any job.
+    /// Write a consistent copy of the database at `url` to `out` (`VACUUM INTO`) through a
+    /// connection of its own: the service's writer and readers go on meanwhile (the readers'
+    /// connections are read-only, and `VACUUM INTO` opens its output as its connection was).
+    pub async fn backup(url: &str, out: &std::path::Path) -> Result<(), StoreError> {
+        use sqlx::Connection as _;
+        let out = out.to_str().ok_or_else(|| {
+            StoreError::Other(format!("{} is not a UTF-8 path", out.display()))
+        })?;
+        let options = SqliteConnectOptions::from_str(url)
+            .map_err(|e| StoreError::Other(format!("database URL: {e}")))?
+            .create_if_missing(false)
+            .busy_timeout(std::time::Duration::from_secs(30));
+        let mut conn = sqlx::SqliteConnection::connect_with(&options)
+            .await
+            .map_err(map_err)?;
+        let copied = sqlx::query("VACUUM INTO $1")
+            .bind(out)
+            .execute(&mut conn)
+            .await
+            .map_err(map_err);
+        let _ = conn.close().await;
+        copied.map(|_| ())
+    }
+
     pub async fn save_calibration(
         &self,
         calibration: &NewCalibration,
@@ -566,6 +591,34 @@ impl TelemetryStore for SqliteStore {
                 .await
                 .map_err(map_err)?;
         Ok(stamp)
+    }
+
+    async fn drop_telemetry_before(&self, cutoff: Instant) -> Result<Retention, StoreError> {
+        let mut retention = Retention::default();
+        // A day per write transaction, so ingest waits on the single writer for one day's
+        // delete at most.
+        for (day, samples) in sql::star_days_before(&self.reader, cutoff).await? {
+            let next = shared::next_utc_day(day)?;
+            let mut tx = self.begin_write().await?;
+            sqlx::query("DELETE FROM star_samples WHERE t >= $1 AND t < $2")
+                .bind(day)
+                .bind(next)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+            sqlx::query("DELETE FROM star_coverage WHERE day = $1")
+                .bind(day)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+            tx.commit().await.map_err(map_err)?;
+            retention.days.push(Instant::from_tai_nanos(day));
+            retention.star_samples += samples.max(0) as u64;
+        }
+        let mut tx = self.begin_write().await?;
+        retention.orbit_samples = sql::delete_orbit_before(&mut *tx, cutoff).await?;
+        tx.commit().await.map_err(map_err)?;
+        Ok(retention)
     }
 }
 

@@ -12,6 +12,7 @@ use serde_json::{Value, json};
 
 use crate::common::{
     ADMIN_TOKEN, Backend, Database, TestApp, get_json, ingest_span, post_json, recalibrate,
+    unique_name,
 };
 use alfe::config::Config;
 use alfe::domain::simulator::{SimulatedSpan, Simulator, SimulatorConfig};
@@ -276,17 +277,81 @@ async fn lifecycle(backend: Backend) {
     // A restart serves the same bytes, pinned, as of, and by default.
     app.stop().await;
     app = TestApp::spawn(config(), &database).await;
+    let same = |answer: String| (StatusCode::OK, answer);
     assert_eq!(
-        compensate(&app, pinned).await,
-        (StatusCode::OK, pinned_answer)
+        compensate(&app, pinned.clone()).await,
+        same(pinned_answer.clone())
     );
-    assert_eq!(
-        compensate(&app, as_of).await,
-        (StatusCode::OK, before.clone())
-    );
-    assert_eq!(compensate(&app, json!({})).await, (StatusCode::OK, before));
+    assert_eq!(compensate(&app, as_of.clone()).await, same(before.clone()));
+    assert_eq!(compensate(&app, json!({})).await, same(before.clone()));
+
+    // `alfe backup` while the service runs; the copy, served, answers the same bytes.
+    let backup = alfe_backup(&database.url(), backend);
+    if let Some(copy) = backup {
+        let restored = TestApp::spawn(config(), &copy).await;
+        assert_eq!(
+            compensate(&restored, pinned.clone()).await,
+            same(pinned_answer)
+        );
+        assert_eq!(compensate(&restored, as_of).await, same(before.clone()));
+        restored.stop().await;
+
+        // Retention of one day on the copy drops its (2022) telemetry at start and keeps
+        // every version.
+        let mut keep_a_day = config();
+        keep_a_day.storage.retain_days = Some(1);
+        let trimmed = TestApp::spawn(keep_a_day, &copy).await;
+        let window_end = start().plus_seconds(3.0 * WINDOW_S);
+        let mut left = usize::MAX;
+        for _ in 0..100 {
+            left = trimmed
+                .state
+                .store()
+                .coverage(start(), window_end)
+                .await
+                .unwrap()
+                .len();
+            if left == 0 {
+                break;
+            }
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        }
+        assert_eq!(left, 0, "coverage rows left after retention");
+        let (status, models) = get_json(&trimmed, "/v1/models", None).await;
+        assert_eq!(status, StatusCode::OK);
+        assert_eq!(models.as_array().unwrap().len(), 6, "{models}");
+        let (status, text) = compensate(&trimmed, json!({})).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{text}");
+        trimmed.stop().await;
+        copy.drop_it().await;
+    }
     app.stop().await;
     database.drop_it().await;
+}
+
+/// `alfe backup` of `url`: on SQLite the copy, as a database to serve; on PostgreSQL the
+/// command refuses and names `pg_dump`.
+fn alfe_backup(url: &str, backend: Backend) -> Option<Database> {
+    let out = std::env::temp_dir().join(format!("{}.db", unique_name("alfe_backup")));
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_alfe"))
+        .args(["backup", "--out"])
+        .arg(&out)
+        .env("ALFE_DATABASE_URL", url)
+        .output()
+        .expect("running alfe backup");
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    match backend {
+        Backend::Sqlite => {
+            assert!(run.status.success(), "alfe backup failed: {stderr}");
+            Some(Database::Sqlite(out))
+        }
+        Backend::Postgres => {
+            assert!(!run.status.success());
+            assert!(stderr.contains("pg_dump -Fc"), "{stderr}");
+            assert!(!out.exists());
+            None
+        }
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -235,6 +235,7 @@ contract!(
     check_models_and_installations,
     check_versions_stamp_changes_with_each_calibration,
     check_status_changes_are_all_or_nothing_and_logged,
+    check_retention_drops_whole_days_and_nothing_else,
 );
 
 // ---------------------------------------------------------------------------------------------
@@ -1295,6 +1296,82 @@ async fn check_status_changes_are_all_or_nothing_and_logged(
         )
     );
     assert!(events[3].at >= events[0].at);
+}
+
+async fn check_retention_drops_whole_days_and_nothing_else(store: &dyn Store, direct: &dyn Direct) {
+    let day = |d: u32| utc(&format!("2022-07-{d:02}T00:00:00Z"));
+    // Three days of samples every 10 min, each day its own batch; orbit every 10 min too.
+    let per_day = 144;
+    for d in 1..=3 {
+        let stars = star_samples(day(d), per_day, 600.0);
+        store
+            .ingest_star_batch(Batch::new(&format!("r-star-{d}"), &stars))
+            .await
+            .unwrap();
+        let orbit = orbit_samples(day(d), per_day, 600.0);
+        store
+            .ingest_orbit_batch(Batch::new(&format!("r-orbit-{d}"), &orbit))
+            .await
+            .unwrap();
+    }
+    let saved = direct
+        .save_calibration(&calibration(utc("2022-07-01T12:00:00Z"), 1.0))
+        .await;
+
+    let dropped = store.drop_telemetry_before(day(3)).await.unwrap();
+    assert_eq!(dropped.days, [day(1), day(2)]);
+    assert_eq!(
+        (dropped.star_samples, dropped.orbit_samples),
+        (2 * 3 * per_day as u64, 2 * per_day as u64)
+    );
+    let end = day(4);
+    assert!(
+        store
+            .star_samples(day(1), day(3).plus_seconds(-1e-9))
+            .await
+            .unwrap()
+            .is_empty()
+    );
+    assert!(
+        store
+            .orbit_samples(day(1), day(3).plus_seconds(-1e-9))
+            .await
+            .unwrap()
+            .is_empty()
+    );
+    assert_eq!(
+        store.star_samples(day(3), end).await.unwrap().len(),
+        3 * per_day
+    );
+    assert_eq!(
+        store.orbit_samples(day(3), end).await.unwrap().len(),
+        per_day
+    );
+    let coverage = store.coverage(day(1), end).await.unwrap();
+    assert!(coverage.iter().all(|c| c.day == day(3)), "{coverage:?}");
+    // A replay of a dropped batch is a replay: it does not bring the samples back.
+    let replay = store
+        .ingest_star_batch(Batch::new(
+            "r-star-1",
+            &star_samples(day(1), per_day, 600.0),
+        ))
+        .await
+        .unwrap();
+    assert!(replay.replayed && replay.accepted == 0, "{replay:?}");
+    assert!(store.star_samples(day(1), day(2)).await.unwrap().is_empty());
+    // Versions are never touched; a second pass has nothing to drop.
+    assert!(store.model(saved.model_ids[0]).await.unwrap().is_some());
+    assert_eq!(store.models(None).await.unwrap().len(), 2);
+    assert_eq!(
+        store.drop_telemetry_before(day(3)).await.unwrap(),
+        alfe::storage::Retention::default()
+    );
+    // New samples of a dropped day are stored again (its partition is recreated).
+    let late = store
+        .ingest_star_batch(Batch::new("r-late", &star_samples(day(2), 2, 600.0)))
+        .await
+        .unwrap();
+    assert_eq!(late.accepted, 6);
 }
 
 async fn check_unknown_ids(store: &dyn Store) {
