@@ -17,9 +17,11 @@
 #   4. scale-run/       scripts/scale_run.py (DAYS days into PostgreSQL over HTTP);
 #   5. faults.txt       `cargo test --test faults -- --nocapture` (RELIABILITY 1–5; the test
 #                        profile's alfe binary, as the test command runs it);
-#   6. schemathesis-*/  scripts/schemathesis.sh on each backend.
+#   6. lifecycle.txt    `cargo test --test it -- job_start lifecycle_http --nocapture
+#                        --test-threads 1` (job start latency and the gates' measured values);
+#   7. schemathesis-*/  scripts/schemathesis.sh on each backend.
 # Steps can be left out with SKIP="scale faults …" (names: accuracy criterion http scale
-# faults schemathesis); a left-out step is named in RUN.md, so no table can claim it.
+# faults lifecycle schemathesis); a left-out step is named in RUN.md, so no table can claim it.
 # Nothing else of ours should run meanwhile: the machine has 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -103,6 +105,12 @@ faults() {
     { tail -n 40 "$OUT/faults.txt" >&2; return 1; }
 }
 
+lifecycle() {
+  cargo test --locked --test it -- job_start lifecycle_http --nocapture --test-threads 1 \
+    >"$OUT/lifecycle.txt" 2>&1 ||
+    { tail -n 40 "$OUT/lifecycle.txt" >&2; return 1; }
+}
+
 schemathesis() {
   local backend
   for backend in sqlite postgres; do
@@ -119,6 +127,7 @@ step criterion "criterion-*.txt" criterion
 step http bench-http/summary.md http
 step scale scale-run/summary.md scale
 step faults faults.txt faults
+step lifecycle lifecycle.txt lifecycle
 step schemathesis "schemathesis-*.txt" schemathesis
 echo >>"$RUN"
 echo "- finished: $(date -u +%Y-%m-%dT%H:%M:%SZ)" >>"$RUN"

@@ -88,13 +88,13 @@ impl From<LifecycleError> for ApiError {
     }
 }
 
-/// The body is optional: empty, or `{"reason": "…"}`.
+/// The body is optional: empty, `null`, or `{"reason": "…"}`.
 fn reason(body: &Bytes) -> ApiResult<Option<String>> {
     if body.iter().all(u8::is_ascii_whitespace) {
         return Ok(None);
     }
-    let ApiJson(dto) = ApiJson::<StatusChangeDto>::from_bytes(body)?;
-    Ok(dto.reason)
+    let ApiJson(dto) = ApiJson::<Option<StatusChangeDto>>::from_bytes(body)?;
+    Ok(dto.and_then(|dto| dto.reason))
 }
 
 async fn change(
@@ -137,6 +137,7 @@ fn absolute_target(id: &str) -> ApiResult<Target> {
         (status = 401, body = ErrorBody),
         (status = 404, body = ErrorBody),
         (status = 409, description = "Already active", body = ErrorBody),
+        (status = 422, description = "A body that is not `{\"reason\": string}`", body = ErrorBody),
         (status = 503, body = ErrorBody),
     ),
     security(("bearer" = []))
@@ -170,6 +171,7 @@ async fn activate_model(
         (status = 401, body = ErrorBody),
         (status = 404, body = ErrorBody),
         (status = 409, description = "Rejected or already retired", body = ErrorBody),
+        (status = 422, description = "A body that is not `{\"reason\": string}`", body = ErrorBody),
         (status = 503, body = ErrorBody),
     ),
     security(("bearer" = []))
@@ -203,6 +205,7 @@ async fn retire_model(
         (status = 401, body = ErrorBody),
         (status = 404, body = ErrorBody),
         (status = 409, description = "Already active", body = ErrorBody),
+        (status = 422, description = "A body that is not `{\"reason\": string}`", body = ErrorBody),
         (status = 503, body = ErrorBody),
     ),
     security(("bearer" = []))
@@ -236,6 +239,7 @@ async fn activate_absolute(
         (status = 401, body = ErrorBody),
         (status = 404, body = ErrorBody),
         (status = 409, description = "Rejected or already retired", body = ErrorBody),
+        (status = 422, description = "A body that is not `{\"reason\": string}`", body = ErrorBody),
         (status = 503, body = ErrorBody),
     ),
     security(("bearer" = []))

@@ -309,9 +309,9 @@ impl SqliteStore {
     /// connections are read-only, and `VACUUM INTO` opens its output as its connection was).
     pub async fn backup(url: &str, out: &std::path::Path) -> Result<(), StoreError> {
         use sqlx::Connection as _;
-        let out = out.to_str().ok_or_else(|| {
-            StoreError::Other(format!("{} is not a UTF-8 path", out.display()))
-        })?;
+        let out = out
+            .to_str()
+            .ok_or_else(|| StoreError::Other(format!("{} is not a UTF-8 path", out.display())))?;
         let options = SqliteConnectOptions::from_str(url)
             .map_err(|e| StoreError::Other(format!("database URL: {e}")))?
             .create_if_missing(false)
