@@ -77,7 +77,8 @@ pub struct CatalogSnapshot {
     installations: Vec<Arc<InstallationEntry>>,
     installations_by_id: Arc<HashMap<InstallationId, Arc<InstallationEntry>>>,
     absolute: Vec<Arc<AbsoluteVersion>>,
-    events: Vec<StatusEvent>,
+    /// The action log, per version.
+    history: HashMap<(VersionKind, i64), Vec<StatusEvent>>,
     active: Arc<VersionView>,
     /// Active model versions.
     pub model_count: usize,
@@ -91,23 +92,20 @@ impl CatalogSnapshot {
         events: Vec<StatusEvent>,
         solver: PairSolver,
     ) -> Result<Self, Error> {
-        let mut entries = Vec::with_capacity(installations.len());
-        for version in installations {
-            let attitude = PairAttitude::new(&version.installations(), solver)?;
-            entries.push(Arc::new(InstallationEntry { version, attitude }));
+        let (entries, installations_by_id) = installation_entries(installations, solver)?;
+        let mut history: HashMap<(VersionKind, i64), Vec<StatusEvent>> = HashMap::new();
+        for event in events {
+            history
+                .entry((event.kind, event.version))
+                .or_default()
+                .push(event);
         }
-        let installations_by_id = Arc::new(
-            entries
-                .iter()
-                .map(|e| (e.version.id, Arc::clone(e)))
-                .collect(),
-        );
         let mut snapshot = Self {
             models: models.into_iter().map(Arc::new).collect(),
             installations: entries,
             installations_by_id,
             absolute: absolute.into_iter().map(Arc::new).collect(),
-            events,
+            history,
             ..Self::default()
         };
         let active = snapshot.view_where(
@@ -120,12 +118,21 @@ impl CatalogSnapshot {
         Ok(snapshot)
     }
 
+    /// The versions active now.
+    pub fn active(&self) -> Arc<VersionView> {
+        Arc::clone(&self.active)
+    }
+
     /// The versions a request with `selection` is served from.
     pub fn view(&self, selection: Selection) -> Result<Arc<VersionView>, SelectionError> {
         match selection {
-            Selection::Active => Ok(Arc::clone(&self.active)),
+            Selection::Active => Ok(self.active()),
             Selection::AsOf(at) => {
-                let active = |kind, id: i64| was_active_at(&self.events, kind, id, at);
+                let active = |kind, id: i64| {
+                    self.history
+                        .get(&(kind, id))
+                        .is_some_and(|events| was_active_at(events, kind, id, at))
+                };
                 Ok(Arc::new(self.view_where(
                     |m| active(VersionKind::Model, m.id.get()),
                     |i| active(VersionKind::Installation, i.id.get()),
@@ -190,11 +197,28 @@ impl CatalogSnapshot {
                 .collect(),
         )
     }
+}
 
-    /// Every stored model version, whatever its status.
-    pub fn models(&self) -> impl Iterator<Item = &ModelVersion> {
-        self.models.iter().map(Arc::as_ref)
+/// Installation versions with their pair geometries, and the same by id.
+type InstallationEntries = (
+    Vec<Arc<InstallationEntry>>,
+    Arc<HashMap<InstallationId, Arc<InstallationEntry>>>,
+);
+
+fn installation_entries(
+    installations: Vec<InstallationVersion>,
+    solver: PairSolver,
+) -> Result<InstallationEntries, Error> {
+    let mut entries = Vec::with_capacity(installations.len());
+    for version in installations {
+        let attitude = PairAttitude::new(&version.installations(), solver)?;
+        entries.push(Arc::new(InstallationEntry { version, attitude }));
     }
+    let by_id = entries
+        .iter()
+        .map(|e| (e.version.id, Arc::clone(e)))
+        .collect();
+    Ok((entries, Arc::new(by_id)))
 }
 
 /// What compensation produced for one item.
@@ -246,19 +270,11 @@ impl VersionView {
         installations: Vec<InstallationVersion>,
         solver: PairSolver,
     ) -> Result<Self, Error> {
-        let mut entries = Vec::with_capacity(installations.len());
-        for version in installations {
-            let attitude = PairAttitude::new(&version.installations(), solver)?;
-            entries.push(Arc::new(InstallationEntry { version, attitude }));
-        }
-        let by_id = entries
-            .iter()
-            .map(|e| (e.version.id, Arc::clone(e)))
-            .collect();
+        let (entries, by_id) = installation_entries(installations, solver)?;
         Ok(Self::from_parts(
             models.into_iter().map(Arc::new).collect(),
             entries,
-            Arc::new(by_id),
+            by_id,
             Vec::new(),
         ))
     }
@@ -535,7 +551,22 @@ mod tests {
         id.map(ToString::to_string)
     }
 
+    type Fixture = (
+        Vec<ModelVersion>,
+        Vec<InstallationVersion>,
+        UnitQuaternion<f64>,
+        UnitQuaternion<f64>,
+    );
+
     fn snapshot() -> (VersionView, UnitQuaternion<f64>, UnitQuaternion<f64>) {
+        let (models, installations, q1, q2) = versions();
+        let view = VersionView::build(models, installations, PairSolver::Symmetric).unwrap();
+        (view, q1, q2)
+    }
+
+    /// Models m1 (day 1, 10″) and m2 (day 2, 20″) of ss12 with installations i1 and i2, all
+    /// active, and the quaternions of ss1 and ss2 on day 1.
+    fn versions() -> Fixture {
         let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
         let installation = |id: &str, epoch| InstallationVersion {
             id: id.parse().unwrap(),
@@ -569,19 +600,80 @@ mod tests {
                 checks: Vec::new(),
             }
         };
-        let snapshot = VersionView::build(
-            vec![
-                model(M2, Pair::Ss12, day(2), 20.0, I2),
-                model(M1, Pair::Ss12, day(1), 10.0, I1),
-            ],
-            vec![installation(I1, day(1)), installation(I2, day(2))],
-            PairSolver::Symmetric,
-        )
-        .unwrap();
+        let models = vec![
+            model(M2, Pair::Ss12, day(2), 20.0, I2),
+            model(M1, Pair::Ss12, day(1), 10.0, I1),
+        ];
+        let installations = vec![installation(I1, day(1)), installation(I2, day(2))];
         let e = &simulator.run(day(1), 1.0).truth[0];
         let q1 = simulator.noise_free_q_j2000_from_sensor(e, crate::domain::Sensor::Ss1);
         let q2 = simulator.noise_free_q_j2000_from_sensor(e, crate::domain::Sensor::Ss2);
-        (snapshot, q1, q2)
+        (models, installations, q1, q2)
+    }
+
+    #[test]
+    fn the_active_view_skips_rejected_versions_pins_serve_them_and_as_of_replays_the_log() {
+        let (mut models, installations, q1, q2) = versions();
+        models[0].status = VersionStatus::Rejected; // m2
+        let event = |hour: u8, id: &str, to| StatusEvent {
+            at: Instant::from_utc(2022, 1, 3, hour, 0, 0, 0).unwrap(),
+            kind: VersionKind::Model,
+            version: id.parse().unwrap(),
+            from: None,
+            to,
+            route: "test".into(),
+            reason: String::new(),
+        };
+        // m1 active from 01:00 on day 3, m2 rejected at 02:00 and activated by hand at 04:00.
+        let events = vec![
+            event(1, M1, VersionStatus::Active),
+            event(2, M2, VersionStatus::Rejected),
+            event(4, M2, VersionStatus::Active),
+        ];
+        let catalog = CatalogSnapshot::build(
+            models,
+            installations,
+            Vec::new(),
+            events,
+            PairSolver::Symmetric,
+        )
+        .unwrap();
+        assert_eq!(catalog.model_count, 1);
+        let serving = |selection| {
+            let view = catalog.view(selection).unwrap();
+            let c = view
+                .compensate(Pair::Ss12, day(2), &q1, &q2, 45.0, VersionPolicy::Nearest)
+                .unwrap();
+            (text(c.model_version), c.installation_version.to_string())
+        };
+        let m1 = (Some(M1.to_owned()), I1.to_owned());
+        let m2 = (Some(M2.to_owned()), I2.to_owned());
+        assert_eq!(serving(Selection::Active), m1);
+        let pinned = Selection::Pinned {
+            model: Some(M2.parse().unwrap()),
+            absolute: None,
+        };
+        assert_eq!(serving(pinned), m2);
+        let as_of = |hour| Selection::AsOf(Instant::from_utc(2022, 1, 3, hour, 0, 0, 0).unwrap());
+        assert_eq!(serving(as_of(3)), m1);
+        assert_eq!(serving(as_of(5)), m2);
+        assert!(
+            catalog
+                .view(as_of(0))
+                .unwrap()
+                .nearest_model(Pair::Ss12, day(2))
+                .is_none()
+        );
+        let unknown: ModelId = "999".parse().unwrap();
+        assert_eq!(
+            catalog
+                .view(Selection::Pinned {
+                    model: Some(unknown),
+                    absolute: None
+                })
+                .err(),
+            Some(SelectionError::UnknownModel(unknown))
+        );
     }
 
     #[test]

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use crate::app::App;
-use crate::catalog::{Selection, VersionView};
+use crate::catalog::VersionView;
 use crate::domain::absolute::{self, AbsoluteFit, Observation};
 use crate::domain::control_points::ControlPoint;
 use crate::domain::geolocation::{Camera, LightModel, LineGeometry, ecef_from_geodetic, geolocate};
@@ -124,11 +124,7 @@ pub async fn fit_for_job(
         Ok(snapshot) => Arc::new(snapshot),
         Err(e) => return Ok(skipped(format!("the job's versions: {e}"), None)),
     };
-    let active = app
-        .catalog()
-        .snapshot()
-        .view(Selection::Active)
-        .expect("the active view needs no pinned id");
+    let active = app.catalog().snapshot().active();
 
     // Each mode's points geolocated with the job's versions, in that mode, and with the
     // active ones.

@@ -5,7 +5,6 @@
 use std::time::Instant as WallInstant;
 
 use crate::app::App;
-use crate::catalog::Selection;
 use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
 use crate::domain::lifecycle::{
     Check, GateLimits, VersionStatus, change_check, coverage_check, max_change_arcsec,
@@ -187,10 +186,7 @@ fn fit_checks(
 /// The change gate of each pair against the active model nearest the new epoch (none when
 /// nothing is active yet).
 fn change_checks(app: &App, calibration: &NewCalibration, limits: &GateLimits) -> Vec<Check> {
-    let active = app.catalog().snapshot().view(Selection::Active);
-    let Ok(active) = active else {
-        return Vec::new();
-    };
+    let active = app.catalog().snapshot().active();
     calibration
         .models
         .iter()
