@@ -7,6 +7,7 @@
   gcp-copies SIM_DIR OUT_DIR COPIES     COPIES renamed copies of the simulated control-point batches
   recalibrate URL TOKEN START END       queue a recalibration, wait for it, print the job JSON
   time-post URL FILE REPEATS [PID]      POST one body REPEATS times in sequence, print JSON timings
+  curl-post URL FILE REPEATS            the same through `curl --data-binary` (its time_total)
   wait URL                              wait until GET URL answers 200
   wrk-run NAME URL BODY C SECONDS PID LUA OUT_DIR
                                         one wrk run with CPU accounting, NAME.json in OUT_DIR
@@ -236,24 +237,42 @@ def gcp_copies(sim_dir, out_dir, copies):
     return n
 
 
+def phase_seconds(conn):
+    """Sums of `alfe_job_phase_seconds{phase=...}` from /metrics, by phase."""
+    conn.request("GET", "/metrics")
+    response = conn.getresponse()
+    text = response.read().decode()
+    sums = {}
+    for m in re.finditer(r'^alfe_job_phase_seconds_sum\{phase="(\w+)"\} (\S+)$', text, re.M):
+        sums[m.group(1)] = float(m.group(2))
+    return sums
+
+
 def recalibrate(url, token, start, end):
+    """One recalibration timed as a client sees it: from the POST to `succeeded`.
+
+    The job's phases (load, fit, absolute, store) are the server's own histograms, read from
+    /metrics before and after, so the breakdown is of this job alone."""
     conn, _ = connection(url)
-    status, data = post(conn, "/v1/admin/recalibrations", json.dumps({"start": start, "end": end}),
-                        {"authorization": f"Bearer {token}"})
+    auth = {"authorization": f"Bearer {token}"}
+    before = phase_seconds(conn)
+    started = time.perf_counter()
+    status, data = post(conn, "/v1/admin/recalibrations", json.dumps({"start": start, "end": end}), auth)
     if status != 202:
         sys.exit(f"recalibration refused: HTTP {status}: {data[:500]!r}")
     job_id = json.loads(data)["job_id"]
-    started = time.perf_counter()
     while True:
-        conn.request("GET", f"/v1/admin/recalibrations/{job_id}", headers={"authorization": f"Bearer {token}"})
+        conn.request("GET", f"/v1/admin/recalibrations/{job_id}", headers=auth)
         response = conn.getresponse()
         job = json.loads(response.read())
         if job["status"] in ("succeeded", "failed"):
             break
         if time.perf_counter() - started > 900:
             sys.exit("recalibration did not finish in 900 s")
-        time.sleep(0.05)
+        time.sleep(0.01)
     job["wall_s"] = round(time.perf_counter() - started, 3)
+    after = phase_seconds(conn)
+    job["phases_s"] = {k: round(v - before.get(k, 0.0), 3) for k, v in sorted(after.items())}
     return job
 
 
@@ -350,6 +369,34 @@ def time_post(url, path_file, repeats, pid=None):
     }))
 
 
+def curl_post(url, path_file, repeats):
+    """`curl --data-binary @FILE` REPEATS times after one warm-up: time_total as a user sees it."""
+    with open(path_file, "rb") as fh:
+        doc = json.load(fh)
+    items = len(doc.get("items") or doc.get("points") or [None])
+    times, sizes = [], []
+    for k in range(repeats + 1):
+        out = subprocess.run(
+            ["curl", "-sS", "-o", "/dev/null", "-w", "%{http_code} %{time_total} %{size_download}",
+             "-H", "content-type: application/json", "--data-binary", f"@{path_file}", url],
+            check=True, capture_output=True, text=True).stdout.split()
+        if out[0] != "200":
+            sys.exit(f"curl: HTTP {out[0]} from {url}")
+        if k:
+            times.append(float(out[1]))
+            sizes.append(int(out[2]))
+    median = statistics.median(times)
+    print(json.dumps({
+        "items": items,
+        "response_bytes": sizes[0],
+        "repeats": repeats,
+        "median_s": round(median, 4),
+        "min_s": round(min(times), 4),
+        "max_s": round(max(times), 4),
+        "items_per_s": round(items / median),
+    }))
+
+
 def wait(url):
     for _ in range(300):
         try:
@@ -410,19 +457,39 @@ def summary(out):
         verdicts.append(f"control-point ingest into {backend}: {g['samples_per_s']:,} points/s (target ≥ 50,000): "
                         f"**{'met' if met else 'not met'}**")
     w("")
+    w("### Recalibration of one day through the job API (POST to `succeeded`, polled every 10 ms)")
+    w("")
+    w("| backend | POST to succeeded s | target | load s | fit s | absolute s | store s |")
+    w("|---|---|---|---|---|---|---|")
+    for backend in ("sqlite", "postgres"):
+        path = os.path.join(out, backend, "recalibration.json")
+        if not os.path.exists(path):
+            continue
+        j = load(path)
+        p = j.get("phases_s", {})
+        met = j["status"] == "succeeded" and j["wall_s"] <= 1.5
+        w(f"| {backend} | **{j['wall_s']:.2f}** | ≤ 1.5 | {p.get('load', 0):.2f} | "
+          f"{p.get('fit', 0):.2f} | {p.get('absolute', 0):.2f} | {p.get('store', 0):.2f} |")
+        verdicts.append(f"recalibration of a day, {backend}: {j['wall_s']:.2f} s POST to {j['status']} "
+                        f"(target ≤ 1.5 s): **{'met' if met else 'not met'}**")
+    w("")
     w("### Batch compensation: 100 000 items per request, one request at a time, JSON both ways included")
     w("")
-    w("| backend | items carry | request / response MB | median s | items/s | target | baseline (parse to Value only) items/s | ratio | alfe server CPU s / request | others' share of the CPU |")
-    w("|---|---|---|---|---|---|---|---|---|---|")
+    w("`curl` is `curl --data-binary @body.json` (time_total, median of 5 after a warm-up); the client "
+      "is this script's keep-alive POST, which the baseline (a server that only parses the body) also answers.")
+    w("")
+    w("| backend | items carry | request / response MB | curl median s | curl items/s | target | client median s | client items/s | baseline items/s | ratio | alfe server CPU s / request | others' share of the CPU |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for backend in ("sqlite", "postgres"):
         for variant, label in (("full", "pair, t, u, quaternions"), ("bare", "pair, t (interpolated)")):
             r = load(os.path.join(out, backend, f"batch_{variant}.json"))
             b = load(os.path.join(out, backend, f"batch_{variant}_baseline.json"))
-            met = r["items_per_s"] >= 500_000
-            w(f"| {backend} | {label} | {r['request_bytes'] / 1e6:.1f} / {r['response_bytes'] / 1e6:.1f} | {r['median_s']:.3f} | "
-              f"**{r['items_per_s']:,}** | ≥ 500,000 | {b['items_per_s']:,} | {r['items_per_s'] / b['items_per_s']:.2f} | "
-              f"{r['server_cpu_s_per_request']} | {r['others_share_of_machine']:.0%} |")
-            verdicts.append(f"batch compensation, {backend}, items with {label}: {r['items_per_s']:,} items/s "
+            c = load(os.path.join(out, backend, f"batch_{variant}_curl.json"))
+            met = c["items_per_s"] >= 500_000
+            w(f"| {backend} | {label} | {r['request_bytes'] / 1e6:.1f} / {r['response_bytes'] / 1e6:.1f} | {c['median_s']:.3f} | "
+              f"**{c['items_per_s']:,}** | ≥ 500,000 | {r['median_s']:.3f} | {r['items_per_s']:,} | {b['items_per_s']:,} | "
+              f"{r['items_per_s'] / b['items_per_s']:.2f} | {r['server_cpu_s_per_request']} | {r['others_share_of_machine']:.0%} |")
+            verdicts.append(f"batch compensation by curl, {backend}, items with {label}: {c['items_per_s']:,} items/s "
                             f"(target ≥ 500,000): **{'met' if met else 'not met'}**")
     w("")
     w("### Geolocation: 100 000 points per request (1 000 lines × 100 samples, ss12 compensated)")
@@ -516,6 +583,8 @@ def main():
             sys.exit(1)
     elif command == "time-post":
         time_post(args[0], args[1], int(args[2]), int(args[3]) if len(args) > 3 else None)
+    elif command == "curl-post":
+        curl_post(args[0], args[1], int(args[2]))
     elif command == "wait":
         wait(args[0])
     elif command == "wrk-run":

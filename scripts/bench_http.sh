@@ -223,7 +223,9 @@ run_backend() {
   $PY time-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_bare.json" "$REPEATS" "$pid" >"$dir/batch_bare.json"
   $PY time-post "$BASE_URL" "$OUT/bodies/batch_full.json" "$REPEATS" "$BASE_PID" >"$dir/batch_full_baseline.json"
   $PY time-post "$BASE_URL" "$OUT/bodies/batch_bare.json" "$REPEATS" "$BASE_PID" >"$dir/batch_bare_baseline.json"
-  cat "$dir/batch_full.json" "$dir/batch_bare.json" >&2
+  $PY curl-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_full.json" 5 >"$dir/batch_full_curl.json"
+  $PY curl-post "$base/v1/attitude/compensate" "$OUT/bodies/batch_bare.json" 5 >"$dir/batch_bare_curl.json"
+  cat "$dir/batch_full.json" "$dir/batch_bare.json" "$dir/batch_full_curl.json" "$dir/batch_bare_curl.json" >&2
 
   log "$backend: geolocation, 100 000 points"
   $PY time-post "$base/v1/geolocate" "$OUT/bodies/geolocate_100k.json" "$REPEATS" "$pid" >"$dir/geolocate.json"

@@ -321,6 +321,15 @@ impl VersionView {
             })
     }
 
+    /// Whether this view can compensate `pair` at all: a model of it (or, for the
+    /// reference pair, an installation) is in the view.
+    pub fn serves(&self, pair: Pair) -> bool {
+        match self.models.get(pair) {
+            Some(models) => !models.is_empty(),
+            None => !self.installations.is_empty(),
+        }
+    }
+
     /// The model of `pair` whose epoch is nearest `t`, if any.
     pub fn nearest_model(&self, pair: Pair, t: Instant) -> Option<&ModelVersion> {
         let (models, epochs) = (self.models.get(pair)?, self.model_epochs.get(pair)?);

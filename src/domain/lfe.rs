@@ -16,7 +16,9 @@ use nalgebra::{Rotation3, Vector3};
 use super::attitude::{PairGeometry, PairSolver};
 use super::installation::Installations;
 use super::orbit::OrbitTrack;
-use super::rotation::{ARCSEC, YawRollPitch, angle_between, boresight, boresight_of};
+use super::rotation::{
+    ARCSEC, YawRollPitch, angle_between, atan2_fast_near_zero, boresight, boresight_of,
+};
 use super::telemetry::AlignedTelemetry;
 use super::{Error, Instant, Pair, PerModelPair, PerPair, PerSensor};
 
@@ -141,21 +143,32 @@ pub fn extract_lfe(
 ) -> Result<LfeSeries, Error> {
     config.validate()?;
     let geometries = PairGeometries::new(installations, config.solver)?;
+    // (sin, cos) of each pair's installed boresight angle: eq (1) is the small difference
+    // to it, found by rotating the measured angle back by the nominal one.
     let nominal_angle = PerPair::from_fn(|pair| {
         let (a, b) = pair.sensors();
         angle_between(
             &boresight(installations.get(a)),
             &boresight(installations.get(b)),
         )
+        .sin_cos()
     });
 
-    let mut series = LfeSeries::default();
-    let mut angle_raw = PerPair::<Vec<f64>>::default();
+    let rows = telemetry.len();
+    let mut series = LfeSeries {
+        t: Vec::with_capacity(rows),
+        arg_lat_deg: Vec::with_capacity(rows),
+        orbit: Vec::with_capacity(rows),
+        raw: PerModelPair::from_fn(|_| Vec::with_capacity(rows)),
+        ..LfeSeries::default()
+    };
+    let mut angle_raw = PerPair::from_fn(|_| Vec::with_capacity(rows));
     let mut unwrapped_u_deg = 0.0;
     let mut previous: Option<(Instant, f64)> = None; // (t, u rate in deg/s)
+    let mut orbit_cursor = 0;
     for i in (0..telemetry.len()).filter(|&i| telemetry.all_valid(i)) {
         let t = telemetry.t[i];
-        let Ok((position_m, velocity_mps)) = orbit.state_at(t) else {
+        let Ok((position_m, velocity_mps)) = orbit.state_at_sweeping(t, &mut orbit_cursor) else {
             continue;
         };
         let Ok(u) = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps) else {
@@ -193,10 +206,14 @@ pub fn extract_lfe(
         series.raw.ss13.push(mode_difference(r13));
         for pair in Pair::ALL {
             let (a, b) = pair.sensors();
-            let measured = angle_between(z.get(a), z.get(b));
-            angle_raw
-                .get_mut(pair)
-                .push((measured - nominal_angle.get(pair)) / ARCSEC);
+            let (za, zb) = (z.get(a), z.get(b));
+            let (sin_measured, cos_measured) = (za.cross(zb).norm(), za.dot(zb));
+            let (sin_nominal, cos_nominal) = *nominal_angle.get(pair);
+            let offset = atan2_fast_near_zero(
+                sin_measured * cos_nominal - cos_measured * sin_nominal,
+                cos_measured * cos_nominal + sin_measured * sin_nominal,
+            );
+            angle_raw.get_mut(pair).push(offset / ARCSEC);
         }
     }
     if series.is_empty() {
@@ -270,10 +287,10 @@ impl Smoother {
             let mut out = Vec::with_capacity(t_s.len());
             for run in runs {
                 let t = &t_s[run.clone()];
-                out.extend((0..t.len()).map(|i| {
-                    let w = symmetric_window(t, i, half_window_s);
-                    run.start + w.start..run.start + w.end
-                }));
+                out.extend(
+                    symmetric_windows(t, half_window_s)
+                        .map(|w| run.start + w.start..run.start + w.end),
+                );
             }
             out
         };
@@ -287,6 +304,10 @@ impl Smoother {
     /// The median of every row's window. Both ends of the windows only move forward
     /// (the symmetric truncation grows or shrinks them by two rows a step), so one
     /// sorted buffer slides along the series.
+    ///
+    /// Inside a run the window slides by one row: the value leaving is overwritten by the
+    /// one entering, which then moves to its place, O(w) compares on a small array and
+    /// no allocation. Only at run edges does the window grow or shrink.
     fn running_medians(&self, x: &[f64]) -> Vec<f64> {
         let mut sorted: Vec<f64> = Vec::new();
         let mut held = 0..0;
@@ -297,13 +318,18 @@ impl Smoother {
                     sorted.clear();
                     held = w.start..w.start;
                 }
-                for &v in &x[held.end..w.end] {
-                    let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
-                    sorted.insert(at, v);
-                }
-                for &v in &x[held.start..w.start] {
-                    let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
-                    sorted.remove(at);
+                let (entering, leaving) = (&x[held.end..w.end], &x[held.start..w.start]);
+                if let ([v], [old]) = (entering, leaving) {
+                    replace_sorted(&mut sorted, *old, *v);
+                } else {
+                    for &v in entering {
+                        let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
+                        sorted.insert(at, v);
+                    }
+                    for &v in leaving {
+                        let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
+                        sorted.remove(at);
+                    }
                 }
                 held = w.clone();
                 sorted[sorted.len() / 2]
@@ -345,8 +371,42 @@ impl Smoother {
     }
 }
 
+/// Replace one occurrence of `old` in the sorted `sorted` by `new`, keeping it sorted.
+fn replace_sorted(sorted: &mut [f64], old: f64, new: f64) {
+    let mut at = sorted.partition_point(|s| s.total_cmp(&old).is_lt());
+    sorted[at] = new;
+    while at > 0 && sorted[at - 1].total_cmp(&new).is_gt() {
+        sorted.swap(at - 1, at);
+        at -= 1;
+    }
+    while at + 1 < sorted.len() && sorted[at + 1].total_cmp(&new).is_lt() {
+        sorted.swap(at, at + 1);
+        at += 1;
+    }
+}
+
+/// [`symmetric_window`] of every row of a run, in one forward sweep: both of a window's
+/// bounds, `t[i] − h` and `t[i] + h`, never decrease with i (h grows with the distance
+/// from the run's start, is constant inside, and shrinks as the end nears).
+fn symmetric_windows(t: &[f64], half_window_s: f64) -> impl Iterator<Item = Range<usize>> + '_ {
+    let (first, last) = (t[0], t[t.len() - 1]);
+    let slack = 1e-9;
+    let (mut lo, mut hi) = (0, 0);
+    t.iter().map(move |&ti| {
+        let h = half_window_s.min(ti - first).min(last - ti);
+        while t[lo] < ti - h - slack {
+            lo += 1;
+        }
+        while hi < t.len() && t[hi] <= ti + h + slack {
+            hi += 1;
+        }
+        lo..hi
+    })
+}
+
 /// Indices of the rows within ±h of row i, with h shrunk so the window stays
 /// inside the run on both sides.
+#[cfg(test)]
 fn symmetric_window(t: &[f64], i: usize, half_window_s: f64) -> Range<usize> {
     let h = half_window_s.min(t[i] - t[0]).min(t[t.len() - 1] - t[i]);
     // A tiny slack admits rows exactly at ±h despite rounding.
@@ -367,6 +427,25 @@ mod tests {
         assert_eq!(symmetric_window(&t, 2, 2.0), 0..5);
         assert_eq!(symmetric_window(&t, 50, 2.0), 42..59);
         assert_eq!(symmetric_window(&t, 99, 2.0), 99..100);
+    }
+
+    #[test]
+    fn the_sweep_finds_every_window_the_search_finds() {
+        // Uneven steps, as a run with jitter and dropped samples has them.
+        let mut t = vec![0.0];
+        for k in 1..500u64 {
+            t.push(t[t.len() - 1] + 0.25 * (1 + (k * 7919) % 3) as f64);
+        }
+        for half_window_s in [0.0, 2.0, 30.0, 1e6] {
+            let swept: Vec<_> = symmetric_windows(&t, half_window_s).collect();
+            for (i, w) in swept.iter().enumerate() {
+                assert_eq!(
+                    *w,
+                    symmetric_window(&t, i, half_window_s),
+                    "{half_window_s} {i}"
+                );
+            }
+        }
     }
 
     fn runs_of_one(n: usize) -> Vec<Range<usize>> {

@@ -183,7 +183,28 @@ impl OrbitTrack {
 
     /// Position and velocity at `t`, by Hermite interpolation of the bracketing samples.
     pub fn state_at(&self, t: Instant) -> Result<(Vector3<f64>, Vector3<f64>), Error> {
-        let i = self.t.partition_point(|&ti| ti <= t);
+        self.state_after(t, self.t.partition_point(|&ti| ti <= t))
+    }
+
+    /// [`Self::state_at`] for times visited in ascending order. `cursor` keeps the index
+    /// of the first sample after the last time asked for, so a sweep over a day of
+    /// telemetry steps forward instead of searching the ephemeris at every epoch.
+    pub fn state_at_sweeping(
+        &self,
+        t: Instant,
+        cursor: &mut usize,
+    ) -> Result<(Vector3<f64>, Vector3<f64>), Error> {
+        if *cursor > self.t.len() || (*cursor > 0 && self.t[*cursor - 1] > t) {
+            *cursor = self.t.partition_point(|&ti| ti <= t);
+        }
+        while *cursor < self.t.len() && self.t[*cursor] <= t {
+            *cursor += 1;
+        }
+        self.state_after(t, *cursor)
+    }
+
+    /// The state at `t`, with `i` the index of the first sample later than `t`.
+    fn state_after(&self, t: Instant, i: usize) -> Result<(Vector3<f64>, Vector3<f64>), Error> {
         if i > 0 && self.t[i - 1] == t {
             return Ok((self.position_m[i - 1], self.velocity_mps[i - 1]));
         }
@@ -318,6 +339,32 @@ mod tests {
             track.state_at(t0.plus_seconds(-1.0)),
             Err(Error::OutOfRange(_))
         ));
+    }
+
+    #[test]
+    fn a_sweep_finds_the_states_a_search_finds() {
+        let t0: Instant = "2022-01-01T00:00:00Z".parse().unwrap();
+        let samples: Vec<OrbitSample> = [0.0, 1.0, 2.0, 3.0, 50.0, 51.0, 52.0]
+            .iter()
+            .map(|&s: &f64| OrbitSample {
+                t: t0.plus_seconds(s),
+                position_m: Vector3::new(7e6 + s, s * s, 1.0),
+                velocity_mps: Vector3::new(1.0, 2.0 * s, 0.0),
+            })
+            .collect();
+        let track = OrbitTrack::new(&samples, 10.0).unwrap();
+        let mut cursor = 0;
+        // Forward, through a sample time, a gap, the end, and back again.
+        for s in [
+            -1.0, 0.0, 0.25, 1.0, 2.5, 20.0, 50.5, 52.0, 53.0, 0.75, 51.5,
+        ] {
+            let t = t0.plus_seconds(s);
+            let (searched, swept) = (track.state_at(t), track.state_at_sweeping(t, &mut cursor));
+            assert_eq!(searched.is_ok(), swept.is_ok(), "{s}");
+            if let (Ok(a), Ok(b)) = (searched, swept) {
+                assert_eq!(a, b, "{s}");
+            }
+        }
     }
 
     #[test]

@@ -7,9 +7,9 @@ use std::time::{Duration, Instant as WallInstant};
 use tokio::sync::watch;
 
 use crate::app::App;
-use crate::service::calibration::{calibrate_job, schedule_daily};
+use crate::service::calibration::{calibrate_job, record_phase, schedule_daily};
 use crate::service::telemetry::apply_retention;
-use crate::storage::Job;
+use crate::storage::{Job, NewCalibration, SavedCalibration, StoreError};
 
 /// Run one claimed job to its end: success stored with the job in one transaction,
 /// or failure recorded. A lost lease means another worker owns the job now.
@@ -36,7 +36,7 @@ pub async fn run_job(app: &App, worker: &str, job: Job) {
     let outcome = calibrate_job(app, &job).await;
     renew.abort();
     let label = match outcome {
-        Ok(calibration) => match app.store().complete_job(job.id, worker, &calibration).await {
+        Ok(calibration) => match store_calibration(app, worker, &job, &calibration).await {
             Ok(Some(saved)) => {
                 tracing::info!(job = %job.id, installation = %saved.installation_id, models = ?saved.model_ids, "recalibration stored");
                 app.notify_versions_changed();
@@ -61,6 +61,18 @@ pub async fn run_job(app: &App, worker: &str, job: Job) {
     metrics::counter!("alfe_jobs_total", "outcome" => label).increment(1);
     metrics::histogram!("alfe_job_duration_seconds", "outcome" => label)
         .record(started.elapsed().as_secs_f64());
+}
+
+async fn store_calibration(
+    app: &App,
+    worker: &str,
+    job: &Job,
+    calibration: &NewCalibration,
+) -> Result<Option<SavedCalibration>, StoreError> {
+    let storing = WallInstant::now();
+    let saved = app.store().complete_job(job.id, worker, calibration).await;
+    record_phase("store", storing);
+    saved
 }
 
 /// Claim and run jobs until `shutdown` turns true.

@@ -138,16 +138,24 @@ pub async fn fit_for_job(
             continue;
         }
         let times = indices.iter().map(|&i| points[i].t).collect();
-        let views = vec![Arc::clone(&snapshot), Arc::clone(&active)];
+        // With nothing active for this mode there is nothing to validate against, and the
+        // second geolocation of every point would be wasted.
+        let compare = active.serves(pair);
+        let mut views = vec![Arc::clone(&snapshot)];
+        if compare {
+            views.push(Arc::clone(&active));
+        }
         let mut found = compensated_lines(app, pair, times, views)
             .await
             .map_err(|e| match e {
                 GeolocationError::Store(e) => AbsoluteError::Store(e),
                 other => AbsoluteError::Task(other.to_string()),
             })?;
-        let with_active = found.pop().expect("one list per view");
+        if compare {
+            let with_active = found.pop().expect("one list per view");
+            active_lines.extend(indices.iter().copied().zip(with_active));
+        }
         let with_new = found.pop().expect("one list per view");
-        active_lines.extend(indices.iter().copied().zip(with_active));
         lines.extend(indices.into_iter().zip(with_new));
     }
     lines.sort_by_key(|(i, _)| *i);
@@ -257,11 +265,12 @@ fn validate(
         .ok()
         .map(|g| (ecef_from_geodetic(&g) - ecef_from_geodetic(&point.ground)).norm())
     };
+    // Both lists are sorted by point index; `active` lacks the modes nothing active serves.
+    let active: BTreeMap<usize, &LineAt> = active.iter().map(|(i, line)| (*i, line)).collect();
     let errors: Vec<(f64, f64)> = new
         .iter()
-        .zip(active)
-        .filter_map(|((i, new), (_, active))| {
-            let (Ok((new, _)), Ok((active, _))) = (new, active) else {
+        .filter_map(|(i, new)| {
+            let (Ok((new, _)), Some(Ok((active, _)))) = (new, active.get(i)) else {
                 return None;
             };
             let point = &points[*i];

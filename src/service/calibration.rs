@@ -32,17 +32,25 @@ pub struct Window {
     pub orbit: Vec<OrbitSample>,
 }
 
-/// Load the telemetry of `[start, end]`.
+/// Load the telemetry of `[start, end]`: star and orbit samples read side by side.
 pub async fn load_window(app: &App, start: Instant, end: Instant) -> Result<Window, StoreError> {
-    let star = app.store().star_samples(start, end).await?;
-    let orbit = app
-        .store()
-        .orbit_samples(
+    let store = app.store();
+    let (star, orbit) = tokio::try_join!(
+        store.star_samples(start, end),
+        store.orbit_samples(
             start.plus_seconds(-ORBIT_MARGIN_S),
             end.plus_seconds(ORBIT_MARGIN_S),
-        )
-        .await?;
+        ),
+    )?;
     Ok(Window { star, orbit })
+}
+
+/// Where a job's time went: `alfe_job_phase_seconds{phase}` (load, fit, absolute; the job
+/// worker adds store), which the HTTP benchmark reads beside the job's wall time.
+pub fn record_phase(phase: &'static str, started: WallInstant) -> f64 {
+    let seconds = started.elapsed().as_secs_f64();
+    metrics::histogram!("alfe_job_phase_seconds", "phase" => phase).record(seconds);
+    seconds
 }
 
 /// Why a recalibration request cannot be queued.
@@ -122,7 +130,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     let request = job.request;
     let loading = WallInstant::now();
     let Window { star, orbit } = load_window(app, request.start, request.end).await?;
-    let load_s = loading.elapsed().as_secs_f64();
+    let load_s = record_phase("load", loading);
     let ground = app.settings().ground_installations;
     let params = job_params(app, &request);
     let limits = app.config().gates.limits();
@@ -142,7 +150,7 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
             star_samples = star.len(),
             orbit_samples = orbit.len(),
             load_s,
-            fit_s = fitting.elapsed().as_secs_f64(),
+            fit_s = record_phase("fit", fitting),
             "calibration computed"
         );
         let mut stored = new_calibration(&calibration, &params);
@@ -214,6 +222,7 @@ async fn with_absolute(
     }
     let fitting = WallInstant::now();
     let outcome = absolute::fit_for_job(app, request.end, &calibration).await?;
+    let fit_s = record_phase("absolute", fitting);
     match outcome.absolute {
         AbsoluteOutcome::Fitted(fitted) => {
             tracing::info!(
@@ -221,7 +230,7 @@ async fn with_absolute(
                 outliers = fitted.summary.outliers,
                 unusable = fitted.summary.unusable,
                 m_xy_px = fitted.summary.residual_px.m_xy,
-                fit_s = fitting.elapsed().as_secs_f64(),
+                fit_s,
                 "absolute correction computed"
             );
             calibration.absolute = Some(*fitted);

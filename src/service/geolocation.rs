@@ -10,6 +10,8 @@
 
 use std::sync::Arc;
 
+use nalgebra::{Rotation3, Vector3};
+
 use crate::app::{AccuracyRecord, App};
 use crate::catalog::{Selection, SelectionError, VersionView};
 use crate::domain::eop::EopTable;
@@ -120,20 +122,28 @@ pub async fn compensated_lines(
         .collect();
     let job = Job::load(app, pair, targets, Selection::Active).await?;
     job.run(move |job| {
-        Ok(versions
+        let mut per_view: Vec<Vec<LineAt>> = versions
             .iter()
-            .map(|view| {
-                let mut lines = job.lines_with(view);
-                job.targets
-                    .iter()
-                    .map(|target| match lines.at(target.t) {
-                        Ok(line) => Ok((line.compensated, line.arg_lat_deg)),
-                        Err(Refused::NoModel(reason)) => Err(reason),
-                        Err(Refused::Point(failure)) => Err(failure.to_string()),
-                    })
-                    .collect()
-            })
-            .collect())
+            .map(|_| Vec::with_capacity(job.targets.len()))
+            .collect();
+        let refused = |refused: Refused| match refused {
+            Refused::NoModel(reason) => reason,
+            Refused::Point(failure) => failure.to_string(),
+        };
+        for target in &job.targets {
+            let observed = job.observe(target.t);
+            for (view, lines) in versions.iter().zip(&mut per_view) {
+                lines.push(match &observed {
+                    Ok(observed) => job
+                        .line(observed, view)
+                        .map(|line| (line.compensated, line.arg_lat_deg))
+                        .map_err(refused),
+                    Err(Refused::NoModel(reason)) => Err(reason.clone()),
+                    Err(Refused::Point(failure)) => Err(failure.to_string()),
+                });
+            }
+        }
+        Ok(per_view)
     })
     .await
 }
@@ -223,72 +233,19 @@ impl Lines<'_> {
         {
             return Ok(line);
         }
-        let job = self.job;
-        let prepared = &job.prepared;
-        let track = prepared
-            .track()
-            .ok_or_else(|| PointFailure::Time(format!("no stored orbit around {t}")))?;
-        let (position, velocity) = track
-            .state_at(t)
-            .map_err(|e| PointFailure::Time(format!("outside the ingested orbit: {e}")))?;
-        let (a, b) = job.pair.sensors();
-        let max_gap_s = prepared.settings().max_telemetry_gap_s;
-        let smoothed = |s: Sensor| {
-            smoothed_at(
-                prepared.context().star.get(s),
-                t,
-                job.smoothing_s,
-                max_gap_s,
-            )
-            .map_err(|e| PointFailure::Time(format!("outside the ingested telemetry: {s}: {e}")))
-        };
-        let item = Item {
-            pair: job.pair,
-            t,
-            position: Position::FromOrbit,
-            quaternions: Some((smoothed(a)?, smoothed(b)?)),
-        };
-        let resolved =
-            prepared
-                .resolve_with(&item, self.versions)
-                .map_err(|failure| match failure {
-                    ItemFailure::NoModel(message) => Refused::NoModel(message),
-                    // Both the orbit and the star telemetry are looked up by the point's time:
-                    // that is what the client can change.
-                    ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
-                        PointFailure::Time(format!("outside the ingested telemetry: {reason}"))
-                            .into()
-                    }
-                    ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
-                })?;
-        let (compensated, arg_lat_deg) = (resolved.compensated, resolved.arg_lat_deg);
-        let base = LineGeometry {
-            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
-                t,
-                job.eop
-                    .as_deref()
-                    .and_then(|table| table.interpolate(t))
-                    .as_ref(),
-            ),
-            r_j2000_from_body: compensated.r_j2000_from_body_initial,
-            position_j2000_m: position,
-            velocity_j2000_mps: velocity,
-        };
-        let line = Line {
-            initial: base,
-            compensated: LineGeometry {
-                r_j2000_from_body: compensated.r_j2000_from_body,
-                ..base
-            },
-            absolute: compensated.absolute.as_ref().map(|a| LineGeometry {
-                r_j2000_from_body: a.r_j2000_from_body,
-                ..base
-            }),
-            arg_lat_deg,
-        };
+        let line = self.job.line(&self.job.observe(t)?, self.versions)?;
         self.last = Some((t, line));
         Ok(line)
     }
+}
+
+/// What a line's geometry needs that no version changes: the orbit state, the smoothed
+/// sensor attitudes and the Earth's orientation at the line's time.
+struct Observed {
+    item: Item,
+    position_j2000_m: Vector3<f64>,
+    velocity_j2000_mps: Vector3<f64>,
+    r_wgs84_from_j2000: Rotation3<f64>,
 }
 
 /// A point's failure, or the request's when no model serves it.
@@ -363,14 +320,85 @@ impl Job {
         }
     }
 
-    fn lines(&self) -> Lines<'_> {
-        self.lines_with(self.prepared.versions())
+    /// The version-independent part of the line at `t` (the smoothing dominates its cost,
+    /// so a caller comparing views computes it once).
+    fn observe(&self, t: Instant) -> Result<Observed, Refused> {
+        let prepared = &self.prepared;
+        let track = prepared
+            .track()
+            .ok_or_else(|| PointFailure::Time(format!("no stored orbit around {t}")))?;
+        let (position, velocity) = track
+            .state_at(t)
+            .map_err(|e| PointFailure::Time(format!("outside the ingested orbit: {e}")))?;
+        let (a, b) = self.pair.sensors();
+        let max_gap_s = prepared.settings().max_telemetry_gap_s;
+        let smoothed = |s: Sensor| {
+            smoothed_at(
+                prepared.context().star.get(s),
+                t,
+                self.smoothing_s,
+                max_gap_s,
+            )
+            .map_err(|e| PointFailure::Time(format!("outside the ingested telemetry: {s}: {e}")))
+        };
+        Ok(Observed {
+            item: Item {
+                pair: self.pair,
+                t,
+                position: Position::FromOrbit,
+                quaternions: Some((smoothed(a)?, smoothed(b)?)),
+            },
+            position_j2000_m: position,
+            velocity_j2000_mps: velocity,
+            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
+                t,
+                self.eop
+                    .as_deref()
+                    .and_then(|table| table.interpolate(t))
+                    .as_ref(),
+            ),
+        })
     }
 
-    fn lines_with<'a>(&'a self, versions: &'a VersionView) -> Lines<'a> {
+    /// The line of `observed` compensated with `versions`.
+    fn line(&self, observed: &Observed, versions: &VersionView) -> Result<Line, Refused> {
+        let resolved = self
+            .prepared
+            .resolve_with(&observed.item, versions)
+            .map_err(|failure| match failure {
+                ItemFailure::NoModel(message) => Refused::NoModel(message),
+                // Both the orbit and the star telemetry are looked up by the point's time:
+                // that is what the client can change.
+                ItemFailure::Position(reason) | ItemFailure::Telemetry(reason) => {
+                    PointFailure::Time(format!("outside the ingested telemetry: {reason}")).into()
+                }
+                ItemFailure::Version(reason) => PointFailure::Version(reason).into(),
+            })?;
+        let (compensated, arg_lat_deg) = (resolved.compensated, resolved.arg_lat_deg);
+        let base = LineGeometry {
+            r_wgs84_from_j2000: observed.r_wgs84_from_j2000,
+            r_j2000_from_body: compensated.r_j2000_from_body_initial,
+            position_j2000_m: observed.position_j2000_m,
+            velocity_j2000_mps: observed.velocity_j2000_mps,
+        };
+        Ok(Line {
+            initial: base,
+            compensated: LineGeometry {
+                r_j2000_from_body: compensated.r_j2000_from_body,
+                ..base
+            },
+            absolute: compensated.absolute.as_ref().map(|a| LineGeometry {
+                r_j2000_from_body: a.r_j2000_from_body,
+                ..base
+            }),
+            arg_lat_deg,
+        })
+    }
+
+    fn lines(&self) -> Lines<'_> {
         Lines {
             job: self,
-            versions,
+            versions: self.prepared.versions(),
             last: None,
         }
     }

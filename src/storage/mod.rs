@@ -22,10 +22,12 @@ mod absolute;
 mod batch;
 mod cached;
 mod ids;
+mod pg_copy;
 mod postgres;
 mod shared;
 mod sql;
 mod sqlite;
+mod sqlite_bulk;
 
 pub use absolute::{
     AbsoluteDetail, AbsoluteSummary, AbsoluteVersion, ImageSummary, NewAbsolute, PointResidual,

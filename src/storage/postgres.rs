@@ -27,6 +27,7 @@ use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
 use super::Retention;
 use super::batch::{REPLAYED, check_replay};
+use super::pg_copy;
 use super::shared::{
     self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_control_point_batch, plan_coverage,
     plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
@@ -716,7 +717,7 @@ fn is_unavailable_state(code: &str) -> bool {
         || matches!(code, "40001" | "40P01" | "55P03")
 }
 
-fn map_err(error: sqlx::Error) -> StoreError {
+pub(super) fn map_err(error: sqlx::Error) -> StoreError {
     if let sqlx::Error::Database(db) = &error {
         let code = db.code().unwrap_or_default();
         if is_unavailable_state(&code) {
@@ -846,17 +847,7 @@ impl TelemetryStore for PgStore {
         // `sensor = ANY(..)` the planner cannot use the key for a range of t, and every read,
         // even the 4 s one a single compensation needs, was a sequential scan of the whole day
         // partition (55 ms on this machine; 0.15 ms with it; a whole day is read as fast).
-        let rows: Vec<StarColumns> = sqlx::query_as(
-            "SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-             WHERE sensor = ANY('{1,2,3}'::smallint[]) AND t >= $1 AND t <= $2 \
-             ORDER BY t, sensor",
-        )
-        .bind(start.tai_nanos())
-        .bind(end.tai_nanos())
-        .fetch_all(&self.pool)
-        .await
-        .map_err(map_err)?;
-        rows.into_iter().map(star_from_columns).collect()
+        pg_copy::star_samples(&self.pool, start, end).await
     }
 
     async fn orbit_samples(
@@ -864,7 +855,7 @@ impl TelemetryStore for PgStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<OrbitSample>, StoreError> {
-        sql::orbit_samples(&self.pool, start, end).await
+        pg_copy::orbit_samples(&self.pool, start, end).await
     }
 
     async fn coverage(

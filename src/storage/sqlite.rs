@@ -34,6 +34,7 @@ use super::shared::{
     plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
 };
 use super::sql::{self, Dialect};
+use super::sqlite_bulk::BulkReader;
 use super::{
     AbsoluteDetail, AbsoluteId, AbsoluteVersion, Batch, ControlPointStore, DailyControlPoints,
     DailyCoverage, EopStore, IngestOutcome, InstallationId, InstallationVersion, Job, JobId,
@@ -99,6 +100,8 @@ pub struct SqliteStore {
     writer: SqlitePool,
     /// Read-only connections (the same pool as `writer` for an in-memory database).
     reader: SqlitePool,
+    /// Window reads of a database file, outside sqlx (none for an in-memory database).
+    windows: Option<BulkReader>,
 }
 
 impl SqliteStore {
@@ -129,6 +132,7 @@ impl SqliteStore {
             .await
             .map_err(map_err)?;
         MIGRATOR.run(&writer).await.map_err(map_migrate_err)?;
+        let windows = (!in_memory).then(|| BulkReader::new(options.get_filename().to_owned()));
         let reader = if in_memory {
             writer.clone()
         } else {
@@ -141,7 +145,11 @@ impl SqliteStore {
                 .await
                 .map_err(map_err)?
         };
-        Ok(Self { writer, reader })
+        Ok(Self {
+            writer,
+            reader,
+            windows,
+        })
     }
 
     /// Close both pools, waiting for connections to be returned (the last one checkpoints the
@@ -342,7 +350,7 @@ impl SqliteStore {
 
 /// SQLite result codes that mean "the database cannot serve now" rather than a bad request:
 /// BUSY, LOCKED, IOERR, FULL, CANTOPEN (primary codes; extended codes add high bits).
-fn is_unavailable_code(code: i64) -> bool {
+pub(super) fn is_unavailable_code(code: i64) -> bool {
     matches!(code & 0xff, 5 | 6 | 10 | 13 | 14)
 }
 
@@ -510,6 +518,9 @@ impl TelemetryStore for SqliteStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<StarSample>, StoreError> {
+        if let Some(windows) = &self.windows {
+            return windows.star_samples(start, end).await;
+        }
         // One index range per sensor (the key is (sensor, t)): `sensor IN (1, 2, 3)` makes
         // SQLite search the key once per sensor and return the rows by (sensor, t), merged
         // here, which is cheaper than letting SQLite sort a day of rows in a temporary B-tree.
@@ -540,7 +551,10 @@ impl TelemetryStore for SqliteStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<OrbitSample>, StoreError> {
-        sql::orbit_samples(&self.reader, start, end).await
+        match &self.windows {
+            Some(windows) => windows.orbit_samples(start, end).await,
+            None => sql::orbit_samples(&self.reader, start, end).await,
+        }
     }
 
     async fn coverage(
