@@ -271,7 +271,12 @@ def recalibrate(url, token, start, end):
             sys.exit("recalibration did not finish in 900 s")
         time.sleep(0.01)
     job["wall_s"] = round(time.perf_counter() - started, 3)
+    # The worker records "store" just after the commit that makes the job `succeeded`.
     after = phase_seconds(conn)
+    waited = time.perf_counter()
+    while after.get("store") == before.get("store") and time.perf_counter() - waited < 2:
+        time.sleep(0.01)
+        after = phase_seconds(conn)
     job["phases_s"] = {k: round(v - before.get(k, 0.0), 3) for k, v in sorted(after.items())}
     return job
 

@@ -371,18 +371,21 @@ impl Smoother {
     }
 }
 
-/// Replace one occurrence of `old` in the sorted `sorted` by `new`, keeping it sorted.
+/// Replace one occurrence of `old` in the sorted `sorted` by `new`, keeping it sorted: the
+/// values between the two places move over by one (a `memmove`, not a loop of swaps, whose
+/// compares the branch predictor cannot guess on noise).
 fn replace_sorted(sorted: &mut [f64], old: f64, new: f64) {
-    let mut at = sorted.partition_point(|s| s.total_cmp(&old).is_lt());
-    sorted[at] = new;
-    while at > 0 && sorted[at - 1].total_cmp(&new).is_gt() {
-        sorted.swap(at - 1, at);
-        at -= 1;
-    }
-    while at + 1 < sorted.len() && sorted[at + 1].total_cmp(&new).is_lt() {
-        sorted.swap(at, at + 1);
-        at += 1;
-    }
+    let from = sorted.partition_point(|s| s.total_cmp(&old).is_lt());
+    let to = if new.total_cmp(&old).is_ge() {
+        let to = from + sorted[from + 1..].partition_point(|s| s.total_cmp(&new).is_lt());
+        sorted.copy_within(from + 1..to + 1, from);
+        to
+    } else {
+        let to = sorted[..from].partition_point(|s| s.total_cmp(&new).is_le());
+        sorted.copy_within(to..from, to + 1);
+        to
+    };
+    sorted[to] = new;
 }
 
 /// [`symmetric_window`] of every row of a run, in one forward sweep: both of a window's
@@ -485,6 +488,22 @@ mod tests {
             let mut window = x[w.clone()].to_vec();
             window.sort_by(f64::total_cmp);
             assert_eq!(fast[i], window[window.len() / 2], "row {i}");
+        }
+    }
+
+    #[test]
+    fn replace_sorted_equals_replacing_then_sorting() {
+        let base = [1.0, 2.0, 2.0, 3.0, 5.0];
+        for old in [1.0, 2.0, 3.0, 5.0] {
+            for new in [0.0, 1.0, 2.0, 2.5, 3.0, 5.0, 6.0] {
+                let mut fast = base.to_vec();
+                replace_sorted(&mut fast, old, new);
+                let mut slow = base.to_vec();
+                let at = slow.iter().position(|&v| v == old).expect("old is held");
+                slow[at] = new;
+                slow.sort_by(f64::total_cmp);
+                assert_eq!(fast, slow, "{old} -> {new}");
+            }
         }
     }
 

@@ -37,14 +37,25 @@ impl AlignedTelemetry {
     /// Join samples on exact timestamps (the sensors of one satellite share its clock).
     /// Samples may come in any order; of a repeated `(sensor, t)` the first valid one is kept.
     pub fn from_samples(samples: &[StarSample]) -> Self {
-        let mut order: Vec<usize> = (0..samples.len()).collect();
+        let key = |s: &StarSample| (s.t, s.sensor);
         // Stores and the simulator deliver samples already in this order.
-        if !samples.is_sorted_by_key(|s| (s.t, s.sensor)) {
-            order.sort_by_key(|&i| (samples[i].t, samples[i].sensor));
+        if samples.is_sorted_by_key(key) {
+            return Self::from_ordered(samples.iter());
         }
-        let mut out = Self::default();
-        for i in order {
-            let s = &samples[i];
+        let mut ordered: Vec<&StarSample> = samples.iter().collect();
+        ordered.sort_by_key(|s| key(s));
+        Self::from_ordered(ordered.into_iter())
+    }
+
+    fn from_ordered<'s>(samples: impl ExactSizeIterator<Item = &'s StarSample>) -> Self {
+        // Three sensors a row, as a day at 4 Hz comes: reserved once, not grown by doubling.
+        let rows = samples.len().div_ceil(Sensor::ALL.len());
+        let mut out = Self {
+            t: Vec::with_capacity(rows),
+            q_j2000_from_sensor: PerSensor::from_fn(|_| Vec::with_capacity(rows)),
+            valid: PerSensor::from_fn(|_| Vec::with_capacity(rows)),
+        };
+        for s in samples {
             if out.t.last() != Some(&s.t) {
                 out.t.push(s.t);
                 for sensor in Sensor::ALL {

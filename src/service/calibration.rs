@@ -144,13 +144,15 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
                 source,
             }
         })?;
+        // Recorded before the log line: a disabled event does not evaluate its fields.
+        let fit_s = record_phase("fit", fitting);
         // Operators (and scripts/scale_run.py) read where a job's time goes from this line.
         tracing::info!(
             job = %job_id,
             star_samples = star.len(),
             orbit_samples = orbit.len(),
             load_s,
-            fit_s = record_phase("fit", fitting),
+            fit_s,
             "calibration computed"
         );
         let mut stored = new_calibration(&calibration, &params);

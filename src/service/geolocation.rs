@@ -6,6 +6,9 @@
 //! through the catalog ([`Prepared::resolve`]); the satellite's J2000 state comes from the
 //! stored orbit (Hermite). The Earth's orientation is `frames::r_wgs84_from_j2000` with the
 //! stored EOP when they cover the request's times; otherwise UT1 = UTC, no polar motion.
+//! Many points spread over a few hours or days share one hourly table of it
+//! ([`EarthRotation`], within 4e-13 rad of `c2t06a`): the full IAU 2006/2000A series at every
+//! point was most of a recalibration job's time.
 //! Light is a physical signal ([`LightModel::default`]).
 
 use std::sync::Arc;
@@ -15,7 +18,7 @@ use nalgebra::{Rotation3, Vector3};
 use crate::app::{AccuracyRecord, App};
 use crate::catalog::{Selection, SelectionError, VersionView};
 use crate::domain::eop::EopTable;
-use crate::domain::frames::{self, EarthOrientation};
+use crate::domain::frames::{EarthOrientation, EarthRotation};
 use crate::domain::geolocation::{
     AccuracyStats, Camera, Geodetic, LightModel, LineGeometry, accuracy_stats, geolocate,
     point_error_px,
@@ -272,10 +275,32 @@ fn missed(e: crate::domain::Error) -> Refused {
     PointFailure::Sample(e.to_string()).into()
 }
 
+/// Spacing of the Earth-rotation table: its cubic stays within 1e-14 rad of the series.
+const EARTH_ROTATION_STEP_S: f64 = 3_600.0;
+
+/// An hourly table of the Earth's orientation over the targets' times, when it costs fewer
+/// series evaluations (one per node) than the targets, and the stored EOP cover all of them
+/// or none (a table applies EOP everywhere or nowhere; with partial cover each point takes
+/// them where they reach).
+fn earth_rotation_over(targets: &[Target], eop: Option<&EopTable>) -> Option<EarthRotation> {
+    let first = targets.iter().map(|target| target.t).min()?;
+    let last = targets.iter().map(|target| target.t).max()?;
+    let (t0, t1) = (first.plus_seconds(-1.0), last.plus_seconds(1.0));
+    let nodes = t1.seconds_since(t0) / EARTH_ROTATION_STEP_S + 4.0;
+    if nodes >= targets.len() as f64 || eop.is_some_and(|table| !table.covers(t0, t1)) {
+        return None;
+    }
+    // A hole in the EOP table refuses the table; each point then takes the series.
+    EarthRotation::new(t0, t1, EARTH_ROTATION_STEP_S, eop).ok()
+}
+
 /// The shared inputs of a request's computation, owned so it can move to a blocking thread.
 struct Job {
     pair: Pair,
     eop: Option<Arc<EopTable>>,
+    /// The Earth's orientation over the targets' times, when a table is cheaper than the
+    /// series at each target.
+    earth_rotation: Option<EarthRotation>,
     targets: Vec<Target>,
     prepared: Prepared,
     smoothing_s: f64,
@@ -299,6 +324,7 @@ impl Job {
         Ok(Self {
             pair,
             eop: app.eop_table(),
+            earth_rotation: None,
             prepared: Prepared::load_around(app, items, margin, selection).await?,
             smoothing_s,
             targets,
@@ -306,17 +332,23 @@ impl Job {
         })
     }
 
-    /// Runs `f` here for small jobs, on a blocking thread for large ones.
+    /// Runs `f` here for small jobs, on a blocking thread for large ones, with the Earth's
+    /// orientation tabulated first where that pays.
     async fn run<T: Send + 'static>(
-        self,
+        mut self,
         f: impl FnOnce(&Self) -> Result<T, GeolocationError> + Send + 'static,
     ) -> Result<T, GeolocationError> {
-        if self.targets.len() >= BLOCKING_THRESHOLD {
-            tokio::task::spawn_blocking(move || f(&self))
+        let large = self.targets.len() >= BLOCKING_THRESHOLD;
+        let compute = move || {
+            self.earth_rotation = earth_rotation_over(&self.targets, self.eop.as_deref());
+            f(&self)
+        };
+        if large {
+            tokio::task::spawn_blocking(compute)
                 .await
                 .map_err(|e| GeolocationError::Task(e.to_string()))?
         } else {
-            f(&self)
+            compute()
         }
     }
 
@@ -350,14 +382,18 @@ impl Job {
             },
             position_j2000_m: position,
             velocity_j2000_mps: velocity,
-            r_wgs84_from_j2000: frames::r_wgs84_from_j2000(
-                t,
-                self.eop
-                    .as_deref()
-                    .and_then(|table| table.interpolate(t))
-                    .as_ref(),
-            ),
+            r_wgs84_from_j2000: self.orientation(t).r_wgs84_from_j2000,
         })
+    }
+
+    /// The Earth's orientation at `t`: from the table when it spans `t`, else exact with the
+    /// stored EOP where they reach.
+    fn orientation(&self, t: Instant) -> EarthOrientation {
+        if let Some(orientation) = self.earth_rotation.as_ref().and_then(|e| e.at(t).ok()) {
+            return orientation;
+        }
+        let eop = self.eop.as_deref().and_then(|table| table.interpolate(t));
+        EarthOrientation::exact(t, eop.as_ref())
     }
 
     /// The line of `observed` compensated with `versions`.
@@ -458,15 +494,10 @@ impl Job {
         for (index, (target, reference)) in self.targets.iter().zip(references).enumerate() {
             let errors = lines.at(target.t).and_then(|line| {
                 // The ground-track direction: the satellite's Earth-fixed velocity.
-                let eop = self
-                    .eop
-                    .as_deref()
-                    .and_then(|table| table.interpolate(target.t));
-                let (_, track) = EarthOrientation::exact(target.t, eop.as_ref())
-                    .state_wgs84_from_j2000(
-                        &line.initial.position_j2000_m,
-                        &line.initial.velocity_j2000_mps,
-                    );
+                let (_, track) = self.orientation(target.t).state_wgs84_from_j2000(
+                    &line.initial.position_j2000_m,
+                    &line.initial.velocity_j2000_mps,
+                );
                 let error = |geometry: &LineGeometry| {
                     geolocate(
                         geometry,
