@@ -57,11 +57,17 @@ impl Instant {
         self.0 as f64 * 1e-9
     }
 
-    /// Elapsed SI seconds from `earlier` to `self`. In 128 bits: two representable instants
-    /// can be further apart than 64 bits of nanoseconds hold (a request may name both ends
-    /// of the span).
+    /// Elapsed SI seconds from `earlier` to `self`. In 128 bits when 64 overflow: two
+    /// representable instants can be further apart than 64 bits of nanoseconds hold (a
+    /// request may name both ends of the span). The common case stays in 64 bits, whose
+    /// conversion to `f64` is one instruction (the 128-bit one is a library call, and this
+    /// runs a few million times a calibration); both round to the nearest `f64`.
     pub fn seconds_since(self, earlier: Instant) -> f64 {
-        (i128::from(self.0) - i128::from(earlier.0)) as f64 * 1e-9
+        let nanos = match self.0.checked_sub(earlier.0) {
+            Some(nanos) => nanos as f64,
+            None => (i128::from(self.0) - i128::from(earlier.0)) as f64,
+        };
+        nanos * 1e-9
     }
 
     /// `self` shifted by `seconds` (rounded to the nanosecond), saturating at the ends of

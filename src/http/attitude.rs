@@ -359,9 +359,12 @@ fn refused(e: BatchError) -> ApiError {
     })
 }
 
-/// A result's JSON is about 455 bytes; buffers are sized for all of a chunk's results at
-/// once, so a 45 MB answer is not grown by doubling (each growth copies what was written).
-const RESULT_JSON_BYTES: usize = 512;
+/// A result's JSON is 528–533 bytes with an absolute version (the HTTP benchmark's 100 000
+/// items answer in 52.9–53.3 MB); buffers are sized for all of a chunk's results at once, so
+/// the answer is not grown by doubling (each growth copies all that was written, and at 512
+/// bytes a result the last growth copied a whole chunk). Pages never written are never
+/// touched, so the slack costs nothing.
+const RESULT_JSON_BYTES: usize = 640;
 
 /// `{"results": [..]}` for a batch: each chunk of items is compensated and serialised on
 /// its own thread, and the chunks sent in request order as they are. Serialising is most

@@ -133,10 +133,16 @@ pub async fn compensated_lines(
             Refused::NoModel(reason) => reason,
             Refused::Point(failure) => failure.to_string(),
         };
+        // Points of one image line share its time (control points come by time): their
+        // smoothed attitude and orbit state are found once.
+        let mut last: Option<(Instant, Result<Observed, Refused>)> = None;
         for target in &job.targets {
-            let observed = job.observe(target.t);
+            if last.as_ref().is_none_or(|(t, _)| *t != target.t) {
+                last = Some((target.t, job.observe(target.t)));
+            }
+            let (_, observed) = last.as_ref().expect("set for this time");
             for (view, lines) in versions.iter().zip(&mut per_view) {
-                lines.push(match &observed {
+                lines.push(match observed {
                     Ok(observed) => job
                         .line(observed, view)
                         .map(|line| (line.compensated, line.arg_lat_deg))

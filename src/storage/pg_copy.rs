@@ -17,6 +17,10 @@ use crate::domain::{Instant, OrbitSample, StarSample};
 const SIGNATURE: &[u8; 11] = b"PGCOPY\n\xff\r\n\0";
 
 /// Star samples with `start <= t <= end`, by `(t, sensor)`, in one snapshot (one statement).
+///
+/// Sorted here, not by the server: `ORDER BY t, sensor` spills a day's rows to a disk sort
+/// (1.3 s of PostgreSQL's time against 0.76 s without, on the 2-core machine), while the rows
+/// come in key order per sensor, three sorted runs the stable sort merges in linear time.
 pub(super) async fn star_samples(
     pool: &PgPool,
     start: Instant,
@@ -25,8 +29,8 @@ pub(super) async fn star_samples(
     // COPY takes no parameters; the bounds are integers formatted by us.
     let statement = format!(
         "COPY (SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-         WHERE sensor = ANY('{{1,2,3}}'::smallint[]) AND t >= {} AND t <= {} \
-         ORDER BY t, sensor) TO STDOUT (FORMAT binary)",
+         WHERE sensor = ANY('{{1,2,3}}'::smallint[]) AND t >= {} AND t <= {}) \
+         TO STDOUT (FORMAT binary)",
         start.tai_nanos(),
         end.tai_nanos()
     );
@@ -38,7 +42,13 @@ pub(super) async fn star_samples(
         Ok(())
     })
     .await?;
-    Ok(samples)
+    // Off the async workers: a day is 10⁶ samples.
+    tokio::task::spawn_blocking(move || {
+        samples.sort_by_key(|s| (s.t, s.sensor));
+        samples
+    })
+    .await
+    .map_err(|e| StoreError::Other(format!("sorting a window read failed: {e}")))
 }
 
 /// Orbit samples with `start <= t <= end`, by `t`.
