@@ -542,3 +542,52 @@ impl Job {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::domain::eop::parse_finals2000a;
+    use crate::domain::frames::rotation_angle_between;
+
+    fn every_minute_for_a_day(start: &str) -> Vec<Target> {
+        let start: Instant = start.parse().expect("a valid time");
+        (0..1440)
+            .map(|k| Target {
+                t: start.plus_seconds(60.0 * f64::from(k)),
+                sample: 0.0,
+                height_m: 0.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_earth_rotation_table_is_used_where_it_pays_and_the_eop_cover_every_point() {
+        let eop = parse_finals2000a(include_str!(
+            "../../tests/fixtures/finals2000A_2021_2023.txt"
+        ))
+        .expect("the fixture parses");
+        let day = every_minute_for_a_day("2022-03-04T00:00:00Z");
+        let table = earth_rotation_over(&day, Some(&eop)).expect("a day of points pays");
+        for target in day.iter().step_by(97) {
+            let exact = EarthOrientation::exact(target.t, eop.interpolate(target.t).as_ref());
+            let tabulated = table.at(target.t).expect("inside the table");
+            let angle =
+                rotation_angle_between(&exact.r_wgs84_from_j2000, &tabulated.r_wgs84_from_j2000);
+            assert!(angle < 1e-12, "{}: {angle:e} rad", target.t);
+        }
+        // Two points a year apart: 8 760 nodes would cost more than the series at each.
+        let year_apart = [
+            day[0],
+            Target {
+                t: day[0].t.plus_seconds(365.0 * 86_400.0),
+                ..day[0]
+            },
+        ];
+        assert!(earth_rotation_over(&year_apart, Some(&eop)).is_none());
+        // The fixture ends 2024-01-02: with EOP for only part of the points, none is tabulated.
+        let past_the_table = every_minute_for_a_day("2024-01-01T12:00:00Z");
+        assert!(earth_rotation_over(&past_the_table, Some(&eop)).is_none());
+        assert!(earth_rotation_over(&past_the_table, None).is_some());
+        assert!(earth_rotation_over(&[], None).is_none());
+    }
+}
