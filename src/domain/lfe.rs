@@ -305,9 +305,9 @@ impl Smoother {
     /// (the symmetric truncation grows or shrinks them by two rows a step), so one
     /// sorted buffer slides along the series.
     ///
-    /// Inside a run the window slides by one row: the value leaving is overwritten by the
-    /// one entering, which then moves to its place, O(w) compares on a small array and
-    /// no allocation. Only at run edges does the window grow or shrink.
+    /// Inside a run the window slides by one row: the value leaving is replaced by the one
+    /// entering ([`replace_sorted`]: two binary searches and one move of the values between,
+    /// no allocation). Only at run edges does the window grow or shrink.
     fn running_medians(&self, x: &[f64]) -> Vec<f64> {
         let mut sorted: Vec<f64> = Vec::new();
         let mut held = 0..0;
