@@ -18,9 +18,10 @@ const SIGNATURE: &[u8; 11] = b"PGCOPY\n\xff\r\n\0";
 
 /// Star samples with `start <= t <= end`, by `(t, sensor)`, in one snapshot (one statement).
 ///
-/// Sorted here, not by the server: `ORDER BY t, sensor` spills a day's rows to a disk sort
-/// (1.3 s of PostgreSQL's time against 0.76 s without, on the 2-core machine), while the rows
-/// come in key order per sensor, three sorted runs the stable sort merges in linear time.
+/// Sorted here, not by the server: with the default `work_mem`, `ORDER BY t, sensor` spills a
+/// day's rows to a disk sort (a psql `\copy` of a synthetic day took 1.33 s with it and 0.76 s
+/// without, by hand on the 2-core machine). The rows come in whatever order the plan reads
+/// them; the stable sort takes runs already in order as they are.
 pub(super) async fn star_samples(
     pool: &PgPool,
     start: Instant,

@@ -3,8 +3,8 @@
 //! sqlx's SQLite driver runs each connection on a worker thread and hands every row to the
 //! async side as owned values through a channel; for the ~10⁶ rows of a calibration day that
 //! hand-off was the read's cost (3.9 s of a 4.7 s job). Stepping the same statement in
-//! place and building the samples as the rows go by reads the day an order of magnitude
-//! faster. Both drivers link the same SQLite, and under WAL a read-only connection of its
+//! place and building the samples as the rows go by reads the day in about a quarter of
+//! that (the job's load phase in BENCHMARKS.md). Both drivers link the same SQLite, and under WAL a read-only connection of its
 //! own never waits for the writer; one statement still reads one snapshot.
 
 use std::path::PathBuf;
