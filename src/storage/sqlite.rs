@@ -155,6 +155,9 @@ impl SqliteStore {
     /// Close both pools, waiting for connections to be returned (the last one checkpoints the
     /// WAL into the database file).
     pub async fn close(&self) {
+        if let Some(windows) = &self.windows {
+            windows.close();
+        }
         self.reader.close().await;
         self.writer.close().await;
     }

@@ -35,6 +35,12 @@ impl BulkReader {
         }
     }
 
+    /// Close the idle connections, so that the pools' last connection is the database's last
+    /// and checkpoints the WAL as it closes.
+    pub(super) fn close(&self) {
+        self.idle.lock().expect("no panic holds the lock").clear();
+    }
+
     /// Star samples with `start <= t <= end`, by `(t, sensor)`.
     pub(super) async fn star_samples(
         &self,
