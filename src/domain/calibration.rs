@@ -141,9 +141,14 @@ pub fn calibrate(
             spline_cv,
         })
     };
+    // The two pairs' fits share nothing: side by side when two cores are allowed.
+    let (ss12, ss13) = super::parallel::join(
+        || fit_pair(&lfe.smoothed.ss12),
+        || fit_pair(&lfe.smoothed.ss13),
+    );
     let models = PerModelPair {
-        ss12: fit_pair(&lfe.smoothed.ss12)?,
-        ss13: fit_pair(&lfe.smoothed.ss13)?,
+        ss12: ss12?,
+        ss13: ss13?,
     };
     let (first, last) = (lfe.t[0], lfe.t[lfe.len() - 1]);
     Ok(Calibration {

@@ -234,11 +234,25 @@ pub fn extract_lfe(
         config.median_half_window_s,
         config.mean_half_window_s,
     );
-    series.smoothed = PerModelPair {
-        ss12: smoother.smooth_angles(&series.raw.ss12),
-        ss13: smoother.smooth_angles(&series.raw.ss13),
+    // Eq (7)'s nine channels (three angles of each non-reference pair, three boresight
+    // angles) are independent: smoothed side by side on the allowed cores.
+    let mut channels: Vec<Vec<f64>> = Vec::with_capacity(9);
+    for raw in [&series.raw.ss12, &series.raw.ss13] {
+        channels.extend((0..3).map(|k| raw.iter().map(|v| v.to_array()[k]).collect()));
+    }
+    channels.extend(Pair::ALL.map(|pair| std::mem::take(angle_raw.get_mut(pair))));
+    let mut smoothed = super::parallel::map(channels, |x| smoother.smooth(&x)).into_iter();
+    let mut angles = || {
+        let [yaw, roll, pitch] = [0; 3].map(|_| smoothed.next().expect("nine channels"));
+        (0..yaw.len())
+            .map(|i| YawRollPitch::from_array([yaw[i], roll[i], pitch[i]]))
+            .collect()
     };
-    series.boresight_angle_arcsec = PerPair::from_fn(|pair| smoother.smooth(angle_raw.get(pair)));
+    series.smoothed = PerModelPair {
+        ss12: angles(),
+        ss13: angles(),
+    };
+    series.boresight_angle_arcsec = PerPair::from_fn(|_| smoothed.next().expect("nine channels"));
     Ok(series)
 }
 
@@ -334,16 +348,6 @@ impl Smoother {
                 held = w.clone();
                 sorted[sorted.len() / 2]
             })
-            .collect()
-    }
-
-    fn smooth_angles(&self, values: &[YawRollPitch]) -> Vec<YawRollPitch> {
-        let channels = [0, 1, 2].map(|k| {
-            let x: Vec<f64> = values.iter().map(|v| v.to_array()[k]).collect();
-            self.smooth(&x)
-        });
-        (0..values.len())
-            .map(|i| YawRollPitch::from_array([channels[0][i], channels[1][i], channels[2][i]]))
             .collect()
     }
 

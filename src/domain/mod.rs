@@ -1,7 +1,8 @@
 //! The pure core: the paper's method, its conventions and a simulator to prove it.
 //!
 //! Nothing in here does IO, spawns tasks or touches a database; the service
-//! layers call into it with validated values and get plain data back.
+//! layers call into it with validated values and get plain data back. Independent
+//! pieces of one computation may run side by side on scoped threads ([`parallel`]).
 
 pub mod absolute;
 pub mod attitude;
@@ -17,6 +18,7 @@ pub mod lfe;
 pub mod lifecycle;
 pub mod model;
 pub mod orbit;
+pub mod parallel;
 pub mod rotation;
 pub mod sensor;
 pub mod simulator;

@@ -279,3 +279,34 @@ async fn list_events(State(app): State<App>) -> ApiResult<Json<Vec<StatusEventDt
     let events = lifecycle::events(&app, EVENTS_LISTED).await?;
     Ok(Json(events.into_iter().map(Into::into).collect()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn read(body: &str) -> Result<Option<String>, (StatusCode, &'static str)> {
+        reason(&Bytes::copy_from_slice(body.as_bytes())).map_err(|e| (e.status, e.code))
+    }
+
+    #[test]
+    fn every_body_the_schema_admits_is_read_and_others_are_refused_with_a_4xx() {
+        for (body, expected) in [
+            ("", None),
+            (" \n", None),
+            ("null", None),
+            ("{}", None),
+            (r#"{"reason": null}"#, None),
+            (r#"{"reason": "checked by hand"}"#, Some("checked by hand")),
+        ] {
+            assert_eq!(read(body), Ok(expected.map(String::from)), "{body:?}");
+        }
+        assert_eq!(
+            read("\u{fffd}F\u{fffd}E"),
+            Err((StatusCode::BAD_REQUEST, "malformed_json"))
+        );
+        let (status, _) = read(r#"{"why": "no"}"#).unwrap_err();
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+        let (status, _) = read(r#"{"reason": 3}"#).unwrap_err();
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    }
+}

@@ -11,6 +11,7 @@
 //! point was most of a recalibration job's time.
 //! Light is a physical signal ([`LightModel::default`]).
 
+use std::ops::Range;
 use std::sync::Arc;
 
 use nalgebra::{Rotation3, Vector3};
@@ -23,6 +24,7 @@ use crate::domain::geolocation::{
     AccuracyStats, Camera, Geodetic, LightModel, LineGeometry, accuracy_stats, geolocate,
     point_error_px,
 };
+use crate::domain::parallel;
 use crate::domain::smoothing::smoothed_at;
 use crate::domain::{Instant, Pair, Sensor};
 use crate::service::compensation::{
@@ -125,36 +127,44 @@ pub async fn compensated_lines(
         .collect();
     let job = Job::load(app, pair, targets, Selection::Active).await?;
     job.run(move |job| {
+        // A large job (on a blocking thread) takes one share of the points per core, cut
+        // where the time changes so that the points of one line stay in one share.
+        let threads = if job.targets.len() >= BLOCKING_THRESHOLD {
+            parallel::cores()
+        } else {
+            1
+        };
+        let shares = time_shares(&job.targets, threads);
         let mut per_view: Vec<Vec<LineAt>> = versions
             .iter()
             .map(|_| Vec::with_capacity(job.targets.len()))
             .collect();
-        let refused = |refused: Refused| match refused {
-            Refused::NoModel(reason) => reason,
-            Refused::Point(failure) => failure.to_string(),
-        };
-        // Points of one image line share its time (control points come by time): their
-        // smoothed attitude and orbit state are found once.
-        let mut last: Option<(Instant, Result<Observed, Refused>)> = None;
-        for target in &job.targets {
-            if last.as_ref().is_none_or(|(t, _)| *t != target.t) {
-                last = Some((target.t, job.observe(target.t)));
-            }
-            let (_, observed) = last.as_ref().expect("set for this time");
-            for (view, lines) in versions.iter().zip(&mut per_view) {
-                lines.push(match observed {
-                    Ok(observed) => job
-                        .line(observed, view)
-                        .map(|line| (line.compensated, line.arg_lat_deg))
-                        .map_err(refused),
-                    Err(Refused::NoModel(reason)) => Err(reason.clone()),
-                    Err(Refused::Point(failure)) => Err(failure.to_string()),
-                });
+        for share in parallel::map(shares, |range| {
+            job.lines_with(&job.targets[range], &versions)
+        }) {
+            for (all, lines) in per_view.iter_mut().zip(share) {
+                all.extend(lines);
             }
         }
         Ok(per_view)
     })
     .await
+}
+
+/// Up to `count` contiguous ranges covering `targets`, each ending where the time changes.
+fn time_shares(targets: &[Target], count: usize) -> Vec<Range<usize>> {
+    let share = targets.len().div_ceil(count.max(1)).max(1);
+    let mut shares = Vec::with_capacity(count);
+    let mut start = 0;
+    while start < targets.len() {
+        let mut end = (start + share).min(targets.len());
+        while end < targets.len() && targets[end].t == targets[end - 1].t {
+            end += 1;
+        }
+        shares.push(start..end);
+        start = end;
+    }
+    shares
 }
 
 /// Eq (16–17) over the check points, before and after compensation.
@@ -390,6 +400,38 @@ impl Job {
             velocity_j2000_mps: velocity,
             r_wgs84_from_j2000: self.orientation(t).r_wgs84_from_j2000,
         })
+    }
+
+    /// The line of each target compensated with each of `versions` (one list per view).
+    fn lines_with(&self, targets: &[Target], versions: &[Arc<VersionView>]) -> Vec<Vec<LineAt>> {
+        let mut per_view: Vec<Vec<LineAt>> = versions
+            .iter()
+            .map(|_| Vec::with_capacity(targets.len()))
+            .collect();
+        let refused = |refused: Refused| match refused {
+            Refused::NoModel(reason) => reason,
+            Refused::Point(failure) => failure.to_string(),
+        };
+        // Points of one image line share its time (control points come by time): their
+        // smoothed attitude and orbit state are found once.
+        let mut last: Option<(Instant, Result<Observed, Refused>)> = None;
+        for target in targets {
+            if last.as_ref().is_none_or(|(t, _)| *t != target.t) {
+                last = Some((target.t, self.observe(target.t)));
+            }
+            let (_, observed) = last.as_ref().expect("set for this time");
+            for (view, lines) in versions.iter().zip(&mut per_view) {
+                lines.push(match observed {
+                    Ok(observed) => self
+                        .line(observed, view)
+                        .map(|line| (line.compensated, line.arg_lat_deg))
+                        .map_err(refused),
+                    Err(Refused::NoModel(reason)) => Err(reason.clone()),
+                    Err(Refused::Point(failure)) => Err(failure.to_string()),
+                });
+            }
+        }
+        per_view
     }
 
     /// The Earth's orientation at `t`: from the table when it spans `t`, else exact with the
