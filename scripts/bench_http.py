@@ -248,11 +248,12 @@ def phase_seconds(conn):
     return sums
 
 
-def recalibrate(url, token, start, end):
+def recalibrate(url, token, start, end, server_log=None):
     """One recalibration timed as a client sees it: from the POST to `succeeded`.
 
     The job's phases (load, fit, absolute, store) are the server's own histograms, read from
-    /metrics before and after, so the breakdown is of this job alone."""
+    /metrics before and after, so the breakdown is of this job alone. With the server's log,
+    also the star samples the job read (its "calibration computed" line)."""
     conn, _ = connection(url)
     auth = {"authorization": f"Bearer {token}"}
     before = phase_seconds(conn)
@@ -278,6 +279,10 @@ def recalibrate(url, token, start, end):
         time.sleep(0.01)
         after = phase_seconds(conn)
     job["phases_s"] = {k: round(v - before.get(k, 0.0), 3) for k, v in sorted(after.items())}
+    if server_log:
+        text = re.sub(r"\x1b\[[0-9;]*m", "", open(server_log, encoding="utf-8", errors="replace").read())
+        counts = re.findall(r"job=%s\b.*star_samples=(\d+)" % re.escape(job_id), text)
+        job["star_samples"] = int(counts[-1]) if counts else None
     return job
 
 
@@ -420,6 +425,34 @@ def load(path):
         return json.loads(fh.read())
 
 
+def target_ratios(out, backend):
+    """Target 3 on `backend`: medians over the alternated wrk rounds, alfe against the baseline
+    (None when the run has no such rounds)."""
+    wrk_dir = os.path.join(out, "wrk")
+    files = [f for f in os.listdir(wrk_dir) if f.startswith(f"{backend}-target-") and f.endswith(".json")]
+    rounds = sorted({int(re.search(r"-r(\d+)-", f).group(1)) for f in files})
+    if not rounds:
+        return None
+    a = [load(os.path.join(wrk_dir, f"{backend}-target-r{k}-alfe.json")) for k in rounds]
+    b = [load(os.path.join(wrk_dir, f"{backend}-target-r{k}-baseline.json")) for k in rounds]
+    med = lambda xs, key: statistics.median(x[key] for x in xs)
+    rr = med(a, "rps") / med(b, "rps")
+    pr = med(a, "p99_ms") / med(b, "p99_ms")
+    errors = sum(sum(x["errors"].values()) for x in a)
+    return {
+        "rounds": len(rounds),
+        "alfe_rps": med(a, "rps"),
+        "alfe_p99_ms": med(a, "p99_ms"),
+        "baseline_rps": med(b, "rps"),
+        "baseline_p99_ms": med(b, "p99_ms"),
+        "rps_ratio": rr,
+        "p99_ratio": pr,
+        "cpu_ratio": med(a, "server_cpu_us_per_request") / med(b, "server_cpu_us_per_request"),
+        "others": statistics.median(x["others_share_of_machine"] for x in a + b),
+        "met": rr >= 0.5 and pr <= 1.5 and errors == 0,
+    }
+
+
 def summary(out):
     """Markdown tables of one run, with the ratios against the baselines of the same run."""
     lines = []
@@ -521,23 +554,15 @@ def summary(out):
         w("| backend | rounds | alfe req/s (median) | alfe p99 ms (median) | baseline req/s (median) | baseline p99 ms (median) | req/s ratio | p99 ratio | alfe / baseline server CPU per request | others' share of the CPU |")
         w("|---|---|---|---|---|---|---|---|---|---|")
         for backend in ("sqlite", "postgres"):
-            rounds = sorted({int(re.search(r"-r(\d+)-", f).group(1)) for f in target if f.startswith(backend + "-")})
-            if not rounds:
+            r = target_ratios(out, backend)
+            if not r:
                 continue
-            a = [load(os.path.join(wrk_dir, f"{backend}-target-r{k}-alfe.json")) for k in rounds]
-            b = [load(os.path.join(wrk_dir, f"{backend}-target-r{k}-baseline.json")) for k in rounds]
-            med = lambda xs, key: statistics.median(x[key] for x in xs)
-            rr = med(a, "rps") / med(b, "rps")
-            pr = med(a, "p99_ms") / med(b, "p99_ms")
-            cpu = med(a, "server_cpu_us_per_request") / med(b, "server_cpu_us_per_request")
-            others = statistics.median(x["others_share_of_machine"] for x in a + b)
-            errors = sum(sum(x["errors"].values()) for x in a)
-            w(f"| {backend} | {len(rounds)} | {med(a, 'rps'):,.0f} | {med(a, 'p99_ms'):.2f} | {med(b, 'rps'):,.0f} | "
-              f"{med(b, 'p99_ms'):.2f} | **{rr:.2f}** | **{pr:.2f}** | {cpu:.2f} | {others:.0%} |")
-            met = rr >= 0.5 and pr <= 1.5 and errors == 0
+            rr, pr = r["rps_ratio"], r["p99_ratio"]
+            w(f"| {backend} | {r['rounds']} | {r['alfe_rps']:,.0f} | {r['alfe_p99_ms']:.2f} | {r['baseline_rps']:,.0f} | "
+              f"{r['baseline_p99_ms']:.2f} | **{rr:.2f}** | **{pr:.2f}** | {r['cpu_ratio']:.2f} | {r['others']:.0%} |")
             verdicts.append(f"single compensations at 64 connections, {backend}: {rr:.0%} of the baseline's throughput "
-                            f"(target ≥ 50 %), p99 {pr:.2f} × the baseline's (target ≤ 1.5): **{'met' if met else 'not met'}**"
-                            f" (medians of {len(rounds)} alternated rounds)")
+                            f"(target ≥ 50 %), p99 {pr:.2f} × the baseline's (target ≤ 1.5): **{'met' if r['met'] else 'not met'}**"
+                            f" (medians of {r['rounds']} alternated rounds)")
         w("")
     w(f"### Load spread (wrk, one thread, {duration} s per run; alfe, then the baseline, on the same body)")
     w("")

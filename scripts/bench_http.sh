@@ -188,7 +188,9 @@ run_backend() {
       -e "s#^admin_token = .*#admin_token = \"$TOKEN\"#" \
       "$OUT/sim/alfe.toml" >"$dir/alfe.toml"
   log "$backend: alfe serve on 127.0.0.1:$port"
-  RUST_LOG=warn "$ALFE" serve --config "$dir/alfe.toml" >"$dir/serve.log" 2>&1 &
+  # The job's "calibration computed" line (info) says how many star samples it read.
+  RUST_LOG=warn,alfe::service::calibration=info NO_COLOR=1 "$ALFE" serve --config "$dir/alfe.toml" \
+    >"$dir/serve.log" 2>&1 &
   local pid=$!
   SERVER_PIDS+=($pid)
   local base=http://127.0.0.1:$port
@@ -208,7 +210,8 @@ run_backend() {
   fi
 
   log "$backend: recalibration of 2022-01-01"
-  $PY recalibrate "$base" "$TOKEN" 2022-01-01T00:00:00Z 2022-01-01T23:59:59.75Z >"$dir/recalibration.json"
+  $PY recalibrate "$base" "$TOKEN" 2022-01-01T00:00:00Z 2022-01-01T23:59:59.75Z "$dir/serve.log" \
+    >"$dir/recalibration.json"
   # The catalog picks the new versions up within catalog_refresh_s.
   for _ in $(seq 1 100); do
     code=$(curl -s -o /dev/null -w '%{http_code}' -XPOST -H 'content-type: application/json' \

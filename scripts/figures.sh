@@ -10,7 +10,8 @@
 #                        is printed beside its threshold; accuracy does not depend on the
 #                        profile);
 #   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs,
-#                        absolute.rs (each figure beside its in-run baseline);
+#                        absolute.rs (each figure beside its in-run baseline), and core.rs's
+#                        calibration group again under `taskset -c 0` (one core);
 #   3. bench-http/      scripts/bench_http.sh (ingest, batch compensation by curl and by the
 #                        project's client, wrk at 1/16/64 connections against a trivial axum
 #                        handler, geolocation; both backends);
@@ -80,6 +81,10 @@ accuracy() {
 criterion() {
   cargo bench --locked --bench core -- --warm-up-time 2 --measurement-time 8 \
     >"$OUT/criterion-core.txt" 2>&1
+  # The same on one core: with its affinity set to one CPU the core's parallel pieces run
+  # one after the other (domain::parallel), as issue 15's one-core target asks.
+  taskset -c 0 cargo bench --locked --bench core -- --warm-up-time 2 --measurement-time 8 \
+    --save-baseline one-core 'calibration/' >"$OUT/criterion-core-one-core.txt" 2>&1
   cargo bench --locked --bench model -- --warm-up-time 1 --measurement-time 3 \
     >"$OUT/criterion-model.txt" 2>&1
   cargo bench --locked --bench geolocation -- --warm-up-time 1 --measurement-time 5 \

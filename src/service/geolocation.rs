@@ -591,6 +591,31 @@ mod tests {
     use crate::domain::eop::parse_finals2000a;
     use crate::domain::frames::rotation_angle_between;
 
+    #[test]
+    fn time_shares_cover_every_target_once_and_keep_a_line_together() {
+        let start: Instant = "2022-01-01T00:00:00Z".parse().expect("a valid time");
+        // Seven lines of three points each: 21 targets, seven times.
+        let targets: Vec<Target> = (0..21)
+            .map(|k| Target {
+                t: start.plus_seconds(f64::from(k / 3)),
+                sample: f64::from(k % 3),
+                height_m: 0.0,
+            })
+            .collect();
+        for count in [1, 2, 3, 5, 40] {
+            let shares = time_shares(&targets, count);
+            assert!(shares.len() <= count, "{count}: {shares:?}");
+            assert_eq!(shares.first().map(|r| r.start), Some(0));
+            assert_eq!(shares.last().map(|r| r.end), Some(targets.len()));
+            for pair in shares.windows(2) {
+                assert_eq!(pair[0].end, pair[1].start, "{count}: {shares:?}");
+                assert_ne!(targets[pair[0].end - 1].t, targets[pair[1].start].t);
+            }
+        }
+        assert_eq!(time_shares(&targets, 2), [0..12, 12..21]);
+        assert!(time_shares(&[], 2).is_empty());
+    }
+
     fn every_minute_for_a_day(start: &str) -> Vec<Target> {
         let start: Instant = start.parse().expect("a valid time");
         (0..1440)
