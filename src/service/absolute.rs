@@ -17,7 +17,7 @@ use crate::domain::absolute::{self, AbsoluteFit, Observation};
 use crate::domain::control_points::ControlPoint;
 use crate::domain::geolocation::{Camera, LightModel, LineGeometry, ecef_from_geodetic, geolocate};
 use crate::domain::lifecycle::{Validation, VersionStatus, compare_errors};
-use crate::domain::{Instant, Pair};
+use crate::domain::{Instant, Pair, parallel};
 use crate::service::geolocation::{GeolocationError, LineAt, compensated_lines};
 use crate::storage::{
     AbsoluteDetail, AbsoluteSummary, ImageSummary, InstallationId, InstallationVersion, ModelId,
@@ -161,7 +161,13 @@ pub async fn fit_for_job(
     lines.sort_by_key(|(i, _)| *i);
     active_lines.sort_by_key(|(i, _)| *i);
     let camera = app.settings().camera;
-    let validation = validate(&points, &lines, &active_lines, &camera);
+    let (points, lines) = (Arc::new(points), Arc::new(lines));
+    let validation = {
+        let (points, lines) = (Arc::clone(&points), Arc::clone(&lines));
+        tokio::task::spawn_blocking(move || validate(&points, &lines, &active_lines, &camera))
+            .await
+            .map_err(|e| AbsoluteError::Task(e.to_string()))?
+    };
 
     let mut image_index: BTreeMap<&str, usize> = BTreeMap::new();
     // Each image's first point, in the order the fit numbers them (it counts their points).
@@ -169,9 +175,9 @@ pub async fn fit_for_job(
     let mut observations = Vec::with_capacity(points.len());
     let mut used = Vec::with_capacity(points.len());
     let mut unusable = 0u64;
-    for (i, line) in lines {
+    for &(i, ref line) in lines.iter() {
         let point = &points[i];
-        let Ok((line, arg_lat_deg)) = line else {
+        let &Ok((line, arg_lat_deg)) = line else {
             unusable += 1;
             continue;
         };
@@ -267,16 +273,20 @@ fn validate(
     };
     // Both lists are sorted by point index; `active` lacks the modes nothing active serves.
     let active: BTreeMap<usize, &LineAt> = active.iter().map(|(i, line)| (*i, line)).collect();
-    let errors: Vec<(f64, f64)> = new
+    let both: Vec<(&ControlPoint, &LineGeometry, &LineGeometry)> = new
         .iter()
-        .filter_map(|(i, new)| {
-            let (Ok((new, _)), Some(Ok((active, _)))) = (new, active.get(i)) else {
-                return None;
-            };
-            let point = &points[*i];
-            Some((error_m(point, new)?, error_m(point, active)?))
+        .filter_map(|(i, new)| match (new, active.get(i)) {
+            (Ok((new, _)), Some(Ok((active, _)))) => Some((&points[*i], new, active)),
+            _ => None,
         })
         .collect();
+    // Two geolocations a point, a day of points: on the allowed cores.
+    let errors: Vec<(f64, f64)> = parallel::map(both, |(point, new, active)| {
+        Some((error_m(point, new)?, error_m(point, active)?))
+    })
+    .into_iter()
+    .flatten()
+    .collect();
     compare_errors(&errors)
 }
 

@@ -713,7 +713,10 @@ impl ControlPointStore for SqliteStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<ControlPoint>, StoreError> {
-        sql::control_points(&self.reader, start, end).await
+        match &self.windows {
+            Some(windows) => windows.control_points(start, end).await,
+            None => sql::control_points(&self.reader, start, end).await,
+        }
     }
 
     async fn control_point_summary(

@@ -14,7 +14,8 @@ use std::time::Duration;
 use rusqlite::{Connection, OpenFlags};
 
 use super::StoreError;
-use super::shared::{orbit_sample, star_sample};
+use super::shared::{control_point, orbit_sample, star_sample};
+use crate::domain::control_points::ControlPoint;
 use crate::domain::{Instant, OrbitSample, StarSample};
 
 /// Idle connections kept for the next read: a window read at a time is the common case.
@@ -96,6 +97,44 @@ impl BulkReader {
                 )));
             }
             Ok(samples)
+        })
+        .await
+    }
+
+    /// Control points with `start <= t < end`, by `(t, image_id, sample)`: an absolute fit's
+    /// days of points (129 600 for the HTTP benchmark's day).
+    pub(super) async fn control_points(
+        &self,
+        start: Instant,
+        end: Instant,
+    ) -> Result<Vec<ControlPoint>, StoreError> {
+        self.read(move |db| {
+            let mut statement = db.prepare(
+                "SELECT image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m \
+                 FROM control_points WHERE t >= ?1 AND t < ?2 ORDER BY t",
+            )?;
+            let mut rows = statement.query((start.tai_nanos(), end.tai_nanos()))?;
+            let mut points = Vec::new();
+            while let Some(row) = rows.next()? {
+                points.push(control_point((
+                    row.get(0)?,
+                    row.get(1)?,
+                    row.get(2)?,
+                    row.get(3)?,
+                    row.get(4)?,
+                    row.get(5)?,
+                    row.get(6)?,
+                    row.get(7)?,
+                ))?);
+            }
+            // By t from the index; the few points of one time put in the sqlx path's order
+            // (SQLite's BINARY collation compares image ids byte by byte, as `ImageId` does).
+            points.sort_by(|a, b| {
+                (a.t, &a.image_id)
+                    .cmp(&(b.t, &b.image_id))
+                    .then(a.sample.total_cmp(&b.sample))
+            });
+            Ok(points)
         })
         .await
     }
