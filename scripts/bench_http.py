@@ -253,7 +253,8 @@ def recalibrate(url, token, start, end, server_log=None):
 
     The job's phases (load, fit, absolute, store) are the server's own histograms, read from
     /metrics before and after, so the breakdown is of this job alone. With the server's log,
-    also the star samples the job read (its "calibration computed" line)."""
+    also the star samples the job read and the control points its absolute fit used (its log
+    lines)."""
     conn, _ = connection(url)
     auth = {"authorization": f"Bearer {token}"}
     before = phase_seconds(conn)
@@ -283,6 +284,10 @@ def recalibrate(url, token, start, end, server_log=None):
         text = re.sub(r"\x1b\[[0-9;]*m", "", open(server_log, encoding="utf-8", errors="replace").read())
         counts = re.findall(r"job=%s\b.*star_samples=(\d+)" % re.escape(job_id), text)
         job["star_samples"] = int(counts[-1]) if counts else None
+        # The absolute fit's line comes after the job's star line, within the job's span.
+        after_job = text[text.rfind("calibration computed job=%s " % job_id):]
+        fitted = re.search(r"absolute correction computed points=(\d+)", after_job)
+        job["control_points"] = int(fitted.group(1)) if fitted else None
     return job
 
 

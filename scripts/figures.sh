@@ -20,9 +20,11 @@
 #                        profile's alfe binary, as the test command runs it);
 #   6. lifecycle.txt    `cargo test --test it -- job_start lifecycle_http --nocapture
 #                        --test-threads 1` (job start latency and the gates' measured values);
-#   7. schemathesis-*/  scripts/schemathesis.sh on each backend.
+#   7. schemathesis-*/  scripts/schemathesis.sh on each backend;
+#   8. readme-speed.md  scripts/readme_speed.py: README's speed table from the outputs above
+#                        (`scripts/readme_speed.py target/figures README.md` puts it there).
 # Steps can be left out with SKIP="scale faults …" (names: accuracy criterion http scale
-# faults lifecycle schemathesis); a left-out step is named in RUN.md, so no table can claim it.
+# faults lifecycle schemathesis readme); a left-out step is named in RUN.md, so no table can claim it.
 # Nothing else of ours should run meanwhile: the machine has 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -125,6 +127,10 @@ schemathesis() {
   done
 }
 
+readme() {
+  python3 scripts/readme_speed.py "$OUT" >"$OUT/readme-speed.md"
+}
+
 log "release build"
 cargo build --release --locked --bin alfe --example baseline_server
 step accuracy accuracy.txt accuracy
@@ -134,6 +140,7 @@ step scale scale-run/summary.md scale
 step faults faults.txt faults
 step lifecycle lifecycle.txt lifecycle
 step schemathesis "schemathesis-*.txt" schemathesis
+step readme readme-speed.md readme
 echo >>"$RUN"
 echo "- finished: $(date -u +%Y-%m-%dT%H:%M:%SZ)" >>"$RUN"
 log "done: $RUN"

@@ -123,8 +123,9 @@ def table(figures):
     jobs = {b: load(os.path.join(http, b, "recalibration.json")) for b in backends}
     reads = {b: j["star_samples"] / j["phases_s"]["load"] for b, j in jobs.items()}
     wall = {b: j["wall_s"] for b, j in jobs.items()}
+    points = spread([j["control_points"] or 0 for j in jobs.values()], lambda n: f"{n:,}".replace(",", " "))
     row("recalibration of one day through the job API, POST to `succeeded` (LFE and absolute fits, gates; "
-        "129 600 control points)",
+        f"{points} control points)",
         f"SQLite {wall['sqlite']:.2f} s, PostgreSQL {wall['postgres']:.2f} s; reading the day "
         f"{reads['sqlite'] / 1e6:.2f} M and {reads['postgres'] / 1e6:.2f} M star samples/s",
         f"issue 15: ≤ 1.5 s: {verdict(max(wall.values()) <= 1.5)}; reads ≥ 1 M/s (SQLite: "
