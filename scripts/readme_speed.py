@@ -103,7 +103,7 @@ def table(figures):
             for b in backends for v in ("full", "bare")}
     full = [curl[(b, "full")] for b in backends]
     bare = [curl[(b, "bare")] for b in backends]
-    row("batch compensation, 100 000 items, JSON both ways, plain `curl` (SQLite–PostgreSQL)",
+    row("batch compensation, 100 000 items, JSON both ways, plain `curl` (lowest–highest of SQLite and PostgreSQL)",
         f"{spread(full, k)} items/s with quaternions given, {spread(bare, k)} with pair + t only",
         f"≥ 500k: {verdict(min(full + bare) >= 500e3)}")
 
