@@ -50,21 +50,16 @@ impl BulkReader {
     ) -> Result<Vec<StarSample>, StoreError> {
         self.read(move |db| {
             // `sensor IN (1, 2, 3)`: one key range per sensor (see the sqlx path).
-            let mut statement = db.prepare(
+            let mut samples = rows_of(
+                db,
                 "SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
                  WHERE sensor IN (1, 2, 3) AND t >= ?1 AND t <= ?2",
+                (start, end),
+                |row| {
+                    let quaternion = (row.get(2)?, row.get(3)?, row.get(4)?, row.get(5)?);
+                    star_sample(row.get(0)?, row.get(1)?, quaternion, row.get(6)?)
+                },
             )?;
-            let mut rows = statement.query((start.tai_nanos(), end.tai_nanos()))?;
-            let mut samples = Vec::new();
-            while let Some(row) = rows.next()? {
-                let quaternion = (row.get(2)?, row.get(3)?, row.get(4)?, row.get(5)?);
-                samples.push(star_sample(
-                    row.get(0)?,
-                    row.get(1)?,
-                    quaternion,
-                    row.get(6)?,
-                )?);
-            }
             // Three sorted runs: the stable sort merges them in linear time.
             samples.sort_by_key(|s| (s.t, s.sensor));
             Ok(samples)
@@ -79,54 +74,53 @@ impl BulkReader {
         end: Instant,
     ) -> Result<Vec<OrbitSample>, StoreError> {
         self.read(move |db| {
-            let mut statement = db.prepare(
+            rows_of(
+                db,
                 "SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
                  WHERE t >= ?1 AND t <= ?2 ORDER BY t",
-            )?;
-            let mut rows = statement.query((start.tai_nanos(), end.tai_nanos()))?;
-            let mut samples = Vec::new();
-            while let Some(row) = rows.next()? {
-                samples.push(orbit_sample((
-                    row.get(0)?,
-                    row.get(1)?,
-                    row.get(2)?,
-                    row.get(3)?,
-                    row.get(4)?,
-                    row.get(5)?,
-                    row.get(6)?,
-                )));
-            }
-            Ok(samples)
+                (start, end),
+                |row| {
+                    Ok(orbit_sample((
+                        row.get(0)?,
+                        row.get(1)?,
+                        row.get(2)?,
+                        row.get(3)?,
+                        row.get(4)?,
+                        row.get(5)?,
+                        row.get(6)?,
+                    )))
+                },
+            )
         })
         .await
     }
 
     /// Control points with `start <= t < end`, by `(t, image_id, sample)`: an absolute fit's
-    /// days of points (129 600 for the HTTP benchmark's day).
+    /// days of points (105 600 in the HTTP benchmark's recalibration).
     pub(super) async fn control_points(
         &self,
         start: Instant,
         end: Instant,
     ) -> Result<Vec<ControlPoint>, StoreError> {
         self.read(move |db| {
-            let mut statement = db.prepare(
+            let mut points = rows_of(
+                db,
                 "SELECT image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m \
                  FROM control_points WHERE t >= ?1 AND t < ?2 ORDER BY t",
+                (start, end),
+                |row| {
+                    control_point((
+                        row.get(0)?,
+                        row.get(1)?,
+                        row.get(2)?,
+                        row.get(3)?,
+                        row.get(4)?,
+                        row.get(5)?,
+                        row.get(6)?,
+                        row.get(7)?,
+                    ))
+                },
             )?;
-            let mut rows = statement.query((start.tai_nanos(), end.tai_nanos()))?;
-            let mut points = Vec::new();
-            while let Some(row) = rows.next()? {
-                points.push(control_point((
-                    row.get(0)?,
-                    row.get(1)?,
-                    row.get(2)?,
-                    row.get(3)?,
-                    row.get(4)?,
-                    row.get(5)?,
-                    row.get(6)?,
-                    row.get(7)?,
-                ))?);
-            }
             // By t from the index; the few points of one time put in the sqlx path's order
             // (SQLite's BINARY collation compares image ids byte by byte, as `ImageId` does).
             points.sort_by(|a, b| {
@@ -171,6 +165,23 @@ impl BulkReader {
         db.pragma_update(None, "cache_size", -65536)?;
         Ok(db)
     }
+}
+
+/// Each row of `sql`, whose `?1` and `?2` are the TAI nanoseconds of `start` and `end`, built
+/// into a value as the statement steps.
+fn rows_of<T>(
+    db: &Connection,
+    sql: &str,
+    (start, end): (Instant, Instant),
+    mut build: impl FnMut(&rusqlite::Row<'_>) -> Result<T, StoreError>,
+) -> Result<Vec<T>, StoreError> {
+    let mut statement = db.prepare(sql)?;
+    let mut rows = statement.query((start.tai_nanos(), end.tai_nanos()))?;
+    let mut out = Vec::new();
+    while let Some(row) = rows.next()? {
+        out.push(build(row)?);
+    }
+    Ok(out)
 }
 
 /// As the sqlx path maps its errors: BUSY, LOCKED, I/O, FULL and CANTOPEN are "unavailable".
