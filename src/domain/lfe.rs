@@ -317,11 +317,8 @@ impl Smoother {
 
     /// The median of every row's window. Both ends of the windows only move forward
     /// (the symmetric truncation grows or shrinks them by two rows a step), so one
-    /// sorted buffer slides along the series.
-    ///
-    /// Inside a run the window slides by one row: the value leaving is replaced by the one
-    /// entering ([`replace_sorted`]: two binary searches and one move of the values between,
-    /// no allocation). Only at run edges does the window grow or shrink.
+    /// sorted buffer slides along the series. Inside a run the window slides by one row
+    /// ([`replace_sorted`]); only at run edges does it grow or shrink.
     fn running_medians(&self, x: &[f64]) -> Vec<f64> {
         let mut sorted: Vec<f64> = Vec::new();
         let mut held = 0..0;
@@ -337,12 +334,10 @@ impl Smoother {
                     replace_sorted(&mut sorted, *old, *v);
                 } else {
                     for &v in entering {
-                        let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
-                        sorted.insert(at, v);
+                        sorted.insert(rank_below(&sorted, v), v);
                     }
                     for &v in leaving {
-                        let at = sorted.partition_point(|s| s.total_cmp(&v).is_lt());
-                        sorted.remove(at);
+                        sorted.remove(rank_below(&sorted, v));
                     }
                 }
                 held = w.clone();
@@ -375,20 +370,34 @@ impl Smoother {
     }
 }
 
-/// Replace one occurrence of `old` in the sorted `sorted` by `new`, keeping it sorted: the
-/// values between the two places move over by one (a `memmove`, not a loop of swaps, whose
-/// compares the branch predictor cannot guess on noise).
+/// How many of `sorted`'s values are below `v`: its rank, found by counting, which over a
+/// window of a few dozen values is a handful of vector compares and no branch (a binary
+/// search's turns are a coin toss on noise, and each wrong guess costs more than the count).
+/// The LFE's raw angles are finite, so `<` orders them as `f64::total_cmp` does.
+fn rank_below(sorted: &[f64], v: f64) -> usize {
+    sorted.iter().map(|&s| usize::from(s < v)).sum()
+}
+
+/// Replace one occurrence of `old` in the sorted `sorted` by `new`, keeping it sorted; the
+/// values between the two ranks move over by one.
 fn replace_sorted(sorted: &mut [f64], old: f64, new: f64) {
-    let from = sorted.partition_point(|s| s.total_cmp(&old).is_lt());
-    let to = if new.total_cmp(&old).is_ge() {
-        let to = from + sorted[from + 1..].partition_point(|s| s.total_cmp(&new).is_lt());
-        sorted.copy_within(from + 1..to + 1, from);
-        to
+    let (mut from, mut below_new) = (0, 0);
+    for &s in sorted.iter() {
+        from += usize::from(s < old);
+        below_new += usize::from(s < new);
+    }
+    // The rank `new` takes once `old` has left.
+    let to = below_new - usize::from(old < new);
+    // Element by element: the moves are a few values long, shorter than a `memmove` call.
+    if to >= from {
+        for k in from..to {
+            sorted[k] = sorted[k + 1];
+        }
     } else {
-        let to = sorted[..from].partition_point(|s| s.total_cmp(&new).is_le());
-        sorted.copy_within(to..from, to + 1);
-        to
-    };
+        for k in (to..from).rev() {
+            sorted[k + 1] = sorted[k];
+        }
+    }
     sorted[to] = new;
 }
 
@@ -497,9 +506,9 @@ mod tests {
 
     #[test]
     fn replace_sorted_equals_replacing_then_sorting() {
-        let base = [1.0, 2.0, 2.0, 3.0, 5.0];
-        for old in [1.0, 2.0, 3.0, 5.0] {
-            for new in [0.0, 1.0, 2.0, 2.5, 3.0, 5.0, 6.0] {
+        let base = [-3.0, 0.0, 2.0, 2.0, 3.0, 5.0];
+        for old in base {
+            for new in [-4.0, -3.0, -1.5, 0.0, 1.0, 2.0, 2.5, 3.0, 5.0, 6.0] {
                 let mut fast = base.to_vec();
                 replace_sorted(&mut fast, old, new);
                 let mut slow = base.to_vec();
