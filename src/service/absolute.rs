@@ -18,6 +18,7 @@ use crate::domain::control_points::ControlPoint;
 use crate::domain::geolocation::{Camera, LightModel, LineGeometry, ecef_from_geodetic, geolocate};
 use crate::domain::lifecycle::{Validation, VersionStatus, compare_errors};
 use crate::domain::{Instant, Pair, parallel};
+use crate::service::compensation::Window;
 use crate::service::geolocation::{GeolocationError, LineAt, compensated_lines};
 use crate::storage::{
     AbsoluteDetail, AbsoluteSummary, ImageSummary, InstallationId, InstallationVersion, ModelId,
@@ -97,11 +98,13 @@ pub struct ControlPointOutcome {
 }
 
 /// Fit the absolute correction for a job that has computed `calibration` for a window
-/// ending at `end`, and validate its versions on the window's control points.
+/// ending at `end`, and validate its versions on the window's control points. Telemetry
+/// the job has read (`held`) is not read again.
 pub async fn fit_for_job(
     app: &App,
     end: Instant,
     calibration: &NewCalibration,
+    held: Option<&Window>,
 ) -> Result<ControlPointOutcome, AbsoluteError> {
     let section = app.config().absolute.clone();
     let start = end.plus_seconds(-section.window_days * 86_400.0);
@@ -145,7 +148,7 @@ pub async fn fit_for_job(
         if compare {
             views.push(Arc::clone(&active));
         }
-        let mut found = compensated_lines(app, pair, times, views)
+        let mut found = compensated_lines(app, pair, times, views, held)
             .await
             .map_err(|e| match e {
                 GeolocationError::Store(e) => AbsoluteError::Store(e),

@@ -2,6 +2,7 @@
 //! (`domain::calibration::calibrate`, METHOD steps 1–5) and turning the result into the
 //! versions to store. The job worker (`crate::jobs`) and the dashboard both come here.
 
+use std::sync::Arc;
 use std::time::Instant as WallInstant;
 
 use crate::app::App;
@@ -11,8 +12,9 @@ use crate::domain::lifecycle::{
     residual_check, status_after_gates, validation_check, verdict,
 };
 use crate::domain::model::SpatialModel;
-use crate::domain::{Instant, OrbitSample, Pair, StarSample};
+use crate::domain::{Instant, Pair};
 use crate::service::absolute::{self, AbsoluteOutcome};
+use crate::service::compensation::Window;
 use crate::storage::{
     Job, JobRequest, JobStatus, NewCalibration, NewInstallation, NewModel, StoreError, now,
 };
@@ -23,26 +25,21 @@ pub const ORBIT_MARGIN_S: f64 = 120.0;
 /// The longest window one recalibration may cover, days.
 pub const MAX_WINDOW_DAYS: f64 = 7.0;
 
-/// The stored telemetry of a calibration window.
-#[derive(Debug, Clone, Default)]
-pub struct Window {
-    /// Star samples with `start <= t <= end`.
-    pub star: Vec<StarSample>,
-    /// Orbit samples of the window and [`ORBIT_MARGIN_S`] around it.
-    pub orbit: Vec<OrbitSample>,
-}
-
-/// Load the telemetry of `[start, end]`: star and orbit samples read side by side.
+/// Load the telemetry of `[start, end]`, with the orbit [`ORBIT_MARGIN_S`] around it: star
+/// and orbit samples read side by side.
 pub async fn load_window(app: &App, start: Instant, end: Instant) -> Result<Window, StoreError> {
     let store = app.store();
+    let orbit_span = start.plus_seconds(-ORBIT_MARGIN_S)..=end.plus_seconds(ORBIT_MARGIN_S);
     let (star, orbit) = tokio::try_join!(
         store.star_samples(start, end),
-        store.orbit_samples(
-            start.plus_seconds(-ORBIT_MARGIN_S),
-            end.plus_seconds(ORBIT_MARGIN_S),
-        ),
+        store.orbit_samples(*orbit_span.start(), *orbit_span.end()),
     )?;
-    Ok(Window { star, orbit })
+    Ok(Window {
+        star_span: start..=end,
+        star,
+        orbit_span,
+        orbit,
+    })
 }
 
 /// Where a job's time went: `alfe_job_phase_seconds{phase}` (load, fit, absolute; the job
@@ -129,15 +126,17 @@ pub enum CalibrationError {
 pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, CalibrationError> {
     let request = job.request;
     let loading = WallInstant::now();
-    let Window { star, orbit } = load_window(app, request.start, request.end).await?;
+    let window = Arc::new(load_window(app, request.start, request.end).await?);
     let load_s = record_phase("load", loading);
     let ground = app.settings().ground_installations;
     let params = job_params(app, &request);
     let limits = app.config().gates.limits();
     let job_id = job.id;
+    let held = Arc::clone(&window);
     let calibration = tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
-        let calibration = calibrate(&star, &orbit, &ground, &params).map_err(|source| {
+        let (star, orbit) = (&held.star, &held.orbit);
+        let calibration = calibrate(star, orbit, &ground, &params).map_err(|source| {
             CalibrationError::Core {
                 start: request.start,
                 end: request.end,
@@ -161,7 +160,9 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     })
     .await
     .map_err(|e| CalibrationError::Task(e.to_string()))??;
-    let mut calibration = with_absolute(app, &request, calibration).await?;
+    // The control points inside the window take their telemetry from the loaded window.
+    let mut calibration = with_absolute(app, &request, calibration, &window).await?;
+    drop(window);
     calibration
         .checks
         .extend(change_checks(app, &calibration, &limits));
@@ -217,13 +218,14 @@ async fn with_absolute(
     app: &App,
     request: &JobRequest,
     mut calibration: NewCalibration,
+    held: &Window,
 ) -> Result<NewCalibration, CalibrationError> {
     if !request.absolute {
         calibration.absolute_skipped = Some("not asked for (\"absolute\": false)".into());
         return Ok(calibration);
     }
     let fitting = WallInstant::now();
-    let outcome = absolute::fit_for_job(app, request.end, &calibration).await?;
+    let outcome = absolute::fit_for_job(app, request.end, &calibration, Some(held)).await?;
     let fit_s = record_phase("absolute", fitting);
     match outcome.absolute {
         AbsoluteOutcome::Fitted(fitted) => {

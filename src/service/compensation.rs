@@ -4,6 +4,7 @@
 //! the stored orbit (Hermite), and a missing `pass` is the orbit's. A batch loads the
 //! telemetry it needs once per cluster of nearby times.
 
+use std::ops::RangeInclusive;
 use std::sync::Arc;
 
 use nalgebra::UnitQuaternion;
@@ -168,15 +169,62 @@ pub struct Context {
     pub orbit: Vec<OrbitSample>,
 }
 
+/// Stored telemetry already read for a span (a recalibration's window): a read overlapping
+/// the span takes the rows inside it from here instead of the store, the same rows the store
+/// would give.
+#[derive(Debug, Clone)]
+pub struct Window {
+    /// What the star samples were read for, both ends included.
+    pub star_span: RangeInclusive<Instant>,
+    /// Star samples with `t` in `star_span`, ordered by `(t, sensor)`.
+    pub star: Vec<StarSample>,
+    pub orbit_span: RangeInclusive<Instant>,
+    /// Orbit samples with `t` in `orbit_span`, ordered by `t`.
+    pub orbit: Vec<OrbitSample>,
+}
+
+/// Hand `sink` the rows of `[from, to]` in time order, as `read` (a store's inclusive read)
+/// would give them: the part `held` spans from memory, only what lies outside from `read`.
+async fn for_rows_between<T, Read>(
+    held: Option<(&RangeInclusive<Instant>, &[T])>,
+    t_of: impl Fn(&T) -> Instant,
+    (from, to): (Instant, Instant),
+    read: impl Fn(Instant, Instant) -> Read,
+    mut sink: impl FnMut(&T),
+) -> Result<(), StoreError>
+where
+    Read: Future<Output = Result<Vec<T>, StoreError>>,
+{
+    let Some((span, rows)) = held.filter(|(span, _)| from <= *span.end() && to >= *span.start())
+    else {
+        read(from, to).await?.iter().for_each(sink);
+        return Ok(());
+    };
+    let (first, last) = (*span.start(), *span.end());
+    if from < first {
+        let before = read(from, first).await?;
+        before.iter().filter(|r| t_of(r) < first).for_each(&mut sink);
+    }
+    let lo = rows.partition_point(|r| t_of(r) < from.max(first));
+    let hi = rows.partition_point(|r| t_of(r) <= to.min(last));
+    rows[lo..hi.max(lo)].iter().for_each(&mut sink);
+    if to > last {
+        let after = read(last, to).await?;
+        after.iter().filter(|r| t_of(r) > last).for_each(&mut sink);
+    }
+    Ok(())
+}
+
 /// Gap between item times that starts a new storage query.
 const CLUSTER_GAP_S: f64 = 600.0;
 
 /// The stored star samples within `star_margin_s` of each item that needs them, and the
-/// orbit around each item that needs it.
+/// orbit around each item that needs it; from `held` where it spans a read.
 pub async fn load_context(
     app: &App,
     items: &[Item],
     star_margin_s: f64,
+    held: Option<&Window>,
 ) -> Result<Context, StoreError> {
     let mut context = Context::default();
     let orbit_margin = app.settings().compensation.max_orbit_gap_s;
@@ -208,17 +256,29 @@ pub async fn load_context(
                 times[end].plus_seconds(margin),
             );
             if need_star {
-                let samples: Vec<StarSample> = app.store().star_samples(from, to).await?;
-                for s in samples.into_iter().filter(|s| s.valid) {
-                    context
-                        .star
-                        .get_mut(s.sensor)
-                        .push((s.t, s.q_j2000_from_sensor));
-                }
+                let star = &mut context.star;
+                for_rows_between(
+                    held.map(|w| (&w.star_span, &w.star[..])),
+                    |s| s.t,
+                    (from, to),
+                    |a, b| app.store().star_samples(a, b),
+                    |s| {
+                        if s.valid {
+                            star.get_mut(s.sensor).push((s.t, s.q_j2000_from_sensor));
+                        }
+                    },
+                )
+                .await?;
             } else {
-                context
-                    .orbit
-                    .extend(app.store().orbit_samples(from, to).await?);
+                let orbit = &mut context.orbit;
+                for_rows_between(
+                    held.map(|w| (&w.orbit_span, &w.orbit[..])),
+                    |s| s.t,
+                    (from, to),
+                    |a, b| app.store().orbit_samples(a, b),
+                    |s| orbit.push(*s),
+                )
+                .await?;
             }
             start = end + 1;
         }
@@ -269,19 +329,21 @@ impl Prepared {
         selection: Selection,
     ) -> Result<Self, LoadError> {
         let margin = app.settings().compensation.max_telemetry_gap_s;
-        Self::load_around(app, items, margin, selection).await
+        Self::load_around(app, items, margin, selection, None).await
     }
 
-    /// [`Prepared::load`] with the star samples within `star_margin_s` of each item.
+    /// [`Prepared::load`] with the star samples within `star_margin_s` of each item, taken
+    /// from `held` where it spans them.
     pub async fn load_around(
         app: &App,
         items: Vec<Item>,
         star_margin_s: f64,
         selection: Selection,
+        held: Option<&Window>,
     ) -> Result<Self, LoadError> {
         // An unknown pinned version is refused before any telemetry is read.
         let versions = app.catalog().snapshot().view(selection)?;
-        let context = load_context(app, &items, star_margin_s).await?;
+        let context = load_context(app, &items, star_margin_s, held).await?;
         let settings = app.settings().compensation;
         let track = if context.orbit.is_empty() {
             None
@@ -474,5 +536,57 @@ impl Prepared {
         }
         failures.into_result()?;
         Ok(outputs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(s: i64) -> Instant {
+        Instant::from_tai_nanos(s * 1_000_000_000)
+    }
+
+    /// A read split against a held span gives the store's rows of the whole range, in order,
+    /// and asks the store only for what lies outside the span.
+    #[tokio::test]
+    async fn held_rows_and_store_reads_together_are_the_stores_rows() {
+        // Two rows a second (two sensors), 0..=20 s; the window holds 5..=12 s.
+        let stored: Vec<(Instant, u8)> = (0..=20).flat_map(|s| [(at(s), 1), (at(s), 2)]).collect();
+        let span = at(5)..=at(12);
+        let held: Vec<(Instant, u8)> = stored
+            .iter()
+            .copied()
+            .filter(|(t, _)| span.contains(t))
+            .collect();
+        let store_read = |from: Instant, to: Instant| {
+            stored
+                .iter()
+                .copied()
+                .filter(|(t, _)| (from..=to).contains(t))
+                .collect::<Vec<_>>()
+        };
+        for (from, to) in [(0, 20), (0, 5), (3, 8), (5, 12), (6, 9), (12, 15), (13, 20), (0, 4)] {
+            let (from, to) = (at(from), at(to));
+            let asked = std::cell::RefCell::new(Vec::new());
+            let mut got = Vec::new();
+            for_rows_between(
+                Some((&span, &held[..])),
+                |r| r.0,
+                (from, to),
+                |a, b| {
+                    asked.borrow_mut().push((a, b));
+                    std::future::ready(Ok(store_read(a, b)))
+                },
+                |r| got.push(*r),
+            )
+            .await
+            .unwrap();
+            assert_eq!(got, store_read(from, to), "{from} to {to}");
+            for (a, b) in asked.into_inner() {
+                let inside = span.contains(&a) && span.contains(&b) && a != b;
+                assert!(!inside, "{from} to {to}: read {a} to {b} inside the held span");
+            }
+        }
     }
 }

@@ -12,7 +12,8 @@ use crate::domain::model::{PerAngle, ResidualStats};
 use crate::domain::orbit::OrbitTrack;
 use crate::domain::telemetry::AlignedTelemetry;
 use crate::domain::{Instant, Pair, Sensor, StarSample, YawRollPitch};
-use crate::service::calibration::{Window, load_window};
+use crate::service::calibration::load_window;
+use crate::service::compensation::Window;
 use crate::storage::{
     DailyCoverage, InstallationId, InstallationVersion, Job, ModelId, ModelVersion, StoreError,
 };
@@ -349,7 +350,7 @@ pub async fn recomputed_lfe(
     let Some(installation) = app.store().installation(model.installation_id).await? else {
         return Ok(Err(LfeUnavailable::InstallationGone(model.installation_id)));
     };
-    let Window { star, orbit } = load_window(app, model.window_start, model.window_end).await?;
+    let Window { star, orbit, .. } = load_window(app, model.window_start, model.window_end).await?;
     if star.is_empty() {
         return Ok(Err(LfeUnavailable::TelemetryGone));
     }

@@ -28,7 +28,7 @@ use crate::domain::parallel;
 use crate::domain::smoothing::smoothed_at;
 use crate::domain::{Instant, Pair, Sensor};
 use crate::service::compensation::{
-    Failures, Item, ItemFailure, LoadError, Position, Prepared, Refusal,
+    Failures, Item, ItemFailure, LoadError, Position, Prepared, Refusal, Window,
 };
 use crate::storage::StoreError;
 
@@ -110,12 +110,13 @@ pub type LineAt = Result<(LineGeometry, f64), String>;
 /// The compensated line geometry of `pair` and u at each of `times`, with each of
 /// `versions` instead of the catalog's (a recalibration job's own, before they are stored,
 /// and the active ones to compare): one list per view, and for a time without telemetry or
-/// orbit, why. The telemetry is loaded once for all views.
+/// orbit, why. The telemetry is loaded once for all views, from `held` where it spans it.
 pub async fn compensated_lines(
     app: &App,
     pair: Pair,
     times: Vec<Instant>,
     versions: Vec<Arc<VersionView>>,
+    held: Option<&Window>,
 ) -> Result<Vec<Vec<LineAt>>, GeolocationError> {
     let targets = times
         .into_iter()
@@ -125,7 +126,7 @@ pub async fn compensated_lines(
             height_m: 0.0,
         })
         .collect();
-    let job = Job::load(app, pair, targets, Selection::Active).await?;
+    let job = Job::load(app, pair, targets, Selection::Active, held).await?;
     job.run(move |job| {
         // A large job (on a blocking thread) takes one share of the points per core, cut
         // where the time changes so that the points of one line stay in one share.
@@ -184,7 +185,7 @@ pub async fn geolocate_points(
     attitude: AttitudeChoice,
     selection: Selection,
 ) -> Result<Geolocated, GeolocationError> {
-    let job = Job::load(app, pair, targets, selection).await?;
+    let job = Job::load(app, pair, targets, selection, None).await?;
     let eop_applied = job.eop_covers_targets();
     let points = job.run(move |job| job.geolocate(attitude)).await?;
     metrics::counter!("alfe_geolocations_total").increment(points.len() as u64);
@@ -204,7 +205,7 @@ pub async fn accuracy(
     gsd_m: f64,
     selection: Selection,
 ) -> Result<Accuracy, GeolocationError> {
-    let job = Job::load(app, pair, targets, selection).await?;
+    let job = Job::load(app, pair, targets, selection, None).await?;
     let result = job.run(move |job| job.accuracy(&references, gsd_m)).await?;
     app.record_accuracy(AccuracyRecord {
         at: crate::storage::now(),
@@ -329,6 +330,7 @@ impl Job {
         pair: Pair,
         targets: Vec<Target>,
         selection: Selection,
+        held: Option<&Window>,
     ) -> Result<Self, LoadError> {
         let settings = app.settings();
         let smoothing_s = settings.attitude_smoothing_s;
@@ -341,7 +343,7 @@ impl Job {
             pair,
             eop: app.eop_table(),
             earth_rotation: None,
-            prepared: Prepared::load_around(app, items, margin, selection).await?,
+            prepared: Prepared::load_around(app, items, margin, selection, held).await?,
             smoothing_s,
             targets,
             camera: settings.camera,
