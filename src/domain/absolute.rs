@@ -508,7 +508,9 @@ struct WithinImage {
 
 impl WithinImage {
     fn hypot_over_sigma(&self) -> f64 {
-        self.x.hypot(self.y) / self.sigma
+        // Residuals are arcsec: the plain root neither overflows nor underflows, and costs
+        // a fraction of `hypot`'s careful one.
+        (self.x * self.x + self.y * self.y).sqrt() / self.sigma
     }
 }
 
@@ -523,10 +525,81 @@ fn within_image(row: &Row, solution: &Solution) -> WithinImage {
 
 /// ŝ: the median radius over the 2-D Gaussian's, floored at [`MIN_ROBUST_SCALE`].
 fn robust_scale(q: &[f64]) -> f64 {
-    let mut sorted = q.to_vec();
-    sorted.sort_unstable_by(f64::total_cmp);
-    let median = sorted[sorted.len() / 2];
+    let mut values = q.to_vec();
+    let middle = values.len() / 2;
+    let (_, &mut median, _) = values.select_nth_unstable_by(middle, f64::total_cmp);
     (median / RAYLEIGH_MEDIAN).max(MIN_ROBUST_SCALE)
+}
+
+/// The part of the normal matrix H from rows of one knot interval: the 12 columns
+/// `3·j + k` of its four acting knots j and the three axes k.
+#[derive(Default)]
+struct IntervalBlock {
+    indices: Option<[usize; 4]>,
+    columns: [usize; 12],
+    /// `Σ w·(jx jxᵀ + jy jyᵀ)` over the columns, upper triangle (`p ≤ q`) filled.
+    sums: [[f64; 12]; 12],
+}
+
+impl IntervalBlock {
+    fn new(indices: [usize; 4]) -> Self {
+        let mut columns = [0; 12];
+        for (m, &j) in indices.iter().enumerate() {
+            for k in 0..3 {
+                columns[3 * m + k] = 3 * j + k;
+            }
+        }
+        Self {
+            indices: Some(indices),
+            columns,
+            sums: [[0.0; 12]; 12],
+        }
+    }
+
+    /// A row's design is `bw_m · j_k` in column `3m + k`, so its outer product is the
+    /// Kronecker product of `bw bwᵀ` (4 × 4) and `w·(jx jxᵀ + jy jyᵀ)` (3 × 3).
+    fn add_row(&mut self, row: &Row, w: f64) {
+        let mut axes = [[0.0; 3]; 3];
+        for (k, line) in axes.iter_mut().enumerate() {
+            for (l, v) in line.iter_mut().enumerate() {
+                *v = w * (row.jx[k] * row.jx[l] + row.jy[k] * row.jy[l]);
+            }
+        }
+        for (m, &bm) in row.weights.iter().enumerate() {
+            for (n, &bn) in row.weights.iter().enumerate().skip(m) {
+                let knot_weight = bm * bn;
+                for (k, line) in axes.iter().enumerate() {
+                    let sums = &mut self.sums[3 * m + k];
+                    for (l, &a) in line.iter().enumerate() {
+                        sums[3 * n + l] += knot_weight * a;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Add the block into H (both triangles; two knots of one interval may coincide when
+    /// there are only four, so entries are added, never assigned).
+    fn add_to(&self, h: &mut DMatrix<f64>) {
+        if self.indices.is_none() {
+            return;
+        }
+        for m in 0..4 {
+            for n in m..4 {
+                for k in 0..3 {
+                    for l in 0..3 {
+                        let (p, q) = (3 * m + k, 3 * n + l);
+                        let v = self.sums[p][q];
+                        let (cp, cq) = (self.columns[p], self.columns[q]);
+                        h[(cp, cq)] += v;
+                        if m != n {
+                            h[(cq, cp)] += v;
+                        }
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// One weighted solve with the image effects eliminated (see the module docs).
@@ -551,6 +624,10 @@ fn solve(
     let mut rhs = vec![[0.0, 0.0]; images];
     let mut seen = vec![false; images];
     let mut total_weight = 0.0;
+    // Rows come by time, so long runs of them share a knot interval and with it the 12
+    // columns they touch: their part of H is summed in a small block of its own and added
+    // to H when the interval changes, instead of 144 scattered updates a row.
+    let mut block = IntervalBlock::default();
     for (row, &robust) in rows.iter().zip(robust) {
         let w = robust / (row.sigma * row.sigma);
         if w == 0.0 {
@@ -559,29 +636,23 @@ fn solve(
         total_weight += w;
         let g = row.image;
         seen[g] = true;
-        // The 12 (column, coefficient) pairs of x and of y.
-        let mut cols = [0usize; 12];
-        let mut jx = [0.0; 12];
-        let mut jy = [0.0; 12];
+        if block.indices != Some(row.indices) {
+            block.add_to(&mut h);
+            block = IntervalBlock::new(row.indices);
+        }
+        block.add_row(row, w);
+        let image_coupling = &mut coupling[g * unknowns..(g + 1) * unknowns];
         for (m, (&j, bw)) in row.indices.iter().zip(row.weights).enumerate() {
             for k in 0..3 {
-                cols[3 * m + k] = 3 * j + k;
-                jx[3 * m + k] = bw * row.jx[k];
-                jy[3 * m + k] = bw * row.jy[k];
-            }
-        }
-        let image_coupling = &mut coupling[g * unknowns..(g + 1) * unknowns];
-        for p in 0..12 {
-            let (cp, xp, yp) = (cols[p], jx[p], jy[p]);
-            b[cp] += w * (xp * row.zx + yp * row.zy);
-            if !is_touched[g * unknowns + cp] {
-                is_touched[g * unknowns + cp] = true;
-                touched[g].push(cp);
-            }
-            image_coupling[cp][0] += w * xp;
-            image_coupling[cp][1] += w * yp;
-            for q in 0..12 {
-                h[(cp, cols[q])] += w * (xp * jx[q] + yp * jy[q]);
+                let (cp, xp, yp) = (3 * j + k, bw * row.jx[k], bw * row.jy[k]);
+                debug_assert_eq!(cp, block.columns[3 * m + k]);
+                b[cp] += w * (xp * row.zx + yp * row.zy);
+                if !is_touched[g * unknowns + cp] {
+                    is_touched[g * unknowns + cp] = true;
+                    touched[g].push(cp);
+                }
+                image_coupling[cp][0] += w * xp;
+                image_coupling[cp][1] += w * yp;
             }
         }
         d[g][0] += w;
@@ -589,6 +660,7 @@ fn solve(
         rhs[g][0] += w * row.zx;
         rhs[g][1] += w * row.zy;
     }
+    block.add_to(&mut h);
     if total_weight == 0.0 {
         return Err(Error::InsufficientData(
             "every control point was left out".into(),

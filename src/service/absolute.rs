@@ -10,6 +10,7 @@
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::time::Instant as WallInstant;
 
 use crate::app::App;
 use crate::catalog::VersionView;
@@ -95,6 +96,20 @@ pub struct ControlPointOutcome {
     pub absolute: AbsoluteOutcome,
     /// `None` when there were too few points, or no active version to compare with.
     pub validation: Option<Validation>,
+    pub seconds: AbsoluteSeconds,
+}
+
+/// Where the absolute phase's time went, seconds (for the job's log line).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct AbsoluteSeconds {
+    /// Reading the control points.
+    pub points: f64,
+    /// Their lines: telemetry around them, smoothed and compensated, with each view.
+    pub lines: f64,
+    /// The validation against the active versions.
+    pub validation: f64,
+    /// The `R_ABS` fit itself.
+    pub fit: f64,
 }
 
 /// Fit the absolute correction for a job that has computed `calibration` for a window
@@ -108,10 +123,19 @@ pub async fn fit_for_job(
 ) -> Result<ControlPointOutcome, AbsoluteError> {
     let section = app.config().absolute.clone();
     let start = end.plus_seconds(-section.window_days * 86_400.0);
+    let mut seconds = AbsoluteSeconds::default();
+    let mut clock = WallInstant::now();
+    let mut lap = || {
+        let elapsed = clock.elapsed().as_secs_f64();
+        clock = WallInstant::now();
+        elapsed
+    };
     let points = app.store().control_points(start, end).await?;
-    let skipped = |reason: String, validation| ControlPointOutcome {
+    seconds.points = lap();
+    let skipped = |reason: String, validation, seconds| ControlPointOutcome {
         absolute: AbsoluteOutcome::Skipped(reason),
         validation,
+        seconds,
     };
     if points.len() < section.min_points {
         return Ok(skipped(
@@ -121,11 +145,12 @@ pub async fn fit_for_job(
                 section.min_points
             ),
             None,
+            seconds,
         ));
     }
     let snapshot = match provisional_snapshot(calibration, app) {
         Ok(snapshot) => Arc::new(snapshot),
-        Err(e) => return Ok(skipped(format!("the job's versions: {e}"), None)),
+        Err(e) => return Ok(skipped(format!("the job's versions: {e}"), None, seconds)),
     };
     let active = app.catalog().snapshot().active();
 
@@ -163,6 +188,7 @@ pub async fn fit_for_job(
     }
     lines.sort_by_key(|(i, _)| *i);
     active_lines.sort_by_key(|(i, _)| *i);
+    seconds.lines = lap();
     let camera = app.settings().camera;
     let (points, lines) = (Arc::new(points), Arc::new(lines));
     let validation = {
@@ -171,6 +197,7 @@ pub async fn fit_for_job(
             .await
             .map_err(|e| AbsoluteError::Task(e.to_string()))?
     };
+    seconds.validation = lap();
 
     let mut image_index: BTreeMap<&str, usize> = BTreeMap::new();
     // Each image's first point, in the order the fit numbers them (it counts their points).
@@ -208,6 +235,7 @@ pub async fn fit_for_job(
                 section.min_points
             ),
             validation,
+            seconds,
         ));
     }
 
@@ -225,9 +253,10 @@ pub async fn fit_for_job(
     })
     .await
     .map_err(|e| AbsoluteError::Task(e.to_string()))?;
+    seconds.fit = lap();
     let (fit, observations) = match fitted {
         Ok(done) => done,
-        Err(e) => return Ok(skipped(e.to_string(), validation)),
+        Err(e) => return Ok(skipped(e.to_string(), validation, seconds)),
     };
     let summary_images: Vec<ImageSummary> = images
         .iter()
@@ -252,6 +281,7 @@ pub async fn fit_for_job(
             unusable,
         ))),
         validation,
+        seconds,
     })
 }
 

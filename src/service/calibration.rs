@@ -136,13 +136,12 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     let calibration = tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
         let (star, orbit) = (&held.star, &held.orbit);
-        let calibration = calibrate(star, orbit, &ground, &params).map_err(|source| {
-            CalibrationError::Core {
+        let calibration =
+            calibrate(star, orbit, &ground, &params).map_err(|source| CalibrationError::Core {
                 start: request.start,
                 end: request.end,
                 source,
-            }
-        })?;
+            })?;
         // Recorded before the log line: a disabled event does not evaluate its fields.
         let fit_s = record_phase("fit", fitting);
         // Operators (and scripts/scale_run.py) read where a job's time goes from this line.
@@ -226,7 +225,8 @@ async fn with_absolute(
     }
     let fitting = WallInstant::now();
     let outcome = absolute::fit_for_job(app, request.end, &calibration, Some(held)).await?;
-    let fit_s = record_phase("absolute", fitting);
+    let phase_s = record_phase("absolute", fitting);
+    let seconds = outcome.seconds;
     match outcome.absolute {
         AbsoluteOutcome::Fitted(fitted) => {
             tracing::info!(
@@ -234,7 +234,11 @@ async fn with_absolute(
                 outliers = fitted.summary.outliers,
                 unusable = fitted.summary.unusable,
                 m_xy_px = fitted.summary.residual_px.m_xy,
-                fit_s,
+                phase_s,
+                points_read_s = seconds.points,
+                lines_s = seconds.lines,
+                validation_s = seconds.validation,
+                fit_s = seconds.fit,
                 "absolute correction computed"
             );
             calibration.absolute = Some(*fitted);

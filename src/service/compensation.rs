@@ -203,7 +203,10 @@ where
     let (first, last) = (*span.start(), *span.end());
     if from < first {
         let before = read(from, first).await?;
-        before.iter().filter(|r| t_of(r) < first).for_each(&mut sink);
+        before
+            .iter()
+            .filter(|r| t_of(r) < first)
+            .for_each(&mut sink);
     }
     let lo = rows.partition_point(|r| t_of(r) < from.max(first));
     let hi = rows.partition_point(|r| t_of(r) <= to.min(last));
@@ -566,7 +569,16 @@ mod tests {
                 .filter(|(t, _)| (from..=to).contains(t))
                 .collect::<Vec<_>>()
         };
-        for (from, to) in [(0, 20), (0, 5), (3, 8), (5, 12), (6, 9), (12, 15), (13, 20), (0, 4)] {
+        for (from, to) in [
+            (0, 20),
+            (0, 5),
+            (3, 8),
+            (5, 12),
+            (6, 9),
+            (12, 15),
+            (13, 20),
+            (0, 4),
+        ] {
             let (from, to) = (at(from), at(to));
             let asked = std::cell::RefCell::new(Vec::new());
             let mut got = Vec::new();
@@ -585,7 +597,10 @@ mod tests {
             assert_eq!(got, store_read(from, to), "{from} to {to}");
             for (a, b) in asked.into_inner() {
                 let inside = span.contains(&a) && span.contains(&b) && a != b;
-                assert!(!inside, "{from} to {to}: read {a} to {b} inside the held span");
+                assert!(
+                    !inside,
+                    "{from} to {to}: read {a} to {b} inside the held span"
+                );
             }
         }
     }
