@@ -36,9 +36,29 @@ impl std::str::FromStr for Pass {
     }
 }
 
-/// Wrap an angle in degrees into [0, 360).
+/// Wrap an angle in degrees into [0, 360) (a non-finite angle stays non-finite).
+///
+/// Angles already in range, or one turn below it (an `atan2` in degrees), skip
+/// `rem_euclid`'s `fmod`, with the result it would give.
+///
+/// ```
+/// use alfe::domain::orbit::wrap_deg;
+/// for a in [0.0f64, 359.9, -0.25, -1e-20, -360.0, 360.0, 725.5, -1000.0] {
+///     let slow = a.rem_euclid(360.0);
+///     assert_eq!(wrap_deg(a), if slow >= 360.0 { 0.0 } else { slow }, "{a}");
+/// }
+/// assert!(wrap_deg(f64::NAN).is_nan());
+/// ```
+#[inline]
 pub fn wrap_deg(a: f64) -> f64 {
-    let w = a.rem_euclid(360.0);
+    let w = if (0.0..360.0).contains(&a) {
+        return a;
+    } else if (-360.0..0.0).contains(&a) {
+        a + 360.0
+    } else {
+        a.rem_euclid(360.0)
+    };
+    // A tiny negative angle rounds to 360 itself.
     if w >= 360.0 { 0.0 } else { w }
 }
 

@@ -210,15 +210,7 @@ fn check_fit_input(u_deg: &[f64], values: &[YawRollPitch]) -> Result<(), Error> 
     Ok(())
 }
 
-/// u wrapped into `[0, 360)` (non-finite u stays non-finite).
-pub(crate) fn wrap_deg(u_deg: f64) -> f64 {
-    if (0.0..360.0).contains(&u_deg) {
-        return u_deg;
-    }
-    let wrapped = u_deg.rem_euclid(360.0);
-    // rem_euclid of a tiny negative number rounds to 360 itself.
-    if wrapped >= 360.0 { 0.0 } else { wrapped }
-}
+pub(crate) use super::orbit::wrap_deg;
 
 /// A stored spatial model of either family, serialised with a `"kind"` tag
 /// (`"piecewise_fourier"` or `"periodic_spline"`) beside the model's own fields.
