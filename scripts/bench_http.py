@@ -288,6 +288,12 @@ def recalibrate(url, token, start, end, server_log=None):
         after_job = text[text.rfind("calibration computed job=%s " % job_id):]
         fitted = re.search(r"absolute correction computed points=(\d+)", after_job)
         job["control_points"] = int(fitted.group(1)) if fitted else None
+        # Where the absolute phase's time went, from the same line.
+        line = re.search(r"absolute correction computed .*", after_job)
+        job["absolute_s"] = {
+            name: round(float(value), 3)
+            for name, value in re.findall(r"\b(points_read|lines|validation|fit)_s=([0-9.e-]+)", line.group(0))
+        } if line else None
     return job
 
 

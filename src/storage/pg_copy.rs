@@ -10,7 +10,8 @@ use futures_util::TryStreamExt;
 use sqlx::PgPool;
 
 use super::StoreError;
-use super::shared::{orbit_sample, star_sample};
+use super::shared::{control_point, orbit_sample, sort_control_points, star_sample};
+use crate::domain::control_points::ControlPoint;
 use crate::domain::{Instant, OrbitSample, StarSample};
 
 /// `PGCOPY\n\377\r\n\0`, then a 32-bit flags field and a 32-bit header-extension length.
@@ -79,6 +80,40 @@ pub(super) async fn orbit_samples(
     })
     .await?;
     Ok(samples)
+}
+
+/// Control points with `start <= t < end`, by `(t, image_id, sample)`: an absolute fit's days
+/// of points (105 600 in the HTTP benchmark's recalibration), two strings a row.
+pub(super) async fn control_points(
+    pool: &PgPool,
+    start: Instant,
+    end: Instant,
+) -> Result<Vec<ControlPoint>, StoreError> {
+    let statement = format!(
+        "COPY (SELECT image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m \
+         FROM control_points WHERE t >= {} AND t < {}) TO STDOUT (FORMAT binary)",
+        start.tai_nanos(),
+        end.tai_nanos()
+    );
+    let mut points = Vec::new();
+    copy_rows(pool, &statement, 8, |row| {
+        let (image_id, pair) = (row.text()?.to_owned(), row.text()?.to_owned());
+        points.push(control_point((
+            image_id,
+            pair,
+            row.i64()?,
+            row.f64()?,
+            row.f64()?,
+            row.f64()?,
+            row.f64()?,
+            row.f64()?,
+        ))?);
+        Ok(())
+    })
+    .await?;
+    // `image_id` is `COLLATE "C"`: ordered here as the server would, byte by byte.
+    sort_control_points(&mut points);
+    Ok(points)
 }
 
 /// Runs `statement` and hands each row of `fields` non-null fields to `on_row`, in order.
@@ -238,6 +273,16 @@ impl Fields<'_> {
     fn bool(&mut self) -> Result<bool, StoreError> {
         self.next::<1>().map(|[b]| b != 0)
     }
+
+    /// A `text` field: its UTF-8 bytes, as long as its length prefix says.
+    fn text(&mut self) -> Result<&str, StoreError> {
+        let (prefix, rest) = self.0.split_at(4);
+        let length = i32::from_be_bytes(prefix.try_into().expect("4 bytes"));
+        let length = usize::try_from(length).map_err(|_| corrupt("a NULL text field"))?;
+        let (value, rest) = rest.split_at(length);
+        self.0 = rest;
+        std::str::from_utf8(value).map_err(|_| corrupt("a text field that is not UTF-8"))
+    }
 }
 
 fn corrupt(what: &str) -> StoreError {
@@ -286,6 +331,31 @@ mod tests {
             let (a, b) = bytes.split_at(cut);
             assert_eq!(decode(&[a, b]).unwrap(), rows, "cut at {cut}");
         }
+    }
+
+    #[test]
+    fn text_fields_are_read_by_their_length() {
+        let mut bytes = SIGNATURE.to_vec();
+        bytes.extend(0u32.to_be_bytes());
+        bytes.extend(0u32.to_be_bytes());
+        for text in ["img-é", ""] {
+            bytes.extend(2i16.to_be_bytes());
+            bytes.extend((text.len() as i32).to_be_bytes());
+            bytes.extend(text.as_bytes());
+            bytes.extend(8i32.to_be_bytes());
+            bytes.extend(7i64.to_be_bytes());
+        }
+        bytes.extend((-1i16).to_be_bytes());
+        let mut decoder = Decoder::new(2);
+        let mut rows = Vec::new();
+        decoder
+            .feed(&bytes, &mut |row| {
+                rows.push((row.text()?.to_owned(), row.i64()?));
+                Ok(())
+            })
+            .unwrap();
+        decoder.finish().unwrap();
+        assert_eq!(rows, [("img-é".to_owned(), 7), (String::new(), 7)]);
     }
 
     #[test]

@@ -1011,7 +1011,7 @@ impl ControlPointStore for PgStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<ControlPoint>, StoreError> {
-        sql::control_points(&self.pool, start, end).await
+        pg_copy::control_points(&self.pool, start, end).await
     }
 
     async fn control_point_summary(

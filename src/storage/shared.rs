@@ -672,6 +672,16 @@ pub(super) fn control_point(
     .map_err(corrupt)
 }
 
+/// Control points in the order the trait answers them, `(t, image_id, sample)`, with image
+/// ids compared byte by byte (SQLite's BINARY collation, PostgreSQL's `COLLATE "C"`).
+pub(super) fn sort_control_points(points: &mut [ControlPoint]) {
+    points.sort_by(|a, b| {
+        (a.t, &a.image_id)
+            .cmp(&(b.t, &b.image_id))
+            .then(a.sample.total_cmp(&b.sample))
+    });
+}
+
 /// Summary rows `(day, pair, points, images)` as the trait answers them.
 pub(super) fn control_point_summary_rows(
     rows: Vec<(i64, String, i64, i64)>,

@@ -14,7 +14,7 @@ use std::time::Duration;
 use rusqlite::{Connection, OpenFlags};
 
 use super::StoreError;
-use super::shared::{control_point, orbit_sample, star_sample};
+use super::shared::{control_point, orbit_sample, sort_control_points, star_sample};
 use crate::domain::control_points::ControlPoint;
 use crate::domain::{Instant, OrbitSample, StarSample};
 
@@ -121,13 +121,8 @@ impl BulkReader {
                     ))
                 },
             )?;
-            // By t from the index; the few points of one time put in the sqlx path's order
-            // (SQLite's BINARY collation compares image ids byte by byte, as `ImageId` does).
-            points.sort_by(|a, b| {
-                (a.t, &a.image_id)
-                    .cmp(&(b.t, &b.image_id))
-                    .then(a.sample.total_cmp(&b.sample))
-            });
+            // By t from the index; the few points of one time put in the trait's order.
+            sort_control_points(&mut points);
             Ok(points)
         })
         .await
