@@ -642,10 +642,9 @@ fn solve(
         }
         block.add_row(row, w);
         let image_coupling = &mut coupling[g * unknowns..(g + 1) * unknowns];
-        for (m, (&j, bw)) in row.indices.iter().zip(row.weights).enumerate() {
+        for (m, bw) in row.weights.into_iter().enumerate() {
             for k in 0..3 {
-                let (cp, xp, yp) = (3 * j + k, bw * row.jx[k], bw * row.jy[k]);
-                debug_assert_eq!(cp, block.columns[3 * m + k]);
+                let (cp, xp, yp) = (block.columns[3 * m + k], bw * row.jx[k], bw * row.jy[k]);
                 b[cp] += w * (xp * row.zx + yp * row.zy);
                 if !is_touched[g * unknowns + cp] {
                     is_touched[g * unknowns + cp] = true;
