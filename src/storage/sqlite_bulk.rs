@@ -79,17 +79,7 @@ impl BulkReader {
                 "SELECT t, x, y, z, vx, vy, vz FROM orbit_samples \
                  WHERE t >= ?1 AND t <= ?2 ORDER BY t",
                 (start, end),
-                |row| {
-                    Ok(orbit_sample((
-                        row.get(0)?,
-                        row.get(1)?,
-                        row.get(2)?,
-                        row.get(3)?,
-                        row.get(4)?,
-                        row.get(5)?,
-                        row.get(6)?,
-                    )))
-                },
+                |row| Ok(orbit_sample(row.try_into()?)),
             )
         })
         .await
@@ -108,18 +98,7 @@ impl BulkReader {
                 "SELECT image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m \
                  FROM control_points WHERE t >= ?1 AND t < ?2 ORDER BY t",
                 (start, end),
-                |row| {
-                    control_point((
-                        row.get(0)?,
-                        row.get(1)?,
-                        row.get(2)?,
-                        row.get(3)?,
-                        row.get(4)?,
-                        row.get(5)?,
-                        row.get(6)?,
-                        row.get(7)?,
-                    ))
-                },
+                |row| control_point(row.try_into()?),
             )?;
             // By t from the index; the few points of one time put in the trait's order.
             sort_control_points(&mut points);
