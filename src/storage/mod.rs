@@ -22,6 +22,7 @@ mod absolute;
 mod batch;
 mod cached;
 mod ids;
+mod pg_blocks;
 mod pg_copy;
 mod postgres;
 mod shared;

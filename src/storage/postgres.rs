@@ -27,6 +27,7 @@ use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
 use super::Retention;
 use super::batch::{REPLAYED, check_replay};
+use super::pg_blocks::{self, NewBlocks};
 use super::pg_copy;
 use super::shared::{
     self, CoverageDelta, ModelRow, StarPlan, gap_nanos, plan_control_point_batch, plan_coverage,
@@ -58,6 +59,8 @@ pub struct PgStore {
     /// Day partitions known to exist (by the TAI instant of their UTC midnight), so the
     /// steady state asks the catalogue nothing.
     partitions: Mutex<HashSet<i64>>,
+    /// Windows at least this long (TAI ns) are read from the packed blocks.
+    block_read_min_nanos: i64,
 }
 
 impl PgStore {
@@ -80,7 +83,16 @@ impl PgStore {
         Ok(Self {
             pool,
             partitions: Mutex::new(HashSet::new()),
+            block_read_min_nanos: pg_blocks::BLOCK_READ_MIN_NANOS,
         })
+    }
+
+    /// Read windows of at least `min_window_s` from the packed blocks (default: ten minutes;
+    /// shorter windows go by the key index). The storage contract runs a second PostgreSQL
+    /// suite with zero, so that every one of its reads takes the blocks.
+    pub fn reading_blocks_from(mut self, min_window_s: f64) -> Self {
+        self.block_read_min_nanos = (min_window_s * 1e9) as i64;
+        self
     }
 
     /// Close the pool, waiting for connections in use to be returned.
@@ -88,12 +100,12 @@ impl PgStore {
         self.pool.close().await;
     }
 
-    /// Retention: drop the UTC day holding `day` (its partition and its coverage rows) in one
+    /// Retention: drop the UTC day holding `day` (its partition, blocks and coverage rows) in one
     /// transaction; `false` when no partition held that day. Instant and bloat-free, unlike a
     /// `DELETE` of a million rows. Other replicas that cached the partition recreate it if a
     /// late batch for that day arrives.
     pub async fn drop_star_day(&self, day: Instant) -> Result<bool, StoreError> {
-        let (start, _) = shared::utc_day(day.tai_nanos())?;
+        let (start, end) = shared::utc_day(day.tai_nanos())?;
         let name = partition_name(start);
         let mut tx = self.pool.begin().await.map_err(map_err)?;
         sqlx::query("SELECT pg_advisory_xact_lock($1)")
@@ -114,6 +126,13 @@ impl PgStore {
                 .map_err(map_err)?;
             sqlx::query("DELETE FROM star_coverage WHERE day = $1")
                 .bind(start)
+                .execute(&mut *tx)
+                .await
+                .map_err(map_err)?;
+            // A block lies inside one day (the ingest cuts runs by day).
+            sqlx::query("DELETE FROM star_sample_blocks WHERE t_first >= $1 AND t_first < $2")
+                .bind(start)
+                .bind(end)
                 .execute(&mut *tx)
                 .await
                 .map_err(map_err)?;
@@ -193,10 +212,11 @@ impl PgStore {
             tx.rollback().await?;
             return Ok(REPLAYED);
         };
-        let coverage = match insert_new_star_rows(&mut tx, seq, plan).await? {
-            Some(coverage) => coverage,
+        let (coverage, blocks) = match insert_new_star_rows(&mut tx, seq, plan).await? {
+            Some(stored) => stored,
             None => insert_star_rows_on_conflict(&mut tx, seq, plan).await?,
         };
+        blocks.insert(&mut tx, seq).await?;
         let accepted = coverage.total_samples();
         if !coverage.is_empty() {
             let (mut days, mut sensors, mut counts, mut valid) =
@@ -344,15 +364,15 @@ impl StarArrays {
 /// dense with other stored samples is left to the slow path). The copy runs under a
 /// savepoint: if a concurrent batch committed one of the same keys in the meantime, it fails
 /// with a unique violation, is rolled back to the savepoint, and `None` sends the caller to
-/// the slow path; the same for a range too dense to read. `Some` is the coverage of what was
-/// inserted.
+/// the slow path; the same for a range too dense to read. `Some` is the coverage and the
+/// blocks of what was inserted.
 async fn insert_new_star_rows(
     tx: &mut Transaction<'static, Postgres>,
     batch: i32,
     plan: &StarPlan<'_>,
-) -> Result<Option<CoverageDelta>, sqlx::Error> {
+) -> Result<Option<(CoverageDelta, NewBlocks)>, sqlx::Error> {
     if plan.runs.is_empty() {
-        return Ok(Some(CoverageDelta::default()));
+        return Ok(Some(Default::default()));
     }
     let (mut sensors, mut lows, mut highs, mut caps) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -386,24 +406,23 @@ async fn insert_new_star_rows(
     }
     let mut rows = CopyBuffer::new(plan.runs.iter().map(|r| r.samples.len()).sum(), 93);
     let mut coverage = CoverageDelta::default();
+    let mut blocks = NewBlocks::default();
     for ((run, stored), cap) in plan.runs.iter().zip(&stored_by_run).zip(&caps) {
         if stored.len() as i64 >= *cap {
             return Ok(None);
         }
+        let is_new = |s: &&&StarSample| !stored.contains(&s.t.tai_nanos());
         let (mut new, mut new_valid) = (0, 0);
-        for sample in run
-            .samples
-            .iter()
-            .filter(|s| !stored.contains(&s.t.tai_nanos()))
-        {
+        for sample in run.samples.iter().filter(is_new) {
             rows.star_row(sample, batch);
             new += 1;
             new_valid += u64::from(sample.valid);
         }
         coverage.add(run.day.0, run.sensor, new, new_valid);
+        blocks.push_run(run, run.samples.iter().filter(is_new).copied());
     }
     if rows.is_empty() {
-        return Ok(Some(coverage));
+        return Ok(Some((coverage, blocks)));
     }
     let copied = copy_new_rows(
         tx,
@@ -411,7 +430,7 @@ async fn insert_new_star_rows(
         rows,
     )
     .await?;
-    Ok(copied.then_some(coverage))
+    Ok(copied.then_some((coverage, blocks)))
 }
 
 /// `COPY … FROM STDIN (FORMAT binary)` of `rows` under a savepoint. COPY batches heap inserts
@@ -511,29 +530,28 @@ impl CopyBuffer {
 }
 
 /// The slow path, correct under any concurrency: one `INSERT … ON CONFLICT DO NOTHING` per
-/// run, whose `RETURNING` rows are counted server-side. Rows go in `(sensor, t)` order, so two
+/// run, whose `RETURNING` keys are the samples stored. Rows go in `(sensor, t)` order, so two
 /// overlapping batches wait on each other's keys in the same order and cannot deadlock.
 async fn insert_star_rows_on_conflict(
     tx: &mut Transaction<'static, Postgres>,
     batch: i32,
     plan: &StarPlan<'_>,
-) -> Result<CoverageDelta, sqlx::Error> {
+) -> Result<(CoverageDelta, NewBlocks), sqlx::Error> {
     let mut coverage = CoverageDelta::default();
+    let mut blocks = NewBlocks::default();
     for run in &plan.runs {
         let mut rows = StarArrays::default();
         for sample in &run.samples {
             rows.push(sample);
         }
         let [qw, qx, qy, qz] = &rows.q;
-        let (new, new_valid): (i64, i64) = sqlx::query_as(
-            "WITH new AS ( \
-               INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
-               SELECT t, qw, qx, qy, qz, $7, $8, valid \
-               FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], \
-                           $5::float8[], $6::bool[]) AS u(t, qw, qx, qy, qz, valid) \
-               ON CONFLICT DO NOTHING \
-               RETURNING valid) \
-             SELECT count(*), count(*) FILTER (WHERE valid) FROM new",
+        let inserted: Vec<i64> = sqlx::query_scalar(
+            "INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
+             SELECT t, qw, qx, qy, qz, $7, $8, valid \
+             FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], \
+                         $5::float8[], $6::bool[]) AS u(t, qw, qx, qy, qz, valid) \
+             ON CONFLICT DO NOTHING \
+             RETURNING t",
         )
         .bind(&rows.t)
         .bind(qw)
@@ -543,11 +561,20 @@ async fn insert_star_rows_on_conflict(
         .bind(&rows.valid)
         .bind(batch)
         .bind(sensor_code(run.sensor))
-        .fetch_one(&mut **tx)
+        .fetch_all(&mut **tx)
         .await?;
-        coverage.add(run.day.0, run.sensor, new as u64, new_valid as u64);
+        let inserted: HashSet<i64> = inserted.into_iter().collect();
+        let stored = || {
+            run.samples
+                .iter()
+                .filter(|s| inserted.contains(&s.t.tai_nanos()))
+                .copied()
+        };
+        let valid = stored().filter(|s| s.valid).count();
+        coverage.add(run.day.0, run.sensor, inserted.len() as u64, valid as u64);
+        blocks.push_run(run, stored());
     }
-    Ok(coverage)
+    Ok((coverage, blocks))
 }
 
 /// The orbit slow path: one `INSERT … SELECT FROM UNNEST … ON CONFLICT DO NOTHING` of the
@@ -847,7 +874,20 @@ impl TelemetryStore for PgStore {
         // `sensor = ANY(..)` the planner cannot use the key for a range of t, and every read,
         // even the 4 s one a single compensation needs, was a sequential scan of the whole day
         // partition (55 ms on this machine; 0.15 ms with it; a whole day is read as fast).
-        pg_copy::star_samples(&self.pool, start, end).await
+        if end.tai_nanos().saturating_sub(start.tai_nanos()) < self.block_read_min_nanos {
+            return pg_copy::star_samples(&self.pool, start, end).await;
+        }
+        match pg_blocks::star_samples(&self.pool, start, end).await? {
+            Some(samples) => Ok(samples),
+            None => {
+                tracing::warn!(
+                    %start, %end,
+                    "star sample blocks disagree with star_samples (a day changed outside \
+                     alfe?): reading the rows"
+                );
+                pg_copy::star_samples(&self.pool, start, end).await
+            }
+        }
     }
 
     async fn orbit_samples(

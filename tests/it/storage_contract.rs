@@ -2,10 +2,11 @@
 //!
 //! Each `check_*` function takes a `&dyn Store` (and, for what only tests call, the backend's
 //! [`Direct`] methods) and states one part of the contract; the
-//! `contract!` macro instantiates every check for SQLite (a fresh temporary file) and for
+//! `contract!` macro instantiates every check for SQLite (a fresh temporary file), for
 //! PostgreSQL (a fresh schema in the database `ALFE_TEST_POSTGRES_URL` names, default
-//! `postgres://postgres@127.0.0.1:5432/test`). The PostgreSQL half never skips: an unreachable
-//! server fails every test with a message saying so.
+//! `postgres://postgres@127.0.0.1:5432/test`), for PostgreSQL reading every window from its
+//! packed star-sample blocks, and for SQLite behind the telemetry cache. The PostgreSQL suites
+//! never skip: an unreachable server fails every test with a message saying so.
 //!
 //! `cargo test --test storage_contract -- --ignored --nocapture` also runs a rough ingest
 //! throughput measurement per backend.
@@ -57,12 +58,21 @@ impl Backend {
     }
 
     async fn postgres() -> Self {
+        Self::postgres_with(|store| store).await
+    }
+
+    /// PostgreSQL reading every window, however short, from its packed blocks.
+    async fn postgres_blocks() -> Self {
+        Self::postgres_with(|store| store.reading_blocks_from(0.0)).await
+    }
+
+    async fn postgres_with(configure: impl FnOnce(PgStore) -> PgStore) -> Self {
         let database = Database::fresh(common::Backend::Postgres).await;
         let url = database.url();
         let store = PgStore::connect(&url)
             .await
             .unwrap_or_else(|e| panic!("connecting to {url}: {e}"));
-        Backend::Postgres(Arc::new(store), database)
+        Backend::Postgres(Arc::new(configure(store)), database)
     }
 
     async fn cached_sqlite() -> Self {
@@ -198,6 +208,7 @@ macro_rules! contract {
     ($($check:ident),* $(,)?; direct: $($direct_check:ident),* $(,)?) => {
         suite!(sqlite: $($check),*; direct: $($direct_check),*);
         suite!(postgres: $($check),*; direct: $($direct_check),*);
+        suite!(postgres_blocks: $($check),*; direct: $($direct_check),*);
         suite!(cached_sqlite: $($check),*; direct: $($direct_check),*);
     };
 }
@@ -1709,6 +1720,127 @@ async fn unreachable_postgres_is_unavailable() {
         .await
         .expect_err("nothing listens on port 1");
     assert!(matches!(error, StoreError::Unavailable(_)), "{error:?}");
+}
+
+/// Migration 0007 packs the rows stored before it into blocks, which read back as the rows.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_rows_stored_before_blocks_existed_are_packed_by_the_migration() {
+    let database = Database::fresh(common::Backend::Postgres).await;
+    let url = database.url();
+    // The schema as the previous release left it: migrations up to 0006.
+    let earlier = std::env::temp_dir().join(unique_name("alfe_migrations"));
+    std::fs::create_dir(&earlier).unwrap();
+    for entry in std::fs::read_dir("migrations/postgres").unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_str().unwrap().to_owned();
+        if name.as_str() < "0007" {
+            std::fs::copy(&path, earlier.join(name)).unwrap();
+        }
+    }
+    let mut db = sqlx::PgConnection::connect(&url).await.unwrap();
+    let migrated = sqlx::migrate::Migrator::new(earlier.as_path())
+        .await
+        .unwrap()
+        .run(&mut db)
+        .await;
+    std::fs::remove_dir_all(&earlier).unwrap();
+    migrated.unwrap();
+
+    // Batch 1: 40 minutes at 4 Hz across a midnight (4 800 samples a sensor each side, so two
+    // blocks a day and sensor); batch 2: ss1 between batch 1's epochs on the second day.
+    let midnight = utc("2022-10-02T00:00:00Z");
+    let mut rows: Vec<(i32, StarSample)> =
+        star_samples(midnight.plus_seconds(-1_200.0), 9_600, 0.25)
+            .into_iter()
+            .map(|s| (1, s))
+            .collect();
+    rows.extend((0..500).map(|k| {
+        (
+            2,
+            star(
+                Sensor::Ss1,
+                midnight.plus_seconds(0.125 + 0.25 * k as f64),
+                k % 3 == 0,
+                k,
+            ),
+        )
+    }));
+    for (day, name) in [
+        (midnight.plus_seconds(-86_400.0), "p20221001"),
+        (midnight, "p20221002"),
+    ] {
+        let ddl = format!(
+            "CREATE TABLE star_samples_{name} PARTITION OF star_samples FOR VALUES FROM ({}) TO ({})",
+            day.tai_nanos(),
+            day.plus_seconds(86_400.0).tai_nanos()
+        );
+        sqlx::raw_sql(sqlx::AssertSqlSafe(ddl))
+            .execute(&mut db)
+            .await
+            .unwrap();
+    }
+    let column = |part: usize| -> Vec<f64> {
+        rows.iter()
+            .map(|(_, s)| {
+                let q = s.q_j2000_from_sensor.quaternion();
+                [q.w, q.i, q.j, q.k][part]
+            })
+            .collect()
+    };
+    sqlx::query(
+        "INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
+         SELECT * FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], \
+                              $5::float8[], $6::int[], $7::smallint[], $8::bool[])",
+    )
+    .bind(
+        rows.iter()
+            .map(|(_, s)| s.t.tai_nanos())
+            .collect::<Vec<_>>(),
+    )
+    .bind(column(0))
+    .bind(column(1))
+    .bind(column(2))
+    .bind(column(3))
+    .bind(rows.iter().map(|(batch, _)| *batch).collect::<Vec<_>>())
+    .bind(
+        rows.iter()
+            .map(|(_, s)| s.sensor.index() as i16 + 1)
+            .collect::<Vec<_>>(),
+    )
+    .bind(rows.iter().map(|(_, s)| s.valid).collect::<Vec<_>>())
+    .execute(&mut db)
+    .await
+    .unwrap();
+    let _ = db.close().await;
+
+    let store = PgStore::connect(&url)
+        .await
+        .unwrap()
+        .reading_blocks_from(0.0);
+    let mut expected: Vec<StarSample> = rows.iter().map(|(_, s)| *s).collect();
+    expected.sort_by_key(|s| (s.t, s.sensor));
+    let (first, last) = (expected[0].t, expected[expected.len() - 1].t);
+    assert_eq!(store.star_samples(first, last).await.unwrap(), expected);
+    // A window inside one block, and one that cuts blocks at both ends.
+    for (from, to) in [(10.0, 20.0), (-700.0, 700.0)] {
+        let (from, to) = (midnight.plus_seconds(from), midnight.plus_seconds(to));
+        let inside: Vec<StarSample> = expected
+            .iter()
+            .filter(|s| s.t >= from && s.t <= to)
+            .copied()
+            .collect();
+        assert_eq!(store.star_samples(from, to).await.unwrap(), inside);
+    }
+    let mut admin = sqlx::PgConnection::connect(&url).await.unwrap();
+    let (blocks,): (i64,) = sqlx::query_as("SELECT count(*) FROM star_sample_blocks")
+        .fetch_one(&mut admin)
+        .await
+        .unwrap();
+    // Two days × three sensors × two blocks of batch 1, and one of batch 2.
+    assert_eq!(blocks, 13);
+    let _ = admin.close().await;
+    store.close().await;
+    database.drop_it().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
