@@ -90,3 +90,79 @@ impl AbsoluteVersion {
         &self.correction.coverage
     }
 }
+
+/// Bytes of one point in the `detail_points` column: t (i64, TAI ns), sample and
+/// `arg_lat_deg` (f64), image (u32), `x_px` and `y_px` (f64), outlier (one byte), little-endian.
+const POINT_BYTES: usize = 45;
+
+/// `points` as the `detail_points` column holds them (migration 0008): a tenth of their JSON's
+/// cost to write and to read, which for three days of control points is most of storing a job.
+pub(super) fn pack_points(points: &[PointResidual]) -> Vec<u8> {
+    let mut packed = Vec::with_capacity(points.len() * POINT_BYTES);
+    for p in points {
+        packed.extend_from_slice(&p.t.tai_nanos().to_le_bytes());
+        for value in [p.sample, p.arg_lat_deg] {
+            packed.extend_from_slice(&value.to_le_bytes());
+        }
+        packed.extend_from_slice(&p.image.to_le_bytes());
+        for value in [p.x_px, p.y_px] {
+            packed.extend_from_slice(&value.to_le_bytes());
+        }
+        packed.push(u8::from(p.outlier));
+    }
+    packed
+}
+
+/// The points [`pack_points`] packed; `None` for bytes it cannot have written.
+pub(super) fn unpack_points(packed: &[u8]) -> Option<Vec<PointResidual>> {
+    if !packed.len().is_multiple_of(POINT_BYTES) {
+        return None;
+    }
+    let f64_at =
+        |p: &[u8], at: usize| f64::from_le_bytes(p[at..at + 8].try_into().expect("8 bytes"));
+    packed
+        .chunks_exact(POINT_BYTES)
+        .map(|p| {
+            Some(PointResidual {
+                t: Instant::from_tai_nanos(i64::from_le_bytes(p[..8].try_into().ok()?)),
+                sample: f64_at(p, 8),
+                arg_lat_deg: f64_at(p, 16),
+                image: u32::from_le_bytes(p[24..28].try_into().ok()?),
+                x_px: f64_at(p, 28),
+                y_px: f64_at(p, 36),
+                outlier: match p[44] {
+                    0 => false,
+                    1 => true,
+                    _ => return None,
+                },
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packed_points_unpack_to_the_same_points() {
+        let points: Vec<PointResidual> = (0..5)
+            .map(|k| PointResidual {
+                t: Instant::from_tai_nanos(3_849_984_037_000_000_000 + k * 123_456_789),
+                sample: 986.25 + k as f64,
+                arg_lat_deg: -129.633_805_481_231_58 / (k + 1) as f64,
+                image: k as u32 * 7,
+                x_px: f64::MIN_POSITIVE * k as f64,
+                y_px: -0.129_159_819_127_493_52,
+                outlier: k % 2 == 1,
+            })
+            .collect();
+        let packed = pack_points(&points);
+        assert_eq!(packed.len(), 5 * POINT_BYTES);
+        assert_eq!(unpack_points(&packed), Some(points));
+        assert_eq!(unpack_points(&packed[1..]), None);
+        let mut bad_flag = packed;
+        bad_flag[POINT_BYTES - 1] = 2;
+        assert_eq!(unpack_points(&bad_flag), None);
+    }
+}

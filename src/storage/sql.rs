@@ -11,6 +11,7 @@
 
 use sqlx::{Database, Decode, Encode, Executor, FromRow, IntoArguments, Type};
 
+use super::absolute::{pack_points, unpack_points};
 use super::shared::{
     self, AbsoluteRow, ControlPointColumns, EventRow, InstallationRow, JobRow, ModelJson, ModelRow,
     exhausted_message, from_json, installation_numbers, nanos_after, to_json,
@@ -242,6 +243,7 @@ where
     for<'q> f64: Encode<'q, D> + Type<D>,
     for<'q> &'q str: Encode<'q, D> + Type<D>,
     for<'q> String: Encode<'q, D> + Type<D>,
+    for<'q> Vec<u8>: Encode<'q, D> + Type<D>,
     for<'q> InstallationId: Encode<'q, D> + Type<D>,
     for<'r> InstallationId: Decode<'r, D> + Type<D>,
     for<'q> Option<AbsoluteId>: Encode<'q, D> + Type<D>,
@@ -314,8 +316,9 @@ where
         Some(absolute) => Some(
             sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
                 "INSERT INTO absolute_versions (epoch, window_start, window_end, summary, \
-                 correction, detail, installation_id, created_at, status, checks) \
-                 VALUES ($1, $2, $3, $4{json}, $5{json}, $6{json}, $7, $8, $9, $10{json}) \
+                 correction, detail, detail_points, installation_id, created_at, status, \
+                 checks) \
+                 VALUES ($1, $2, $3, $4{json}, $5{json}, $6{json}, $7, $8, $9, $10, $11{json}) \
                  RETURNING id"
             )))
             .bind(absolute.epoch.tai_nanos())
@@ -323,7 +326,15 @@ where
             .bind(absolute.window_end.tai_nanos())
             .bind(to_json(&absolute.summary, "absolute summary")?)
             .bind(to_json(&absolute.correction, "absolute correction")?)
-            .bind(to_json(&absolute.detail, "absolute detail")?)
+            // The images as JSON, the points packed beside them.
+            .bind(to_json(
+                &AbsoluteDetail {
+                    points: Vec::new(),
+                    images: absolute.detail.images.clone(),
+                },
+                "absolute detail",
+            )?)
+            .bind(pack_points(&absolute.detail.points))
             .bind(installation_id)
             .bind(created_at)
             .bind(status)
@@ -540,6 +551,7 @@ where
     for<'q> AbsoluteId: Encode<'q, D> + Type<D>,
     for<'r> AbsoluteRow: FromRow<'r, D::Row>,
     for<'r> String: Decode<'r, D> + Type<D>,
+    for<'r> Option<Vec<u8>>: Decode<'r, D> + Type<D>,
     usize: sqlx::ColumnIndex<D::Row>,
 {
     let row: Option<AbsoluteRow> = sqlx::query_as(sqlx::AssertSqlSafe(format!(
@@ -553,18 +565,22 @@ where
     let Some(row) = row else {
         return Ok(None);
     };
-    let detail: String = sqlx::query_scalar(sqlx::AssertSqlSafe(format!(
-        "SELECT {} FROM absolute_versions WHERE id = $1",
+    let (detail, packed): (String, Option<Vec<u8>>) = sqlx::query_as(sqlx::AssertSqlSafe(format!(
+        "SELECT {}, detail_points FROM absolute_versions WHERE id = $1",
         D::ABSOLUTE_DETAIL
     )))
     .bind(id)
     .fetch_one(&mut *conn)
     .await
     .map_err(D::map_err)?;
-    Ok(Some((
-        row.into_version()?,
-        from_json(&detail, "absolute detail")?,
-    )))
+    let mut detail: AbsoluteDetail = from_json(&detail, "absolute detail")?;
+    // Versions stored before migration 0008 hold their points in the JSON.
+    if let Some(packed) = packed {
+        detail.points = unpack_points(&packed).ok_or_else(|| {
+            StoreError::Corrupt(format!("absolute version {id}: its packed points"))
+        })?;
+    }
+    Ok(Some((row.into_version()?, detail)))
 }
 
 /// Insert a job for `request` unless an identical one is pending, whose row is then read.
@@ -723,6 +739,7 @@ where
     for<'q> f64: Encode<'q, D> + Type<D>,
     for<'q> &'q str: Encode<'q, D> + Type<D>,
     for<'q> String: Encode<'q, D> + Type<D>,
+    for<'q> Vec<u8>: Encode<'q, D> + Type<D>,
     for<'q> JobId: Encode<'q, D> + Type<D>,
     for<'q> InstallationId: Encode<'q, D> + Type<D>,
     for<'r> InstallationId: Decode<'r, D> + Type<D>,
