@@ -154,7 +154,19 @@ pub fn extract_lfe(
         .sin_cos()
     });
 
-    let rows = telemetry.len();
+    // The epochs are independent: solved in contiguous shares side by side on the allowed
+    // cores, in a fixed number of shares so that the rows never depend on the machine.
+    let shares = 8;
+    let share = telemetry.len().div_ceil(shares).max(1);
+    let shares: Vec<Range<usize>> = (0..telemetry.len())
+        .step_by(share)
+        .map(|from| from..(from + share).min(telemetry.len()))
+        .collect();
+    let epochs: Vec<Vec<Epoch>> = super::parallel::map(shares, |rows| {
+        solve_epochs(telemetry, rows, &geometries, orbit, &nominal_angle)
+    });
+
+    let rows = epochs.iter().map(Vec::len).sum();
     let mut series = LfeSeries {
         t: Vec::with_capacity(rows),
         arg_lat_deg: Vec::with_capacity(rows),
@@ -165,30 +177,9 @@ pub fn extract_lfe(
     let mut angle_raw = PerPair::from_fn(|_| Vec::with_capacity(rows));
     let mut unwrapped_u_deg = 0.0;
     let mut previous: Option<(Instant, f64)> = None; // (t, u rate in deg/s)
-    let mut orbit_cursor = 0;
-    for i in (0..telemetry.len()).filter(|&i| telemetry.all_valid(i)) {
-        let t = telemetry.t[i];
-        let Ok((position_m, velocity_mps)) = orbit.state_at_sweeping(t, &mut orbit_cursor) else {
-            continue;
-        };
-        let Ok(u) = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps) else {
-            continue;
-        };
-        let z = PairGeometries::boresights(telemetry, i);
-        let Ok(PerPair {
-            ss12: r12,
-            ss13: r13,
-            ss23: r23,
-        }) = geometries.solve(&z)
-        else {
-            continue; // parallel boresights: this epoch carries no attitude
-        };
-        let mode_difference =
-            |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
-
+    for epoch in epochs.into_iter().flatten() {
         // Orbit count: unwrap u against the motion predicted from the last row.
-        let rate_deg_s =
-            (position_m.cross(&velocity_mps).norm() / position_m.norm_squared()).to_degrees();
+        let (t, u) = (epoch.t, epoch.arg_lat_deg);
         unwrapped_u_deg = match previous {
             None => u,
             Some((t_prev, rate_prev)) => {
@@ -197,23 +188,15 @@ pub fn extract_lfe(
             }
         };
         let orbit_index = (unwrapped_u_deg / 360.0).floor().max(0.0) as u32;
-        previous = Some((t, rate_deg_s));
+        previous = Some((t, epoch.rate_deg_s));
 
         series.t.push(t);
         series.arg_lat_deg.push(u);
         series.orbit.push(orbit_index);
-        series.raw.ss12.push(mode_difference(r12));
-        series.raw.ss13.push(mode_difference(r13));
+        series.raw.ss12.push(epoch.raw.ss12);
+        series.raw.ss13.push(epoch.raw.ss13);
         for pair in Pair::ALL {
-            let (a, b) = pair.sensors();
-            let (za, zb) = (z.get(a), z.get(b));
-            let (sin_measured, cos_measured) = (za.cross(zb).norm(), za.dot(zb));
-            let (sin_nominal, cos_nominal) = *nominal_angle.get(pair);
-            let offset = atan2_fast_near_zero(
-                sin_measured * cos_nominal - cos_measured * sin_nominal,
-                cos_measured * cos_nominal + sin_measured * sin_nominal,
-            );
-            angle_raw.get_mut(pair).push(offset / ARCSEC);
+            angle_raw.get_mut(pair).push(*epoch.angle_arcsec.get(pair));
         }
     }
     if series.is_empty() {
@@ -254,6 +237,73 @@ pub fn extract_lfe(
     };
     series.boresight_angle_arcsec = PerPair::from_fn(|_| smoothed.next().expect("nine channels"));
     Ok(series)
+}
+
+/// What one epoch with all sensors valid and u known contributes to the series.
+struct Epoch {
+    t: Instant,
+    arg_lat_deg: f64,
+    /// The rate of u, deg/s, for unwrapping the next epoch's u.
+    rate_deg_s: f64,
+    /// `D_p` as yaw, roll, pitch, arcsec.
+    raw: PerModelPair<YawRollPitch>,
+    /// Eq (1) before smoothing, arcsec.
+    angle_arcsec: PerPair<f64>,
+}
+
+/// The [`Epoch`]s of telemetry rows `rows`, in order; rows without all sensors valid, outside
+/// the ephemeris or with parallel boresights give none.
+fn solve_epochs(
+    telemetry: &AlignedTelemetry,
+    rows: Range<usize>,
+    geometries: &PairGeometries,
+    orbit: &OrbitTrack,
+    nominal_angle: &PerPair<(f64, f64)>,
+) -> Vec<Epoch> {
+    let mut epochs = Vec::with_capacity(rows.len());
+    let mut orbit_cursor = 0;
+    for i in rows.filter(|&i| telemetry.all_valid(i)) {
+        let t = telemetry.t[i];
+        let Ok((position_m, velocity_mps)) = orbit.state_at_sweeping(t, &mut orbit_cursor) else {
+            continue;
+        };
+        let Ok(u) = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps) else {
+            continue;
+        };
+        let z = PairGeometries::boresights(telemetry, i);
+        let Ok(PerPair {
+            ss12: r12,
+            ss13: r13,
+            ss23: r23,
+        }) = geometries.solve(&z)
+        else {
+            continue; // parallel boresights: this epoch carries no attitude
+        };
+        let mode_difference =
+            |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
+        let angle_arcsec = PerPair::from_fn(|pair| {
+            let (a, b) = pair.sensors();
+            let (za, zb) = (z.get(a), z.get(b));
+            let (sin_measured, cos_measured) = (za.cross(zb).norm(), za.dot(zb));
+            let (sin_nominal, cos_nominal) = *nominal_angle.get(pair);
+            atan2_fast_near_zero(
+                sin_measured * cos_nominal - cos_measured * sin_nominal,
+                cos_measured * cos_nominal + sin_measured * sin_nominal,
+            ) / ARCSEC
+        });
+        epochs.push(Epoch {
+            t,
+            arg_lat_deg: u,
+            rate_deg_s: (position_m.cross(&velocity_mps).norm() / position_m.norm_squared())
+                .to_degrees(),
+            raw: PerModelPair {
+                ss12: mode_difference(r12),
+                ss13: mode_difference(r13),
+            },
+            angle_arcsec,
+        });
+    }
+    epochs
 }
 
 /// Contiguous runs of a sorted time series: a step longer than `max_step_s` starts a new run.
