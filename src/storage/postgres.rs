@@ -9,8 +9,9 @@
 //! * **Bulk ingest.** A batch is one transaction: the batch row (its primary key makes a replay,
 //!   even a concurrent one, write nothing), then the samples: a binary `COPY` of the keys not
 //!   stored yet, falling back to `INSERT … SELECT FROM UNNEST(arrays) ON CONFLICT DO NOTHING`
-//!   when a concurrent batch raced it (see [`insert_new_star_rows`]), and the per-day
-//!   coverage counts.
+//!   when a concurrent batch raced it (see [`insert_new_star_rows`]), the per-day
+//!   coverage counts, and the stored samples again as packed blocks, which long window
+//!   reads come from (`pg_blocks`).
 //! * **Jobs.** Claimed with `FOR UPDATE SKIP LOCKED` under a lease; times are the service's
 //!   clock in TAI nanoseconds, so replicas need synchronised clocks (NTP), as any lease does.
 
