@@ -40,16 +40,10 @@ pub(super) struct NewBlocks {
 }
 
 impl NewBlocks {
-    /// The samples `accepted` of `run` (those whose keys were new), in t order.
-    pub fn push_run<'a>(
-        &mut self,
-        run: &StarRun<'a>,
-        accepted: impl Iterator<Item = &'a StarSample>,
-    ) {
-        let mut accepted = accepted.peekable();
-        while accepted.peek().is_some() {
-            let block: Vec<&StarSample> = accepted.by_ref().take(BLOCK_SAMPLES).collect();
-            self.push(run.sensor, &block);
+    /// The samples of `run` a batch stored (those whose keys were new), in t order.
+    pub fn push_run(&mut self, run: &StarRun<'_>, stored: &[&StarSample]) {
+        for block in stored.chunks(BLOCK_SAMPLES) {
+            self.push(run.sensor, block);
         }
     }
 
@@ -256,7 +250,7 @@ mod tests {
                 day: Default::default(),
                 samples: samples.iter().filter(|s| s.sensor == sensor).collect(),
             };
-            blocks.push_run(&run, run.samples.iter().copied());
+            blocks.push_run(&run, &run.samples);
         }
         blocks.sensor.into_iter().zip(blocks.payload).collect()
     }

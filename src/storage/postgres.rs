@@ -412,15 +412,17 @@ async fn insert_new_star_rows(
         if stored.len() as i64 >= *cap {
             return Ok(None);
         }
-        let is_new = |s: &&&StarSample| !stored.contains(&s.t.tai_nanos());
-        let (mut new, mut new_valid) = (0, 0);
-        for sample in run.samples.iter().filter(is_new) {
+        let new: Vec<&StarSample> = run
+            .samples
+            .iter()
+            .copied()
+            .filter(|s| !stored.contains(&s.t.tai_nanos()))
+            .collect();
+        for sample in &new {
             rows.star_row(sample, batch);
-            new += 1;
-            new_valid += u64::from(sample.valid);
         }
-        coverage.add(run.day.0, run.sensor, new, new_valid);
-        blocks.push_run(run, run.samples.iter().filter(is_new).copied());
+        coverage.add_samples(run, &new);
+        blocks.push_run(run, &new);
     }
     if rows.is_empty() {
         return Ok(Some((coverage, blocks)));
@@ -565,15 +567,14 @@ async fn insert_star_rows_on_conflict(
         .fetch_all(&mut **tx)
         .await?;
         let inserted: HashSet<i64> = inserted.into_iter().collect();
-        let stored = || {
-            run.samples
-                .iter()
-                .filter(|s| inserted.contains(&s.t.tai_nanos()))
-                .copied()
-        };
-        let valid = stored().filter(|s| s.valid).count();
-        coverage.add(run.day.0, run.sensor, inserted.len() as u64, valid as u64);
-        blocks.push_run(run, stored());
+        let stored: Vec<&StarSample> = run
+            .samples
+            .iter()
+            .copied()
+            .filter(|s| inserted.contains(&s.t.tai_nanos()))
+            .collect();
+        coverage.add_samples(run, &stored);
+        blocks.push_run(run, &stored);
     }
     Ok((coverage, blocks))
 }

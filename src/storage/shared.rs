@@ -169,6 +169,12 @@ impl CoverageDelta {
         entry.1 += valid as i64;
     }
 
+    /// The samples of `run` a batch stored.
+    pub fn add_samples(&mut self, run: &StarRun<'_>, stored: &[&StarSample]) {
+        let valid = stored.iter().filter(|s| s.valid).count();
+        self.add(run.day.0, run.sensor, stored.len() as u64, valid as u64);
+    }
+
     /// `(day, sensor, samples, valid)` in key order, so concurrent upserts lock rows in the
     /// same order and cannot deadlock.
     pub fn rows(&self) -> impl Iterator<Item = (i64, i16, i64, i64)> + '_ {
