@@ -56,19 +56,24 @@ log "$(podman --version), runtime $(runc --version | head -n 1)"
 
 # --- the base images ------------------------------------------------------------------
 ROOTFS=$OUT/rootfs-bookworm
+# Both images start from this root file system; podman may hold one image and not the other
+# while the directory is gone (a clean checkout has no target/), so either rebuilds it.
+ensure_rootfs() {
+  [[ -x $ROOTFS/bin/bash ]] && return 0
+  log "debootstrap bookworm (minbase) into $ROOTFS"
+  rm -rf "$ROOTFS"
+  debootstrap --variant=minbase bookworm "$ROOTFS" http://deb.debian.org/debian >"$OUT/debootstrap.log"
+  chroot "$ROOTFS" apt-get clean
+}
 if ! podman image exists docker.io/library/debian:bookworm-slim; then
-  if [[ ! -x $ROOTFS/bin/bash ]]; then
-    log "debootstrap bookworm (minbase) into $ROOTFS"
-    rm -rf "$ROOTFS"
-    debootstrap --variant=minbase bookworm "$ROOTFS" http://deb.debian.org/debian >"$OUT/debootstrap.log"
-    chroot "$ROOTFS" apt-get clean
-  fi
+  ensure_rootfs
   log "importing debian:bookworm-slim"
   tar -C "$ROOTFS" -c . | podman import --change 'CMD ["bash"]' - docker.io/library/debian:bookworm-slim >/dev/null
 fi
 
 if ! podman image exists docker.io/library/rust:1-bookworm; then
   RUSTFS=$OUT/rootfs-rust
+  ensure_rootfs
   log "making rust:1-bookworm: gcc from Debian and $(rustc --version)"
   rm -rf "$RUSTFS"
   cp -a "$ROOTFS" "$RUSTFS"
