@@ -22,6 +22,8 @@ use super::rotation::{
 use super::telemetry::AlignedTelemetry;
 use super::{Error, Instant, Pair, PerModelPair, PerPair, PerSensor};
 
+mod median17;
+
 /// Parameters of the extraction.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct LfeConfig {
@@ -365,35 +367,34 @@ impl Smoother {
         }
     }
 
-    /// The median of every row's window. Both ends of the windows only move forward
-    /// (the symmetric truncation grows or shrinks them by two rows a step), so one
-    /// sorted buffer slides along the series. Inside a run the window slides by one row
-    /// ([`replace_sorted`]); only at run edges does it grow or shrink.
+    /// The median of every row's window: by [`median17`]'s network for each group of rows
+    /// whose windows are 17 consecutive rows sliding by one, else by [`SortedSlide`].
     fn running_medians(&self, x: &[f64]) -> Vec<f64> {
-        let mut sorted: Vec<f64> = Vec::new();
-        let mut held = 0..0;
-        self.median_windows
-            .iter()
-            .map(|w| {
-                if w.start >= held.end {
-                    sorted.clear();
-                    held = w.start..w.start;
-                }
-                let (entering, leaving) = (&x[held.end..w.end], &x[held.start..w.start]);
-                if let ([v], [old]) = (entering, leaving) {
-                    replace_sorted(&mut sorted, *old, *v);
-                } else {
-                    for &v in entering {
-                        sorted.insert(rank_below(&sorted, v), v);
-                    }
-                    for &v in leaving {
-                        sorted.remove(rank_below(&sorted, v));
-                    }
-                }
-                held = w.clone();
-                sorted[sorted.len() / 2]
-            })
-            .collect()
+        let windows = &self.median_windows;
+        let mut medians = Vec::with_capacity(windows.len());
+        let mut slide = SortedSlide::default();
+        let mut i = 0;
+        while i < windows.len() {
+            let group = windows.get(i..i + median17::LANES).filter(|group| {
+                let start = group[0].start;
+                group
+                    .iter()
+                    .zip(start..)
+                    .all(|(w, s)| *w == (s..s + median17::WINDOW))
+            });
+            if let Some(group) = group {
+                let start = group[0].start;
+                let values = &x[start..start + median17::WINDOW + median17::LANES - 1];
+                medians.extend(median17::medians(
+                    values.try_into().expect("the group's rows"),
+                ));
+                i += median17::LANES;
+            } else {
+                medians.push(slide.median(x, windows[i].clone()));
+                i += 1;
+            }
+        }
+        medians
     }
 
     fn smooth(&self, x: &[f64]) -> Vec<f64> {
@@ -417,6 +418,40 @@ impl Smoother {
             }
         }
         out
+    }
+}
+
+/// One sorted buffer sliding along the series, for the windows the network does not take
+/// (run edges, uneven steps, other window lengths). Both ends of the windows only move
+/// forward (the symmetric truncation grows or shrinks them by two rows a step), so the
+/// buffer follows them; a window sliding by one row costs one [`replace_sorted`].
+#[derive(Default)]
+struct SortedSlide {
+    sorted: Vec<f64>,
+    held: Range<usize>,
+}
+
+impl SortedSlide {
+    /// The median of `x[w]`; `w` starts and ends no earlier than the last window asked for.
+    fn median(&mut self, x: &[f64], w: Range<usize>) -> f64 {
+        let sorted = &mut self.sorted;
+        if w.start >= self.held.end {
+            sorted.clear();
+            self.held = w.start..w.start;
+        }
+        let (entering, leaving) = (&x[self.held.end..w.end], &x[self.held.start..w.start]);
+        if let ([v], [old]) = (entering, leaving) {
+            replace_sorted(sorted, *old, *v);
+        } else {
+            for &v in entering {
+                sorted.insert(rank_below(sorted, v), v);
+            }
+            for &v in leaving {
+                sorted.remove(rank_below(sorted, v));
+            }
+        }
+        self.held = w;
+        sorted[sorted.len() / 2]
     }
 }
 
@@ -540,17 +575,26 @@ mod tests {
 
     #[test]
     fn running_medians_equal_medians_by_sorting() {
-        let t: Vec<f64> = (0..300).map(|k| k as f64 * 0.25).collect();
+        let even: Vec<f64> = (0..300).map(|k| k as f64 * 0.25).collect();
+        // Dropped rows here and there: windows of 15–16 rows between stretches of 17, so
+        // the network and the sorted slide take turns.
+        let uneven: Vec<f64> = (0..340)
+            .filter(|k| k % 23 != 0 && k % 37 != 5)
+            .map(|k| k as f64 * 0.25)
+            .take(300)
+            .collect();
         let x: Vec<f64> = (0..300u64)
             .map(|k| ((k * 7919) % 101) as f64 - 50.0)
             .collect();
         let runs = vec![0..120, 120..121, 121..300];
-        let smoother = Smoother::new(&t, &runs, 2.0, 30.0);
-        let fast = smoother.running_medians(&x);
-        for (i, w) in smoother.median_windows.iter().enumerate() {
-            let mut window = x[w.clone()].to_vec();
-            window.sort_by(f64::total_cmp);
-            assert_eq!(fast[i], window[window.len() / 2], "row {i}");
+        for t in [even, uneven] {
+            let smoother = Smoother::new(&t, &runs, 2.0, 30.0);
+            let fast = smoother.running_medians(&x);
+            for (i, w) in smoother.median_windows.iter().enumerate() {
+                let mut window = x[w.clone()].to_vec();
+                window.sort_by(f64::total_cmp);
+                assert_eq!(fast[i], window[window.len() / 2], "row {i}");
+            }
         }
     }
 
