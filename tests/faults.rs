@@ -1354,6 +1354,33 @@ fn worker_pid(worker: &str) -> Option<u32> {
     worker.rsplit('-').nth(1)?.parse().ok()
 }
 
+/// Until `service`'s /metrics records one job's load phase (polled every 5 ms).
+async fn wait_loaded(client: &reqwest::Client, service: &Service, timeout: Duration) {
+    let deadline = WallClock::now() + timeout;
+    loop {
+        let metrics = client
+            .get(service.url("/metrics"))
+            .bearer_auth(ADMIN_TOKEN)
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap();
+        if metrics
+            .lines()
+            .any(|line| line == r#"alfe_job_phase_seconds_count{phase="load"} 1"#)
+        {
+            return;
+        }
+        assert!(
+            WallClock::now() < deadline,
+            "no load phase recorded: {metrics}"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
 /// The job lease for the crash test: short, so the restarted worker reclaims soon.
 const SHORT_LEASE_S: f64 = 3.0;
 
@@ -1388,8 +1415,9 @@ async fn worker_killed_mid_recalibration() {
     )
     .await;
     assert_eq!(running["status"], "running", "{running}");
-    // Let the worker get into the calibration itself, then kill it.
-    tokio::time::sleep(Duration::from_millis(250)).await;
+    // Kill the worker inside the calibration itself: once its load phase is on record in
+    // /metrics, it is fitting. A fixed sleep would miss the job on a fast enough machine.
+    wait_loaded(&client, &first, Duration::from_secs(30)).await;
     let first_pid = first.pid();
     first.kill();
     let killed = WallClock::now();
