@@ -340,6 +340,9 @@ struct Smoother {
     median_windows: Vec<Range<usize>>,
     mean_windows: Vec<Range<usize>>,
     runs: Vec<Range<usize>>,
+    /// The first rows of the groups of [`median17::GROUP`] rows whose median windows are
+    /// 17 consecutive rows sliding by one, in order: those take the network.
+    network_groups: Vec<usize>,
 }
 
 impl Smoother {
@@ -360,38 +363,49 @@ impl Smoother {
             }
             out
         };
+        let median_windows = windows(median_half_window_s);
+        let mut network_groups = Vec::new();
+        let mut row = 0;
+        while let Some(group) = median_windows.get(row..row + median17::GROUP) {
+            let start = group[0].start;
+            if group
+                .iter()
+                .zip(start..)
+                .all(|(w, s)| *w == (s..s + median17::WINDOW))
+            {
+                network_groups.push(row);
+                row += median17::GROUP;
+            } else {
+                row += 1;
+            }
+        }
         Self {
-            median_windows: windows(median_half_window_s),
+            median_windows,
             mean_windows: windows(mean_half_window_s),
             runs: runs.to_vec(),
+            network_groups,
         }
     }
 
-    /// The median of every row's window: by [`median17`]'s network for each group of rows
-    /// whose windows are 17 consecutive rows sliding by one, else by [`SortedSlide`].
+    /// The median of every row's window: by [`median17`]'s network for the planned groups,
+    /// else by [`SortedSlide`].
     fn running_medians(&self, x: &[f64]) -> Vec<f64> {
         let windows = &self.median_windows;
         let mut medians = Vec::with_capacity(windows.len());
         let mut slide = SortedSlide::default();
-        let mut i = 0;
-        while i < windows.len() {
-            let group = windows.get(i..i + median17::LANES).filter(|group| {
-                let start = group[0].start;
-                group
-                    .iter()
-                    .zip(start..)
-                    .all(|(w, s)| *w == (s..s + median17::WINDOW))
-            });
-            if let Some(group) = group {
-                let start = group[0].start;
-                let values = &x[start..start + median17::WINDOW + median17::LANES - 1];
+        let mut groups = self.network_groups.iter().copied().peekable();
+        let mut row = 0;
+        while row < windows.len() {
+            if groups.next_if_eq(&row).is_some() {
+                let start = windows[row].start;
+                let values = &x[start..start + median17::INPUT];
                 medians.extend(median17::medians(
                     values.try_into().expect("the group's rows"),
                 ));
-                i += median17::LANES;
+                row += median17::GROUP;
             } else {
-                medians.push(slide.median(x, windows[i].clone()));
-                i += 1;
+                medians.push(slide.median(x, windows[row].clone()));
+                row += 1;
             }
         }
         medians
@@ -578,8 +592,8 @@ mod tests {
         let even: Vec<f64> = (0..300).map(|k| k as f64 * 0.25).collect();
         // Dropped rows here and there: windows of 15–16 rows between stretches of 17, so
         // the network and the sorted slide take turns.
-        let uneven: Vec<f64> = (0..340)
-            .filter(|k| k % 23 != 0 && k % 37 != 5)
+        let uneven: Vec<f64> = (0..320)
+            .filter(|k| k % 59 != 0 && k % 83 != 5)
             .map(|k| k as f64 * 0.25)
             .take(300)
             .collect();
@@ -589,6 +603,11 @@ mod tests {
         let runs = vec![0..120, 120..121, 121..300];
         for t in [even, uneven] {
             let smoother = Smoother::new(&t, &runs, 2.0, 30.0);
+            let by_network = smoother.network_groups.len() * median17::GROUP;
+            assert!(
+                (median17::GROUP..t.len()).contains(&by_network),
+                "{by_network}"
+            );
             let fast = smoother.running_medians(&x);
             for (i, w) in smoother.median_windows.iter().enumerate() {
                 let mut window = x[w.clone()].to_vec();
