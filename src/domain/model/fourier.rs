@@ -235,20 +235,39 @@ impl FourierSegment {
 /// recurrence.
 #[inline]
 fn fourier_sum(coefficients: &[YawRollPitch], theta: f64) -> YawRollPitch {
+    let [sum] = fourier_sums(coefficients, [theta]);
+    sum
+}
+
+/// [`fourier_sum`] at `N` angles side by side: lane by lane the same operations, so the
+/// same bits, with the harmonics' recurrence and sums in vector registers.
+#[inline]
+fn fourier_sums<const N: usize>(
+    coefficients: &[YawRollPitch],
+    theta: [f64; N],
+) -> [YawRollPitch; N] {
     let Some((constant, harmonics)) = coefficients.split_first() else {
-        return YawRollPitch::default();
+        return [YawRollPitch::default(); N];
     };
-    let (mut yaw, mut roll, mut pitch) = (constant.yaw, constant.roll, constant.pitch);
-    let (sin_1, cos_1) = theta.sin_cos();
+    let mut sums: [[f64; N]; 3] = constant.to_array().map(|c| [c; N]);
+    let sin_cos = theta.map(f64::sin_cos);
+    let (sin_1, cos_1) = (sin_cos.map(|(s, _)| s), sin_cos.map(|(_, c)| c));
     let (mut sin_j, mut cos_j) = (sin_1, cos_1);
     for pair in harmonics.chunks_exact(2) {
-        let (a, b) = (&pair[0], &pair[1]);
-        yaw += a.yaw * cos_j + b.yaw * sin_j;
-        roll += a.roll * cos_j + b.roll * sin_j;
-        pitch += a.pitch * cos_j + b.pitch * sin_j;
-        (cos_j, sin_j) = (cos_j * cos_1 - sin_j * sin_1, sin_j * cos_1 + cos_j * sin_1);
+        let (a, b) = (pair[0].to_array(), pair[1].to_array());
+        for (angle, sum) in sums.iter_mut().enumerate() {
+            for l in 0..N {
+                sum[l] += a[angle] * cos_j[l] + b[angle] * sin_j[l];
+            }
+        }
+        for l in 0..N {
+            (cos_j[l], sin_j[l]) = (
+                cos_j[l] * cos_1[l] - sin_j[l] * sin_1[l],
+                sin_j[l] * cos_1[l] + cos_j[l] * sin_1[l],
+            );
+        }
     }
-    YawRollPitch { yaw, roll, pitch }
+    std::array::from_fn(|l| YawRollPitch::from_array(sums.map(|sum| sum[l])))
 }
 
 /// Fill `row[..2J+1]` with the design row of eq 10 (plus the constant):
@@ -412,6 +431,41 @@ impl PiecewiseFourier {
         self.segments[index].eval_at_offset(x, width, self.config.basis.omega_rad_per_deg(width))
     }
 
+    /// [`Self::eval`] of every `u_deg` into `out`, the same values: four consecutive
+    /// u in one Fourier segment (rows of a time series nearly always are) are summed side
+    /// by side by [`fourier_sums`].
+    fn eval_into(&self, u_deg: &[f64], out: &mut [YawRollPitch]) {
+        const LANES: usize = 4;
+        let count = self.segments.len();
+        let width = 360.0 / count as f64;
+        let omega = self.config.basis.omega_rad_per_deg(width);
+        let mut u_chunks = u_deg.chunks_exact(LANES);
+        let mut out_chunks = out.chunks_exact_mut(LANES);
+        for (u, out) in (&mut u_chunks).zip(&mut out_chunks) {
+            let u: [f64; LANES] = std::array::from_fn(|l| wrap_deg(u[l]));
+            let index = u.map(|u| ((u / width) as usize).min(count.saturating_sub(1)));
+            let shape = self.segments.get(index[0]).map(|segment| &segment.shape);
+            match shape {
+                Some(SegmentShape::Fourier { coefficients })
+                    if index.iter().all(|&k| k == index[0]) =>
+                {
+                    let start = index[0] as f64 * width;
+                    let theta = u.map(|u| omega * (u - start));
+                    out.copy_from_slice(&fourier_sums(coefficients, theta));
+                }
+                _ => {
+                    for (out, &u) in out.iter_mut().zip(&u) {
+                        *out = self.eval(u);
+                    }
+                }
+            }
+        }
+        let rest = out_chunks.into_remainder();
+        for (out, &u) in rest.iter_mut().zip(u_chunks.remainder()) {
+            *out = self.eval(u);
+        }
+    }
+
     /// Residual statistics (`data − model`) per angle over the given samples (the
     /// paper's Table 3 quantities). u is wrapped; inputs must be finite and non-empty.
     pub fn residuals(
@@ -419,7 +473,7 @@ impl PiecewiseFourier {
         u_deg: &[f64],
         values: &[YawRollPitch],
     ) -> Result<PerAngle<ResidualStats>, Error> {
-        residual_stats(u_deg, values, |u| self.eval(u))
+        residual_stats(u_deg, values, |u, out| self.eval_into(u, out))
     }
 
     /// Residual statistics over the data the model was fitted to.

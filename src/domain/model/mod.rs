@@ -136,14 +136,17 @@ impl ResidualAccumulator {
     }
 }
 
-/// Residual statistics of `model` over samples (`data − model`), per angle.
+/// Residual statistics of a model over samples (`data − model`), per angle; `model_into`
+/// writes the model at each of a batch of u into its second argument.
 ///
 /// u is wrapped into `[0, 360)`; lengths must match, inputs be finite and non-empty.
 fn residual_stats(
     u_deg: &[f64],
     values: &[YawRollPitch],
-    model: impl Fn(f64) -> YawRollPitch,
+    model_into: impl Fn(&[f64], &mut [YawRollPitch]),
 ) -> Result<PerAngle<ResidualStats>, Error> {
+    // Rows evaluated per batch: the model's values stay in a buffer on the stack.
+    const BATCH: usize = 64;
     check_lengths(u_deg, values)?;
     if u_deg.is_empty() {
         return Err(Error::InsufficientData(
@@ -152,12 +155,18 @@ fn residual_stats(
     }
     check_finite(u_deg, values)?;
     let mut accumulators = [ResidualAccumulator::default(); 3];
-    for (&u, value) in u_deg.iter().zip(values) {
-        let modelled = model(u).to_array();
-        for ((accumulator, data), fitted) in
-            accumulators.iter_mut().zip(value.to_array()).zip(modelled)
-        {
-            accumulator.add(data - fitted);
+    let mut modelled = [YawRollPitch::default(); BATCH];
+    for (u, values) in u_deg.chunks(BATCH).zip(values.chunks(BATCH)) {
+        let modelled = &mut modelled[..u.len()];
+        model_into(u, modelled);
+        for (value, fitted) in values.iter().zip(modelled.iter()) {
+            for ((accumulator, data), fitted) in accumulators
+                .iter_mut()
+                .zip(value.to_array())
+                .zip(fitted.to_array())
+            {
+                accumulator.add(data - fitted);
+            }
         }
     }
     let [yaw, roll, pitch] = accumulators.map(|a| a.finish().unwrap_or_default());

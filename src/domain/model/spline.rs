@@ -629,7 +629,11 @@ impl PeriodicSpline {
         u_deg: &[f64],
         values: &[YawRollPitch],
     ) -> Result<PerAngle<ResidualStats>, Error> {
-        residual_stats(u_deg, values, |u| self.eval(u))
+        residual_stats(u_deg, values, |u, out| {
+            for (out, &u) in out.iter_mut().zip(u) {
+                *out = self.eval(u);
+            }
+        })
     }
 
     /// Residual statistics over the data the model was fitted to.

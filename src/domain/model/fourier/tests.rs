@@ -185,6 +185,31 @@ fn an_empty_segment_is_bridged_between_its_neighbours() {
 }
 
 #[test]
+fn batch_evaluation_gives_the_bits_of_eval() {
+    let config = FourierConfig::default();
+    let width = config.segment_width_deg();
+    // Segments 5, 19 and 0 bridged, so batches meet linear segments and segment edges.
+    let fit_u: Vec<f64> = uniform_grid(36_000)
+        .into_iter()
+        .filter(|&u| !(5.0 * width..6.0 * width).contains(&u) && (width..19.0 * width).contains(&u))
+        .collect();
+    let values: Vec<_> = fit_u.iter().map(|&u| smooth_truth(u)).collect();
+    let model = PiecewiseFourier::fit(&fit_u, &values, &config).unwrap();
+    // Nearly three orbits from below 0° in uneven steps, a length no multiple of 4.
+    let mut rng = TestRng::new(5);
+    let mut u = vec![-3.0];
+    while u.len() < 4_003 {
+        let last = u[u.len() - 1];
+        u.push(last + 0.5 * rng.uniform());
+    }
+    let mut batch = vec![YawRollPitch::default(); u.len()];
+    model.eval_into(&u, &mut batch);
+    for (&u, batch) in u.iter().zip(&batch) {
+        assert_eq!(batch.to_array(), model.eval(u).to_array(), "u = {u}");
+    }
+}
+
+#[test]
 fn a_sparse_segment_uses_fewer_harmonics() {
     let config = FourierConfig::default();
     let width = config.segment_width_deg();
