@@ -36,15 +36,17 @@ const ROWS_PER_LANE: usize = GROUP / LANES;
 /// The values all windows of a sub-group share.
 const SHARED: usize = WINDOW - (ROWS_PER_LANE - 1);
 
-type Lanes = [f64; LANES];
+/// One value of each sub-group. `wide` keeps it one vector (two on SSE2) whatever the
+/// optimiser thinks of the network's shape; `fast_min`/`fast_max` are `minpd`/`maxpd`, exact on
+/// the finite values the LFE has.
+type Lanes = wide::f64x4;
 
-// `<` rather than `f64::min`: the inputs are finite, and this is one `minpd` a pair of lanes.
 fn lanes_min(a: Lanes, b: Lanes) -> Lanes {
-    std::array::from_fn(|l| if a[l] < b[l] { a[l] } else { b[l] })
+    a.fast_min(b)
 }
 
 fn lanes_max(a: Lanes, b: Lanes) -> Lanes {
-    std::array::from_fn(|l| if a[l] < b[l] { b[l] } else { a[l] })
+    a.fast_max(b)
 }
 
 macro_rules! network {
@@ -62,13 +64,9 @@ macro_rules! network {
     };
 }
 
-/// `out[j]` = the median of `x[j..j + 17]`, for the [`GROUP`] rows whose windows start at
-/// `x[0]`, `x[1]`, ….
-pub(super) fn medians(x: &[f64; INPUT]) -> [f64; GROUP] {
-    // Lane l is the sub-group of rows 4l..4l + 4; `at(k)` is each lane's value k past its start.
-    let at = |k: usize| -> Lanes { std::array::from_fn(|l| x[ROWS_PER_LANE * l + k]) };
-    let first_shared = ROWS_PER_LANE - 1;
-    let mut shared: [Lanes; SHARED] = std::array::from_fn(|k| at(first_shared + k));
+/// Puts ranks 5 to 8 of the 14 values of each lane in `v[5..=8]`.
+#[inline]
+fn ranks_5_to_8(shared: &mut [Lanes; SHARED]) {
     network!(shared;
         (0, 1, both) (2, 3, both) (0, 2, both) (1, 3, both) (1, 2, both) (4, 5, both) (6, 7, both)
         (4, 6, both) (5, 7, both) (5, 6, both) (0, 4, both) (2, 6, both) (2, 4, both) (1, 5, both)
@@ -78,6 +76,16 @@ pub(super) fn medians(x: &[f64; INPUT]) -> [f64; GROUP] {
         (4, 8, max) (2, 10, max) (6, 10, min) (6, 8, both) (1, 9, max) (5, 13, min) (5, 9, both)
         (3, 11, both) (7, 11, min) (3, 5, max) (7, 9, min) (5, 6, both) (7, 8, both)
     );
+}
+
+/// `out[j]` = the median of `x[j..j + 17]`, for the [`GROUP`] rows whose windows start at
+/// `x[0]`, `x[1]`, ….
+pub(super) fn medians(x: &[f64; INPUT]) -> [f64; GROUP] {
+    // Lane l is the sub-group of rows 4l..4l + 4; `at(k)` is each lane's value k past its start.
+    let at = |k: usize| -> Lanes { Lanes::new(std::array::from_fn(|l| x[ROWS_PER_LANE * l + k])) };
+    let first_shared = ROWS_PER_LANE - 1;
+    let mut shared: [Lanes; SHARED] = std::array::from_fn(|k| at(first_shared + k));
+    ranks_5_to_8(&mut shared);
     let mut out = [0.0; GROUP];
     // Row `offset` of each sub-group: the values of its window outside the shared ones.
     let last_shared = first_shared + SHARED;
@@ -94,7 +102,7 @@ pub(super) fn medians(x: &[f64; INPUT]) -> [f64; GROUP] {
             lanes_min(shared[8], lanes_max(shared[7], b[0])),
             lanes_min(lanes_max(shared[6], b[1]), lanes_max(shared[5], b[2])),
         );
-        for (l, m) in median.into_iter().enumerate() {
+        for (l, m) in median.to_array().into_iter().enumerate() {
             out[ROWS_PER_LANE * l + offset] = m;
         }
     }
