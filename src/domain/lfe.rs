@@ -412,16 +412,16 @@ impl Smoother {
     }
 
     fn smooth(&self, x: &[f64]) -> Vec<f64> {
-        let medians = self.running_medians(x);
-        let mut out = vec![0.0; x.len()];
+        // The means overwrite the medians run by run, once the run's prefix sums hold them.
+        let mut out = self.running_medians(x);
         let mut prefix = Vec::new();
         for run in &self.runs {
             // Prefix sums about the run's first value keep the sums small.
-            let origin = medians[run.start];
+            let origin = out[run.start];
             prefix.clear();
             prefix.push(0.0);
             let mut acc = 0.0;
-            for m in &medians[run.clone()] {
+            for m in &out[run.clone()] {
                 acc += m - origin;
                 prefix.push(acc);
             }
