@@ -64,7 +64,7 @@ macro_rules! network {
     };
 }
 
-/// Puts ranks 5 to 8 of the 14 values of each lane in `v[5..=8]`.
+/// Puts ranks 5 to 8 of each lane's 14 values in `shared[5..=8]`, in order.
 #[inline]
 fn ranks_5_to_8(shared: &mut [Lanes; SHARED]) {
     network!(shared;
