@@ -6,6 +6,7 @@
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
 use super::Error;
+use super::lanes::{self, F64x4, Matrix3x4, Vector3x4};
 
 /// How two boresights are turned into an attitude.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -98,6 +99,40 @@ impl PairGeometry {
     }
 }
 
+impl PairGeometry {
+    /// [`Self::r_j2000_from_body`] of four epochs at once, or `None` when the boresights of
+    /// any of them are parallel.
+    pub fn r_j2000_from_body_x4(
+        &self,
+        z_a_j2000: &Vector3x4,
+        z_b_j2000: &Vector3x4,
+    ) -> Option<Matrix3x4> {
+        let (first, second) = match self.solver {
+            PairSolver::Triad => (*z_a_j2000, *z_b_j2000),
+            PairSolver::Symmetric => (
+                lanes::add(z_a_j2000, z_b_j2000),
+                lanes::sub(z_b_j2000, z_a_j2000),
+            ),
+        };
+        // `triad`, lane by lane.
+        let normal = lanes::cross(&first, &second);
+        let n = lanes::norm(&normal);
+        if n.to_array().iter().any(|&n| n.is_nan() || n <= 1e-9) {
+            return None;
+        }
+        let f1 = lanes::div(&first, lanes::norm(&first));
+        let f2 = lanes::div(&normal, n);
+        let f3 = lanes::cross(&f1, &f2);
+        let body = &self.body_triad_transposed;
+        Some(std::array::from_fn(|i| {
+            std::array::from_fn(|j| {
+                let b = |k: usize| F64x4::splat(body[(k, j)]);
+                f1[i] * b(0) + f2[i] * b(1) + f3[i] * b(2)
+            })
+        }))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,6 +168,39 @@ mod tests {
         let e_sym = sym.r_j2000_from_body(&za_bad, &zb).unwrap().angle() / ARCSEC;
         assert!((e_triad - 10.0).abs() < 1e-6, "{e_triad}");
         assert!((e_sym - 5.0).abs() < 1e-3, "{e_sym}");
+    }
+
+    #[test]
+    fn four_epochs_at_once_match_one_at_a_time() {
+        let (za, zb) = geometry();
+        let truths = [
+            (1.0, -0.3, 0.7),
+            (0.0, 0.0, 0.0),
+            (-2.5, 1.2, 3.0),
+            (0.4, 0.4, -0.4),
+        ]
+        .map(|(r, p, y)| Rotation3::from_euler_angles(r, p, y));
+        let lanes_of = |v: [Vector3<f64>; 4]| -> Vector3x4 {
+            std::array::from_fn(|k| F64x4::new(std::array::from_fn(|l| v[l][k])))
+        };
+        let (a, b) = (truths.map(|r| r * za), truths.map(|r| r * zb));
+        for solver in [PairSolver::Triad, PairSolver::Symmetric] {
+            let g = PairGeometry::new(solver, &za, &zb).unwrap();
+            let four = g.r_j2000_from_body_x4(&lanes_of(a), &lanes_of(b)).unwrap();
+            for l in 0..4 {
+                let one = g.r_j2000_from_body(&a[l], &b[l]).unwrap();
+                for (i, j) in (0..3).flat_map(|i| (0..3).map(move |j| (i, j))) {
+                    let difference = four[i][j].to_array()[l] - one.matrix()[(i, j)];
+                    assert!(difference.abs() <= 1e-15, "{solver:?} lane {l} ({i}, {j})");
+                }
+            }
+            let mut parallel = a;
+            parallel[2] = b[2];
+            assert!(
+                g.r_j2000_from_body_x4(&lanes_of(parallel), &lanes_of(b))
+                    .is_none()
+            );
+        }
     }
 
     #[test]

@@ -14,6 +14,7 @@ pub mod evaluation;
 pub mod frames;
 pub mod geolocation;
 pub mod installation;
+pub mod lanes;
 pub mod lfe;
 pub mod lifecycle;
 pub mod model;
