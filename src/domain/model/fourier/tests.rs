@@ -131,17 +131,22 @@ fn half_range_fits_a_trend_that_the_full_period_basis_cannot() {
     assert!(full_period.max_edge_jump().pitch >= full_jump - 1e-6);
 }
 
-#[test]
-fn an_empty_segment_is_bridged_between_its_neighbours() {
+/// The default model fitted to a smooth truth with no samples in segments 5, 19 and 0
+/// (19 → 0 bridges across 360°), and the segment width.
+fn fit_with_empty_segments() -> (PiecewiseFourier, f64) {
     let config = FourierConfig::default();
     let width = config.segment_width_deg();
-    // Segments 5, 19 and 0 are empty; 19 → 0 bridges across 360°.
     let u: Vec<f64> = uniform_grid(36_000)
         .into_iter()
         .filter(|&u| !(5.0 * width..6.0 * width).contains(&u) && (width..19.0 * width).contains(&u))
         .collect();
     let values: Vec<_> = u.iter().map(|&u| smooth_truth(u)).collect();
-    let model = PiecewiseFourier::fit(&u, &values, &config).unwrap();
+    (PiecewiseFourier::fit(&u, &values, &config).unwrap(), width)
+}
+
+#[test]
+fn an_empty_segment_is_bridged_between_its_neighbours() {
+    let (model, width) = fit_with_empty_segments();
     let statuses: Vec<_> = model.segments().iter().map(|s| s.status).collect();
     for k in [0, 5, 19] {
         assert_eq!(statuses[k], SegmentStatus::Interpolated, "segment {k}");
@@ -186,15 +191,8 @@ fn an_empty_segment_is_bridged_between_its_neighbours() {
 
 #[test]
 fn batch_evaluation_gives_the_bits_of_eval() {
-    let config = FourierConfig::default();
-    let width = config.segment_width_deg();
     // Segments 5, 19 and 0 bridged, so batches meet linear segments and segment edges.
-    let fit_u: Vec<f64> = uniform_grid(36_000)
-        .into_iter()
-        .filter(|&u| !(5.0 * width..6.0 * width).contains(&u) && (width..19.0 * width).contains(&u))
-        .collect();
-    let values: Vec<_> = fit_u.iter().map(|&u| smooth_truth(u)).collect();
-    let model = PiecewiseFourier::fit(&fit_u, &values, &config).unwrap();
+    let (model, _) = fit_with_empty_segments();
     // Nearly three orbits from below 0° in uneven steps, a length no multiple of 4.
     let mut rng = TestRng::new(5);
     let mut u = vec![-3.0];
