@@ -190,8 +190,9 @@ mod tests {
             for l in 0..4 {
                 let one = g.r_j2000_from_body(&a[l], &b[l]).unwrap();
                 for (i, j) in (0..3).flat_map(|i| (0..3).map(move |j| (i, j))) {
-                    let difference = four[i][j].to_array()[l] - one.matrix()[(i, j)];
-                    assert!(difference.abs() <= 1e-15, "{solver:?} lane {l} ({i}, {j})");
+                    // The same operations in the same order: the same bits.
+                    let (fast, exact) = (four[i][j].to_array()[l], one.matrix()[(i, j)]);
+                    assert_eq!(fast, exact, "{solver:?} lane {l} ({i}, {j})");
                 }
             }
             let mut parallel = a;

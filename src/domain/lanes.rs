@@ -153,9 +153,8 @@ mod tests {
             let scalar = YawRollPitch::from_rotation(&(base[l].inverse() * other[l]));
             let lanes = [yaw, roll, pitch].map(|v| v.to_array()[l]);
             for (fast, exact) in lanes.into_iter().zip(scalar.to_array()) {
-                // The five entries are dot products of the columns, summed in one order where
-                // nalgebra's product may take another: equal to a few units of the last place.
-                assert!((fast - exact).abs() <= 1e-9, "lane {l}: {fast} vs {exact}");
+                // The five entries are the column dot products in nalgebra's order: the same bits.
+                assert_eq!(fast, exact, "lane {l}");
             }
         }
         let large = matrices_of([Rotation3::from_euler_angles(0.0, 0.0, 0.5); LANES]);
