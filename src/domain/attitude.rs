@@ -97,9 +97,7 @@ impl PairGeometry {
             measured * self.body_triad_transposed,
         ))
     }
-}
 
-impl PairGeometry {
     /// [`Self::r_j2000_from_body`] of four epochs at once, or `None` when the boresights of
     /// any of them are parallel.
     pub fn r_j2000_from_body_x4(

@@ -5,6 +5,8 @@
 //! formulas do not cover in some lane (parallel boresights, gimbal lock, an angle beyond the
 //! small-angle series) gives `None`, and the caller takes those rows one at a time.
 
+use nalgebra::UnitQuaternion;
+
 use super::rotation::ARCSEC;
 
 pub use wide::f64x4 as F64x4;
@@ -45,6 +47,18 @@ pub fn norm(a: &Vector3x4) -> F64x4 {
 
 pub fn div(a: &Vector3x4, d: F64x4) -> Vector3x4 {
     [a[0] / d, a[1] / d, a[2] / d]
+}
+
+/// [`crate::domain::rotation::boresight_of`] of four quaternions.
+pub fn boresight_of(q_outer_from_sensor: &[UnitQuaternion<f64>; LANES]) -> Vector3x4 {
+    let component = |k: usize| F64x4::new(q_outer_from_sensor.map(|q| q.coords[k]));
+    let (x, y, z, w) = (component(0), component(1), component(2), component(3));
+    let two = F64x4::splat(2.0);
+    [
+        two * (x * z + w * y),
+        two * (y * z - w * x),
+        F64x4::ONE - two * (x * x + y * y),
+    ]
 }
 
 /// Whether `check` holds in every lane of `a` and `b`.
@@ -115,6 +129,22 @@ mod tests {
             assert_eq!(lane(&add(&la, &lb)), a[l] + b[l]);
             assert_eq!(lane(&sub(&la, &lb)), a[l] - b[l]);
             assert_eq!(norm(&la).to_array()[l], a[l].norm());
+        }
+    }
+
+    #[test]
+    fn boresights_are_the_scalar_boresights() {
+        let q = [
+            (0.3, -1.2, 2.5),
+            (0.0, 0.0, 0.0),
+            (-2.9, 0.4, 1.0),
+            (1.5, 1.5, -0.1),
+        ]
+        .map(|(r, p, y)| UnitQuaternion::from_euler_angles(r, p, y));
+        let z = boresight_of(&q);
+        for (l, q) in q.iter().enumerate() {
+            let scalar = crate::domain::rotation::boresight_of(q);
+            assert_eq!(z.map(|v| v.to_array()[l]), [scalar.x, scalar.y, scalar.z]);
         }
     }
 

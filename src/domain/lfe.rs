@@ -164,9 +164,13 @@ pub fn extract_lfe(
         .step_by(share)
         .map(|from| from..(from + share).min(telemetry.len()))
         .collect();
-    let epochs: Vec<Vec<Epoch>> = super::parallel::map(shares, |rows| {
-        solve_epochs(telemetry, rows, &geometries, orbit, &nominal_angle)
-    });
+    let solver = EpochSolver {
+        telemetry,
+        geometries: &geometries,
+        orbit,
+        nominal_angle: &nominal_angle,
+    };
+    let epochs: Vec<Vec<Epoch>> = super::parallel::map(shares, |rows| solver.epochs(rows));
 
     let rows = epochs.iter().map(Vec::len).sum();
     let mut series = LfeSeries {
@@ -253,174 +257,139 @@ struct Epoch {
     angle_arcsec: PerPair<f64>,
 }
 
-/// The [`Epoch`]s of telemetry rows `rows`, in order; rows without all sensors valid, outside
-/// the ephemeris or with parallel boresights give none. Four rows at a time where [`lanes`]
-/// covers them (nearly everywhere), else one by one.
-fn solve_epochs(
-    telemetry: &AlignedTelemetry,
-    rows: Range<usize>,
-    geometries: &PairGeometries,
-    orbit: &OrbitTrack,
-    nominal_angle: &PerPair<(f64, f64)>,
-) -> Vec<Epoch> {
-    let mut epochs = Vec::with_capacity(rows.len());
-    let mut orbit_cursor = 0;
-    let mut row = rows.start;
-    while row < rows.end {
-        let four = (row + lanes::LANES <= rows.end)
-            .then(|| {
-                solve_four(
-                    telemetry,
-                    row,
-                    geometries,
-                    orbit,
-                    &mut orbit_cursor,
-                    nominal_angle,
-                )
-            })
-            .flatten();
-        if let Some(four) = four {
-            epochs.extend(four);
-            row += lanes::LANES;
-        } else {
-            epochs.extend(solve_one(
-                telemetry,
-                row,
-                geometries,
-                orbit,
-                &mut orbit_cursor,
-                nominal_angle,
-            ));
-            row += 1;
+/// What every epoch is solved with.
+struct EpochSolver<'a> {
+    telemetry: &'a AlignedTelemetry,
+    geometries: &'a PairGeometries,
+    orbit: &'a OrbitTrack,
+    /// `(sin, cos)` of each pair's installed boresight angle.
+    nominal_angle: &'a PerPair<(f64, f64)>,
+}
+
+impl EpochSolver<'_> {
+    /// The [`Epoch`]s of telemetry rows `rows`, in order; rows without all sensors valid,
+    /// outside the ephemeris or with parallel boresights give none. Four rows at a time where
+    /// [`lanes`] covers them (nearly everywhere), else one by one.
+    fn epochs(&self, rows: Range<usize>) -> Vec<Epoch> {
+        let mut epochs = Vec::with_capacity(rows.len());
+        let mut orbit_cursor = 0;
+        let mut row = rows.start;
+        while row < rows.end {
+            let four = (row + lanes::LANES <= rows.end)
+                .then(|| self.four(row, &mut orbit_cursor))
+                .flatten();
+            if let Some(four) = four {
+                epochs.extend(four);
+                row += lanes::LANES;
+            } else {
+                epochs.extend(self.one(row, &mut orbit_cursor));
+                row += 1;
+            }
         }
+        epochs
     }
-    epochs
-}
 
-/// The orbit part of an epoch: u and its rate at telemetry row `row`, if all sensors are valid
-/// there and the ephemeris covers it.
-fn orbit_at(
-    telemetry: &AlignedTelemetry,
-    row: usize,
-    orbit: &OrbitTrack,
-    orbit_cursor: &mut usize,
-) -> Option<(f64, f64)> {
-    if !telemetry.all_valid(row) {
-        return None;
+    /// The orbit part of an epoch: u and its rate at telemetry row `row`, if all sensors are
+    /// valid there and the ephemeris covers it.
+    fn orbit_at(&self, row: usize, orbit_cursor: &mut usize) -> Option<(f64, f64)> {
+        if !self.telemetry.all_valid(row) {
+            return None;
+        }
+        let (position_m, velocity_mps) = self
+            .orbit
+            .state_at_sweeping(self.telemetry.t[row], orbit_cursor)
+            .ok()?;
+        let u = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps).ok()?;
+        let rate_deg_s =
+            (position_m.cross(&velocity_mps).norm() / position_m.norm_squared()).to_degrees();
+        Some((u, rate_deg_s))
     }
-    let (position_m, velocity_mps) = orbit
-        .state_at_sweeping(telemetry.t[row], orbit_cursor)
-        .ok()?;
-    let u = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps).ok()?;
-    let rate_deg_s =
-        (position_m.cross(&velocity_mps).norm() / position_m.norm_squared()).to_degrees();
-    Some((u, rate_deg_s))
-}
 
-/// The epoch of telemetry row `row`, one row at a time.
-fn solve_one(
-    telemetry: &AlignedTelemetry,
-    row: usize,
-    geometries: &PairGeometries,
-    orbit: &OrbitTrack,
-    orbit_cursor: &mut usize,
-    nominal_angle: &PerPair<(f64, f64)>,
-) -> Option<Epoch> {
-    let (u, rate_deg_s) = orbit_at(telemetry, row, orbit, orbit_cursor)?;
-    let z = PairGeometries::boresights(telemetry, row);
-    // Parallel boresights: this epoch carries no attitude.
-    let PerPair {
-        ss12: r12,
-        ss13: r13,
-        ss23: r23,
-    } = geometries.solve(&z).ok()?;
-    let mode_difference = |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
-    let angle_arcsec = PerPair::from_fn(|pair| {
-        let (a, b) = pair.sensors();
-        let (za, zb) = (z.get(a), z.get(b));
-        let (sin_measured, cos_measured) = (za.cross(zb).norm(), za.dot(zb));
-        let (sin_nominal, cos_nominal) = *nominal_angle.get(pair);
-        atan2_fast_near_zero(
-            sin_measured * cos_nominal - cos_measured * sin_nominal,
-            cos_measured * cos_nominal + sin_measured * sin_nominal,
-        ) / ARCSEC
-    });
-    Some(Epoch {
-        t: telemetry.t[row],
-        arg_lat_deg: u,
-        rate_deg_s,
-        raw: PerModelPair {
-            ss12: mode_difference(r12),
-            ss13: mode_difference(r13),
-        },
-        angle_arcsec,
-    })
-}
+    /// The epoch of telemetry row `row`, one row at a time.
+    fn one(&self, row: usize, orbit_cursor: &mut usize) -> Option<Epoch> {
+        let (u, rate_deg_s) = self.orbit_at(row, orbit_cursor)?;
+        let z = PairGeometries::boresights(self.telemetry, row);
+        // Parallel boresights: this epoch carries no attitude.
+        let PerPair {
+            ss12: r12,
+            ss13: r13,
+            ss23: r23,
+        } = self.geometries.solve(&z).ok()?;
+        let mode_difference =
+            |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
+        let angle_arcsec = PerPair::from_fn(|pair| {
+            let (a, b) = pair.sensors();
+            let (za, zb) = (z.get(a), z.get(b));
+            let (sin_measured, cos_measured) = (za.cross(zb).norm(), za.dot(zb));
+            let (sin_nominal, cos_nominal) = *self.nominal_angle.get(pair);
+            atan2_fast_near_zero(
+                sin_measured * cos_nominal - cos_measured * sin_nominal,
+                cos_measured * cos_nominal + sin_measured * sin_nominal,
+            ) / ARCSEC
+        });
+        Some(Epoch {
+            t: self.telemetry.t[row],
+            arg_lat_deg: u,
+            rate_deg_s,
+            raw: PerModelPair {
+                ss12: mode_difference(r12),
+                ss13: mode_difference(r13),
+            },
+            angle_arcsec,
+        })
+    }
 
-/// The epochs of telemetry rows `row..row + 4` by [`lanes`], the same formulas as
-/// [`solve_one`]; `None` unless all four rows give an epoch that the lanes cover.
-fn solve_four(
-    telemetry: &AlignedTelemetry,
-    row: usize,
-    geometries: &PairGeometries,
-    orbit: &OrbitTrack,
-    orbit_cursor: &mut usize,
-    nominal_angle: &PerPair<(f64, f64)>,
-) -> Option<[Epoch; lanes::LANES]> {
-    use lanes::F64x4;
-    let mut orbit_part = [(0.0, 0.0); lanes::LANES];
-    for (l, part) in orbit_part.iter_mut().enumerate() {
-        *part = orbit_at(telemetry, row + l, orbit, orbit_cursor)?;
+    /// The epochs of telemetry rows `row..row + 4` by [`lanes`], the same formulas as
+    /// [`Self::one`]; `None` unless all four rows give an epoch that the lanes cover.
+    fn four(&self, row: usize, orbit_cursor: &mut usize) -> Option<[Epoch; lanes::LANES]> {
+        use lanes::F64x4;
+        let mut orbit_part = [(0.0, 0.0); lanes::LANES];
+        for (l, part) in orbit_part.iter_mut().enumerate() {
+            *part = self.orbit_at(row + l, orbit_cursor)?;
+        }
+        let z = self
+            .telemetry
+            .q_j2000_from_sensor
+            .map(|_, q| lanes::boresight_of(q[row..].first_chunk().expect("four rows from `row`")));
+        let solve = |pair: Pair| {
+            let (a, b) = pair.sensors();
+            self.geometries
+                .get(pair)
+                .r_j2000_from_body_x4(z.get(a), z.get(b))
+        };
+        let (r12, r13, r23) = (solve(Pair::Ss12)?, solve(Pair::Ss13)?, solve(Pair::Ss23)?);
+        let d12 = lanes::yaw_roll_pitch_arcsec_of_relative(&r12, &r23)?;
+        let d13 = lanes::yaw_roll_pitch_arcsec_of_relative(&r13, &r23)?;
+        let mut angles = [F64x4::ZERO; 3];
+        for (angle, pair) in angles.iter_mut().zip(Pair::ALL) {
+            let (a, b) = pair.sensors();
+            let (za, zb) = (z.get(a), z.get(b));
+            let (sin_measured, cos_measured) =
+                (lanes::norm(&lanes::cross(za, zb)), lanes::dot(za, zb));
+            let (sin_nominal, cos_nominal) = *self.nominal_angle.get(pair);
+            let (sin_nominal, cos_nominal) = (F64x4::splat(sin_nominal), F64x4::splat(cos_nominal));
+            *angle = lanes::atan2_near_zero(
+                sin_measured * cos_nominal - cos_measured * sin_nominal,
+                cos_measured * cos_nominal + sin_measured * sin_nominal,
+            )? / F64x4::splat(ARCSEC);
+        }
+        let lane = |v: F64x4, l: usize| v.to_array()[l];
+        let angles_of = |d: &[F64x4; 3], l: usize| YawRollPitch::from_array(d.map(|v| lane(v, l)));
+        Some(std::array::from_fn(|l| Epoch {
+            t: self.telemetry.t[row + l],
+            arg_lat_deg: orbit_part[l].0,
+            rate_deg_s: orbit_part[l].1,
+            raw: PerModelPair {
+                ss12: angles_of(&d12, l),
+                ss13: angles_of(&d13, l),
+            },
+            angle_arcsec: PerPair {
+                ss12: lane(angles[0], l),
+                ss13: lane(angles[1], l),
+                ss23: lane(angles[2], l),
+            },
+        }))
     }
-    // `boresight_of` of each sensor's four quaternions.
-    let z = telemetry.q_j2000_from_sensor.map(|_, q| {
-        let q = &q[row..row + lanes::LANES];
-        let component = |k: usize| F64x4::new(std::array::from_fn(|l| q[l].coords[k]));
-        let (x, y, z, w) = (component(0), component(1), component(2), component(3));
-        let two = F64x4::splat(2.0);
-        [
-            two * (x * z + w * y),
-            two * (y * z - w * x),
-            F64x4::ONE - two * (x * x + y * y),
-        ]
-    });
-    let solve = |pair: Pair| {
-        let (a, b) = pair.sensors();
-        geometries
-            .get(pair)
-            .r_j2000_from_body_x4(z.get(a), z.get(b))
-    };
-    let (r12, r13, r23) = (solve(Pair::Ss12)?, solve(Pair::Ss13)?, solve(Pair::Ss23)?);
-    let d12 = lanes::yaw_roll_pitch_arcsec_of_relative(&r12, &r23)?;
-    let d13 = lanes::yaw_roll_pitch_arcsec_of_relative(&r13, &r23)?;
-    let mut angles = [F64x4::ZERO; 3];
-    for (angle, pair) in angles.iter_mut().zip(Pair::ALL) {
-        let (a, b) = pair.sensors();
-        let (za, zb) = (z.get(a), z.get(b));
-        let (sin_measured, cos_measured) = (lanes::norm(&lanes::cross(za, zb)), lanes::dot(za, zb));
-        let (sin_nominal, cos_nominal) = *nominal_angle.get(pair);
-        let (sin_nominal, cos_nominal) = (F64x4::splat(sin_nominal), F64x4::splat(cos_nominal));
-        *angle = lanes::atan2_near_zero(
-            sin_measured * cos_nominal - cos_measured * sin_nominal,
-            cos_measured * cos_nominal + sin_measured * sin_nominal,
-        )? / F64x4::splat(ARCSEC);
-    }
-    let lane = |v: F64x4, l: usize| v.to_array()[l];
-    let angles_of = |d: &[F64x4; 3], l: usize| YawRollPitch::from_array(d.map(|v| lane(v, l)));
-    Some(std::array::from_fn(|l| Epoch {
-        t: telemetry.t[row + l],
-        arg_lat_deg: orbit_part[l].0,
-        rate_deg_s: orbit_part[l].1,
-        raw: PerModelPair {
-            ss12: angles_of(&d12, l),
-            ss13: angles_of(&d13, l),
-        },
-        angle_arcsec: PerPair {
-            ss12: lane(angles[0], l),
-            ss13: lane(angles[1], l),
-            ss23: lane(angles[2], l),
-        },
-    }))
 }
 
 /// Contiguous runs of a sorted time series: a step longer than `max_step_s` starts a new run.
