@@ -30,6 +30,8 @@ use crate::service::compensation::{
 use crate::storage::{AbsoluteId, InstallationId, ModelId};
 use crate::wire::{Parsed, QuaternionDto, SampleError};
 
+mod json;
+
 pub fn router() -> OpenApiRouter<App> {
     OpenApiRouter::new().routes(routes!(compensate))
 }
@@ -376,8 +378,7 @@ fn batch_body(prepared: &Prepared) -> Result<ChunkedBody, BatchError> {
             if !json.is_empty() {
                 json.push(b',');
             }
-            serde_json::to_writer(&mut *json, &CompensationResultDto::new(item, resolved))
-                .expect("a result serialises to a Vec");
+            json::write_result(json, &CompensationResultDto::new(item, resolved));
         },
     )?;
     let mut body = ChunkedBody::default();
