@@ -10,7 +10,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
 use super::attitude::{PairGeometry, PairSolver};
 use super::rotation::{ARCSEC, angle_between, nearest_rotation, rotation_angle_arcsec};
 use super::telemetry::AlignedTelemetry;
-use super::{Error, PerSensor, Sensor};
+use super::{Error, PerSensor, Sensor, lanes};
 
 /// The installation of each sensor, `R_body_from_sensor`.
 pub type Installations = PerSensor<Rotation3<f64>>;
@@ -34,6 +34,45 @@ pub fn installations_from_quaternions(q: &PerSensor<UnitQuaternion<f64>>) -> Ins
     q.map(|_, q| q.to_rotation_matrix())
 }
 
+/// `R_body_from_j2000(t)·R_j2000_from_sensor(t)` of each sensor at telemetry row `row`, the body
+/// frame from the reference triad; `None` if its boresights are parallel.
+fn products_one(
+    reference: &PairGeometry,
+    telemetry: &AlignedTelemetry,
+    row: usize,
+) -> Option<PerSensor<Matrix3<f64>>> {
+    let r = telemetry
+        .q_j2000_from_sensor
+        .map(|_, q| q[row].to_rotation_matrix());
+    let r_j2000_from_body = reference
+        .r_j2000_from_body(
+            &r.ss2.matrix().column(2).into(),
+            &r.ss3.matrix().column(2).into(),
+        )
+        .ok()?;
+    let r_body_from_j2000 = r_j2000_from_body.inverse();
+    Some(r.map(|_, r| *(r_body_from_j2000 * r).matrix()))
+}
+
+/// [`products_one`] of rows `row..row + 4` by [`lanes`], the same formulas; `None` if the
+/// boresights of any of them are parallel.
+fn products_x4(
+    reference: &PairGeometry,
+    telemetry: &AlignedTelemetry,
+    row: usize,
+) -> Option<[PerSensor<Matrix3<f64>>; lanes::LANES]> {
+    let r = telemetry.q_j2000_from_sensor.map(|_, q| {
+        lanes::rotation_matrix_of(q[row..].first_chunk().expect("four rows from `row`"))
+    });
+    let boresight = |m: &lanes::Matrix3x4| [m[0][2], m[1][2], m[2][2]];
+    let r_j2000_from_body =
+        reference.r_j2000_from_body_x4(&boresight(&r.ss2), &boresight(&r.ss3))?;
+    let products = r.map(|_, r| lanes::transpose_mul(&r_j2000_from_body, &r));
+    Some(std::array::from_fn(|l| {
+        products.map(|_, p| lanes::matrix_lane(&p, l))
+    }))
+}
+
 /// Calibrate every sensor's installation from the rows where all three are valid.
 ///
 /// Eq (4–6): for sensor i and axis k, `N = mean_t [A_k·F1, A_k·F2, A_k·F3]ᵀ` and the
@@ -49,21 +88,32 @@ pub fn calibrate_installations(
     let reference = PairGeometry::from_installations(PairSolver::Triad, &ground.ss2, &ground.ss3)?;
     let mut sums = PerSensor::<Matrix3<f64>>::default();
     let mut used = 0usize;
-    for i in (0..telemetry.len()).filter(|&i| telemetry.all_valid(i)) {
-        let r = telemetry
-            .q_j2000_from_sensor
-            .map(|_, q| q[i].to_rotation_matrix());
-        let Ok(r_j2000_from_body) = reference.r_j2000_from_body(
-            &r.ss2.matrix().column(2).into(),
-            &r.ss3.matrix().column(2).into(),
-        ) else {
-            continue; // a degenerate epoch (parallel boresights) carries no information
-        };
-        let r_body_from_j2000 = r_j2000_from_body.inverse();
+    let mut add = |products: PerSensor<Matrix3<f64>>| {
         for s in Sensor::ALL {
-            *sums.get_mut(s) += (r_body_from_j2000 * r.get(s)).matrix();
+            *sums.get_mut(s) += products.get(s);
         }
         used += 1;
+    };
+    // Four rows at a time where all four are valid and not degenerate (the same products,
+    // added in row order), else one by one.
+    let mut row = 0;
+    while row < telemetry.len() {
+        let four = (row + lanes::LANES <= telemetry.len()
+            && (row..row + lanes::LANES).all(|i| telemetry.all_valid(i)))
+        .then(|| products_x4(&reference, telemetry, row))
+        .flatten();
+        if let Some(four) = four {
+            four.into_iter().for_each(&mut add);
+            row += lanes::LANES;
+        } else {
+            // A degenerate epoch (parallel boresights) carries no information.
+            if telemetry.all_valid(row)
+                && let Some(products) = products_one(&reference, telemetry, row)
+            {
+                add(products);
+            }
+            row += 1;
+        }
     }
     if used < min_epochs.max(1) {
         return Err(Error::InsufficientData(format!(

@@ -61,6 +61,36 @@ pub fn boresight_of(q_outer_from_sensor: &[UnitQuaternion<f64>; LANES]) -> Vecto
     ]
 }
 
+/// `UnitQuaternion::to_rotation_matrix` of four quaternions, nalgebra's formula term by term.
+pub fn rotation_matrix_of(q: &[UnitQuaternion<f64>; LANES]) -> Matrix3x4 {
+    let component = |k: usize| F64x4::new(q.map(|q| q.coords[k]));
+    let (i, j, k, w) = (component(0), component(1), component(2), component(3));
+    let two = F64x4::splat(2.0);
+    let (ww, ii, jj, kk) = (w * w, i * i, j * j, k * k);
+    let (ij, wk, wj, ik) = (i * j * two, w * k * two, w * j * two, i * k * two);
+    let (jk, wi) = (j * k * two, w * i * two);
+    [
+        [ww + ii - jj - kk, ij - wk, wj + ik],
+        [wk + ij, ww - ii + jj - kk, jk - wi],
+        [ik - wj, wi + jk, ww - ii - jj + kk],
+    ]
+}
+
+/// `(aᵀ·b)[i][j]`: column i of `a` dotted with column j of `b`, in nalgebra's order.
+fn column_dot(a: &Matrix3x4, i: usize, b: &Matrix3x4, j: usize) -> F64x4 {
+    a[0][i] * b[0][j] + a[1][i] * b[1][j] + a[2][i] * b[2][j]
+}
+
+/// `aᵀ·b` of four pairs of matrices, as nalgebra's `a.transpose() * b`.
+pub fn transpose_mul(a: &Matrix3x4, b: &Matrix3x4) -> Matrix3x4 {
+    std::array::from_fn(|i| std::array::from_fn(|j| column_dot(a, i, b, j)))
+}
+
+/// Lane `l` of four matrices.
+pub fn matrix_lane(m: &Matrix3x4, l: usize) -> nalgebra::Matrix3<f64> {
+    nalgebra::Matrix3::from_fn(|i, j| m[i][j].to_array()[l])
+}
+
 /// Whether `check` holds in every lane of `a` and `b`.
 fn all_lanes(a: F64x4, b: F64x4, check: impl Fn(f64, f64) -> bool) -> bool {
     let (a, b) = (a.to_array(), b.to_array());
@@ -84,8 +114,7 @@ pub fn atan2_near_zero(y: F64x4, x: F64x4) -> Option<F64x4> {
 /// formulas from the five entries of `D` they read; `None` near gimbal lock or beyond the
 /// small-angle series.
 pub fn yaw_roll_pitch_arcsec_of_relative(a: &Matrix3x4, b: &Matrix3x4) -> Option<[F64x4; 3]> {
-    // D[i][j] = (column i of a) · (column j of b).
-    let d = |i: usize, j: usize| a[0][i] * b[0][j] + a[1][i] * b[1][j] + a[2][i] * b[2][j];
+    let d = |i: usize, j: usize| column_dot(a, i, b, j);
     let (d10, d11) = (d(1, 0), d(1, 1));
     let cos_roll = (d10 * d10 + d11 * d11).sqrt();
     if !all_lanes(cos_roll, cos_roll, |c, _| c > 1e-12) {
@@ -145,6 +174,25 @@ mod tests {
         for (l, q) in q.iter().enumerate() {
             let scalar = crate::domain::rotation::boresight_of(q);
             assert_eq!(z.map(|v| v.to_array()[l]), [scalar.x, scalar.y, scalar.z]);
+        }
+    }
+
+    #[test]
+    fn rotation_matrices_and_products_are_nalgebras_to_the_bit() {
+        let q = [
+            (0.3, -1.2, 2.5),
+            (0.0, 0.0, 0.0),
+            (-2.9, 0.4, 1.0),
+            (1.5, 1.5, -0.1),
+        ]
+        .map(|(r, p, y)| UnitQuaternion::from_euler_angles(r, p, y));
+        let other = q.map(|q| q * UnitQuaternion::from_euler_angles(0.2, 0.1, -0.7));
+        let (m, n) = (rotation_matrix_of(&q), rotation_matrix_of(&other));
+        let product = transpose_mul(&m, &n);
+        for l in 0..LANES {
+            let (r, s) = (q[l].to_rotation_matrix(), other[l].to_rotation_matrix());
+            assert_eq!(matrix_lane(&m, l), *r.matrix());
+            assert_eq!(matrix_lane(&product, l), *(r.inverse() * s).matrix());
         }
     }
 
