@@ -67,9 +67,9 @@ fn products_x4(
     let boresight = |m: &lanes::Matrix3x4| [m[0][2], m[1][2], m[2][2]];
     let r_j2000_from_body =
         reference.r_j2000_from_body_x4(&boresight(&r.ss2), &boresight(&r.ss3))?;
-    let products = r.map(|_, r| lanes::transpose_mul(&r_j2000_from_body, &r));
+    let products = r.map(|_, r| lanes::transpose_mul(&r_j2000_from_body, r));
     Some(std::array::from_fn(|l| {
-        products.map(|_, p| lanes::matrix_lane(&p, l))
+        products.map(|_, p| lanes::matrix_lane(p, l))
     }))
 }
 
