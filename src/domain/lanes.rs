@@ -1,6 +1,6 @@
-//! Four epochs at once: the vector arithmetic of the LFE extraction with every number a
-//! [`F64x4`] of four consecutive rows, so that a day's 345 600 pair solutions run two to a
-//! vector instruction. Same formulas and the same order of operations as the scalar functions
+//! Four epochs at once: the vector arithmetic of the installation calibration and the LFE
+//! extraction with every number a [`F64x4`] of four consecutive rows, so that a day's 345 600
+//! epochs run two to a vector instruction. Same formulas and the same order of operations as the scalar functions
 //! they mirror ([`crate::domain::rotation`], [`crate::domain::attitude`]); what the fast
 //! formulas do not cover in some lane (parallel boresights, gimbal lock, an angle beyond the
 //! small-angle series) gives `None`, and the caller takes those rows one at a time.
@@ -161,15 +161,20 @@ mod tests {
         }
     }
 
-    #[test]
-    fn boresights_are_the_scalar_boresights() {
-        let q = [
+    /// Four attitudes, the identity among them.
+    fn four_quaternions() -> [UnitQuaternion<f64>; LANES] {
+        [
             (0.3, -1.2, 2.5),
             (0.0, 0.0, 0.0),
             (-2.9, 0.4, 1.0),
             (1.5, 1.5, -0.1),
         ]
-        .map(|(r, p, y)| UnitQuaternion::from_euler_angles(r, p, y));
+        .map(|(r, p, y)| UnitQuaternion::from_euler_angles(r, p, y))
+    }
+
+    #[test]
+    fn boresights_are_the_scalar_boresights() {
+        let q = four_quaternions();
         let z = boresight_of(&q);
         for (l, q) in q.iter().enumerate() {
             let scalar = crate::domain::rotation::boresight_of(q);
@@ -179,13 +184,7 @@ mod tests {
 
     #[test]
     fn rotation_matrices_and_products_are_nalgebras_to_the_bit() {
-        let q = [
-            (0.3, -1.2, 2.5),
-            (0.0, 0.0, 0.0),
-            (-2.9, 0.4, 1.0),
-            (1.5, 1.5, -0.1),
-        ]
-        .map(|(r, p, y)| UnitQuaternion::from_euler_angles(r, p, y));
+        let q = four_quaternions();
         let other = q.map(|q| q * UnitQuaternion::from_euler_angles(0.2, 0.1, -0.7));
         let (m, n) = (rotation_matrix_of(&q), rotation_matrix_of(&other));
         let product = transpose_mul(&m, &n);
