@@ -156,10 +156,9 @@ pub fn extract_lfe(
         .sin_cos()
     });
 
-    // The epochs are independent: solved in contiguous shares side by side on the allowed
-    // cores, in a fixed number of shares so that the rows never depend on the machine.
-    let shares = 8;
-    let share = telemetry.len().div_ceil(shares).max(1);
+    // The epochs are independent (each row's values depend on that row alone, whichever
+    // of `EpochSolver::one` and `four` solves it): one contiguous share per allowed core.
+    let share = telemetry.len().div_ceil(super::parallel::cores()).max(1);
     let shares: Vec<Range<usize>> = (0..telemetry.len())
         .step_by(share)
         .map(|from| from..(from + share).min(telemetry.len()))
@@ -170,46 +169,30 @@ pub fn extract_lfe(
         orbit,
         nominal_angle: &nominal_angle,
     };
-    let epochs: Vec<Vec<Epoch>> = super::parallel::map(shares, |rows| solver.epochs(rows));
-
-    let rows = epochs.iter().map(Vec::len).sum();
-    let mut series = LfeSeries {
-        t: Vec::with_capacity(rows),
-        arg_lat_deg: Vec::with_capacity(rows),
-        orbit: Vec::with_capacity(rows),
-        raw: PerModelPair::from_fn(|_| Vec::with_capacity(rows)),
-        ..LfeSeries::default()
-    };
-    let mut angle_raw = PerPair::from_fn(|_| Vec::with_capacity(rows));
-    let mut unwrapped_u_deg = 0.0;
-    let mut previous: Option<(Instant, f64)> = None; // (t, u rate in deg/s)
-    for epoch in epochs.into_iter().flatten() {
-        // Orbit count: unwrap u against the motion predicted from the last row.
-        let (t, u) = (epoch.t, epoch.arg_lat_deg);
-        unwrapped_u_deg = match previous {
-            None => u,
-            Some((t_prev, rate_prev)) => {
-                let predicted = unwrapped_u_deg + rate_prev * t.seconds_since(t_prev);
-                predicted + (u - predicted + 180.0).rem_euclid(360.0) - 180.0
-            }
-        };
-        let orbit_index = (unwrapped_u_deg / 360.0).floor().max(0.0) as u32;
-        previous = Some((t, epoch.rate_deg_s));
-
-        series.t.push(t);
-        series.arg_lat_deg.push(u);
-        series.orbit.push(orbit_index);
-        series.raw.ss12.push(epoch.raw.ss12);
-        series.raw.ss13.push(epoch.raw.ss13);
-        for pair in Pair::ALL {
-            angle_raw.get_mut(pair).push(*epoch.angle_arcsec.get(pair));
-        }
-    }
-    if series.is_empty() {
+    let shares = super::parallel::map(shares, |rows| solver.epochs(rows));
+    let columns = EpochColumns::concatenate(shares);
+    if columns.t.is_empty() {
         return Err(Error::InsufficientData(
             "no epoch with all three sensors valid inside the orbit ephemeris".into(),
         ));
     }
+    let EpochColumns {
+        t,
+        arg_lat_deg,
+        rate_deg_s,
+        mode_difference,
+        angle_arcsec,
+    } = columns;
+    let mut series = LfeSeries {
+        orbit: orbit_counts(&t, &arg_lat_deg, &rate_deg_s),
+        raw: PerModelPair {
+            ss12: angles_of_columns(&mode_difference[..3]),
+            ss13: angles_of_columns(&mode_difference[3..]),
+        },
+        t,
+        arg_lat_deg,
+        ..LfeSeries::default()
+    };
 
     series.runs = runs_of(&series.t, config.max_step_s);
     let t_s: Vec<f64> = series
@@ -225,23 +208,15 @@ pub fn extract_lfe(
     );
     // Eq (7)'s nine channels (three angles of each non-reference pair, three boresight
     // angles) are independent: smoothed side by side on the allowed cores.
-    let mut channels: Vec<Vec<f64>> = Vec::with_capacity(9);
-    for raw in [&series.raw.ss12, &series.raw.ss13] {
-        channels.extend((0..3).map(|k| raw.iter().map(|v| v.to_array()[k]).collect()));
-    }
-    channels.extend(Pair::ALL.map(|pair| std::mem::take(angle_raw.get_mut(pair))));
-    let mut smoothed = super::parallel::map(channels, |x| smoother.smooth(&x)).into_iter();
-    let mut angles = || {
-        let [yaw, roll, pitch] = [0; 3].map(|_| smoothed.next().expect("nine channels"));
-        (0..yaw.len())
-            .map(|i| YawRollPitch::from_array([yaw[i], roll[i], pitch[i]]))
-            .collect()
-    };
+    let channels: Vec<Vec<f64>> = mode_difference.into_iter().chain(angle_arcsec).collect();
+    let mut smoothed = super::parallel::map(channels, |x| smoother.smooth(&x));
     series.smoothed = PerModelPair {
-        ss12: angles(),
-        ss13: angles(),
+        ss12: angles_of_columns(&smoothed[..3]),
+        ss13: angles_of_columns(&smoothed[3..6]),
     };
-    series.boresight_angle_arcsec = PerPair::from_fn(|_| smoothed.next().expect("nine channels"));
+    let [ss12, ss13, ss23] =
+        <[Vec<f64>; 3]>::try_from(smoothed.split_off(6)).expect("nine channels");
+    series.boresight_angle_arcsec = PerPair { ss12, ss13, ss23 };
     Ok(series)
 }
 
@@ -251,10 +226,173 @@ struct Epoch {
     arg_lat_deg: f64,
     /// The rate of u, deg/s, for unwrapping the next epoch's u.
     rate_deg_s: f64,
-    /// `D_p` as yaw, roll, pitch, arcsec.
-    raw: PerModelPair<YawRollPitch>,
+    /// `D_12` then `D_13` as yaw, roll, pitch, arcsec.
+    mode_difference: [f64; 6],
     /// Eq (1) before smoothing, arcsec.
-    angle_arcsec: PerPair<f64>,
+    angle_arcsec: [f64; 3],
+}
+
+/// Four consecutive epochs, each field one lane per epoch.
+struct FourEpochs {
+    t: [Instant; lanes::LANES],
+    arg_lat_deg: [f64; lanes::LANES],
+    rate_deg_s: [f64; lanes::LANES],
+    mode_difference: [[f64; lanes::LANES]; 6],
+    angle_arcsec: [[f64; lanes::LANES]; 3],
+}
+
+/// Epochs column by column, as the filter reads them: each of the nine channels is one
+/// contiguous column, and nothing is copied between solving and smoothing.
+#[derive(Default)]
+struct EpochColumns {
+    t: Vec<Instant>,
+    arg_lat_deg: Vec<f64>,
+    rate_deg_s: Vec<f64>,
+    /// `D_12` then `D_13` as yaw, roll, pitch, arcsec.
+    mode_difference: [Vec<f64>; 6],
+    /// Eq (1) of ss12, ss13, ss23 before smoothing, arcsec.
+    angle_arcsec: [Vec<f64>; 3],
+}
+
+impl EpochColumns {
+    fn with_capacity(rows: usize) -> Self {
+        let column = || Vec::with_capacity(rows);
+        Self {
+            t: Vec::with_capacity(rows),
+            arg_lat_deg: column(),
+            rate_deg_s: column(),
+            mode_difference: std::array::from_fn(|_| column()),
+            angle_arcsec: std::array::from_fn(|_| column()),
+        }
+    }
+
+    fn push(&mut self, epoch: &Epoch) {
+        self.t.push(epoch.t);
+        self.arg_lat_deg.push(epoch.arg_lat_deg);
+        self.rate_deg_s.push(epoch.rate_deg_s);
+        let values = epoch.mode_difference.iter().chain(&epoch.angle_arcsec);
+        for (column, &value) in self.channels_mut().zip(values) {
+            column.push(value);
+        }
+    }
+
+    fn reserve_exact(&mut self, rows: usize) {
+        self.t.reserve_exact(rows);
+        self.arg_lat_deg.reserve_exact(rows);
+        self.rate_deg_s.reserve_exact(rows);
+        self.channels_mut()
+            .for_each(|column| column.reserve_exact(rows));
+    }
+
+    fn extend_four(&mut self, four: &FourEpochs) {
+        self.t.extend_from_slice(&four.t);
+        self.arg_lat_deg.extend_from_slice(&four.arg_lat_deg);
+        self.rate_deg_s.extend_from_slice(&four.rate_deg_s);
+        let lanes = four.mode_difference.iter().chain(&four.angle_arcsec);
+        for (column, lanes) in self.channels_mut().zip(lanes) {
+            column.extend_from_slice(lanes);
+        }
+    }
+
+    /// The shares' columns one after the other, in the first share's allocations.
+    fn concatenate(shares: Vec<Self>) -> Self {
+        let rows: usize = shares.iter().map(|share| share.t.len()).sum();
+        let mut shares = shares.into_iter();
+        let mut all = shares.next().unwrap_or_default();
+        all.reserve_exact(rows - all.t.len());
+        for share in shares {
+            all.t.extend_from_slice(&share.t);
+            all.arg_lat_deg.extend_from_slice(&share.arg_lat_deg);
+            all.rate_deg_s.extend_from_slice(&share.rate_deg_s);
+            let (columns, share_columns) = (all.channels_mut(), share.mode_difference.iter());
+            for (column, values) in columns.zip(share_columns.chain(&share.angle_arcsec)) {
+                column.extend_from_slice(values);
+            }
+        }
+        all
+    }
+
+    /// The nine channels, the mode differences' six then the three boresight angles'.
+    fn channels_mut(&mut self) -> impl Iterator<Item = &mut Vec<f64>> {
+        self.mode_difference
+            .iter_mut()
+            .chain(&mut self.angle_arcsec)
+    }
+}
+
+/// Orbit count of each row: u unwrapped against the motion predicted from the row
+/// before, in whole turns since the first row.
+fn orbit_counts(t: &[Instant], arg_lat_deg: &[f64], rate_deg_s: &[f64]) -> Vec<u32> {
+    let mut counts = Vec::with_capacity(t.len());
+    let mut unwrapped_u_deg = 0.0;
+    for i in 0..t.len() {
+        let u = arg_lat_deg[i];
+        unwrapped_u_deg = match i.checked_sub(1) {
+            None => u,
+            Some(previous) => {
+                let predicted =
+                    unwrapped_u_deg + rate_deg_s[previous] * t[i].seconds_since(t[previous]);
+                predicted + rem_euclid_360(u - predicted + 180.0) - 180.0
+            }
+        };
+        // `as` saturates and sends NaN to 0: `floor().max(0.0) as u32` without the call.
+        counts.push((unwrapped_u_deg / 360.0).max(0.0) as u32);
+    }
+    counts
+}
+
+/// `x.rem_euclid(360.0)`, bit for bit, without `fmod`'s long division (the unwrapping
+/// below asks for it at every row, where `x` is many turns away from `[0, 360)`).
+///
+/// Below 2⁵⁰, `x − 360·n` is exact for any whole `n` within a turn of the true quotient
+/// (`x` is a multiple of its ulp ≤ 1/4, `360·n` is a whole number, and the difference is
+/// no larger than `x` or a turn), so the truncated quotient, corrected by one turn where
+/// its division rounded across a whole number, gives `fmod`'s exact remainder.
+fn rem_euclid_360(x: f64) -> f64 {
+    if (0.0..360.0).contains(&x) {
+        return x;
+    }
+    // Huge, infinite or NaN: `fmod` itself.
+    if x.abs() >= (1u64 << 50) as f64 || x.is_nan() {
+        return x.rem_euclid(360.0);
+    }
+    let turns = (x / 360.0) as i64 as f64;
+    let mut remainder = x - 360.0 * turns;
+    // `fmod`: the sign of `x`, magnitude below a turn.
+    if x > 0.0 {
+        if remainder < 0.0 {
+            remainder += 360.0;
+        } else if remainder >= 360.0 {
+            remainder -= 360.0;
+        }
+    } else if remainder > 0.0 {
+        remainder -= 360.0;
+    } else if remainder <= -360.0 {
+        remainder += 360.0;
+    }
+    let remainder = if remainder == 0.0 {
+        0.0f64.copysign(x)
+    } else {
+        remainder
+    };
+    // `rem_euclid`'s own last step.
+    if remainder < 0.0 {
+        remainder + 360.0
+    } else {
+        remainder
+    }
+}
+
+/// Three columns (yaw, roll, pitch) as one list of angles.
+fn angles_of_columns(columns: &[Vec<f64>]) -> Vec<YawRollPitch> {
+    let [yaw, roll, pitch] = columns else {
+        unreachable!("three columns of angles")
+    };
+    yaw.iter()
+        .zip(roll)
+        .zip(pitch)
+        .map(|((&yaw, &roll), &pitch)| YawRollPitch::from_array([yaw, roll, pitch]))
+        .collect()
 }
 
 /// What every epoch is solved with.
@@ -270,8 +408,8 @@ impl EpochSolver<'_> {
     /// The [`Epoch`]s of telemetry rows `rows`, in order; rows without all sensors valid,
     /// outside the ephemeris or with parallel boresights give none. Four rows at a time where
     /// [`lanes`] covers them (nearly everywhere), else one by one.
-    fn epochs(&self, rows: Range<usize>) -> Vec<Epoch> {
-        let mut epochs = Vec::with_capacity(rows.len());
+    fn epochs(&self, rows: Range<usize>) -> EpochColumns {
+        let mut epochs = EpochColumns::with_capacity(rows.len());
         let mut orbit_cursor = 0;
         let mut row = rows.start;
         while row < rows.end {
@@ -279,10 +417,12 @@ impl EpochSolver<'_> {
                 .then(|| self.four(row, &mut orbit_cursor))
                 .flatten();
             if let Some(four) = four {
-                epochs.extend(four);
+                epochs.extend_four(&four);
                 row += lanes::LANES;
             } else {
-                epochs.extend(self.one(row, &mut orbit_cursor));
+                if let Some(epoch) = self.one(row, &mut orbit_cursor) {
+                    epochs.push(&epoch);
+                }
                 row += 1;
             }
         }
@@ -316,8 +456,8 @@ impl EpochSolver<'_> {
             ss23: r23,
         } = self.geometries.solve(&z).ok()?;
         let mode_difference =
-            |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23));
-        let angle_arcsec = PerPair::from_fn(|pair| {
+            |r_p: Rotation3<f64>| YawRollPitch::from_rotation(&(r_p.inverse() * r23)).to_array();
+        let angle_arcsec = Pair::ALL.map(|pair| {
             let (a, b) = pair.sensors();
             let (za, zb) = (z.get(a), z.get(b));
             let (sin_measured, cos_measured) = (za.cross(zb).norm(), za.dot(zb));
@@ -331,9 +471,9 @@ impl EpochSolver<'_> {
             t: self.telemetry.t[row],
             arg_lat_deg: u,
             rate_deg_s,
-            raw: PerModelPair {
-                ss12: mode_difference(r12),
-                ss13: mode_difference(r13),
+            mode_difference: {
+                let [d12, d13] = [r12, r13].map(mode_difference);
+                [d12[0], d12[1], d12[2], d13[0], d13[1], d13[2]]
             },
             angle_arcsec,
         })
@@ -341,7 +481,7 @@ impl EpochSolver<'_> {
 
     /// The epochs of telemetry rows `row..row + 4` by [`lanes`], the same formulas as
     /// [`Self::one`]; `None` unless all four rows give an epoch that the lanes cover.
-    fn four(&self, row: usize, orbit_cursor: &mut usize) -> Option<[Epoch; lanes::LANES]> {
+    fn four(&self, row: usize, orbit_cursor: &mut usize) -> Option<FourEpochs> {
         use lanes::F64x4;
         let mut orbit_part = [(0.0, 0.0); lanes::LANES];
         for (l, part) in orbit_part.iter_mut().enumerate() {
@@ -373,22 +513,16 @@ impl EpochSolver<'_> {
                 cos_measured * cos_nominal + sin_measured * sin_nominal,
             )? / F64x4::splat(ARCSEC);
         }
-        let lane = |v: F64x4, l: usize| v.to_array()[l];
-        let angles_of = |d: &[F64x4; 3], l: usize| YawRollPitch::from_array(d.map(|v| lane(v, l)));
-        Some(std::array::from_fn(|l| Epoch {
-            t: self.telemetry.t[row + l],
-            arg_lat_deg: orbit_part[l].0,
-            rate_deg_s: orbit_part[l].1,
-            raw: PerModelPair {
-                ss12: angles_of(&d12, l),
-                ss13: angles_of(&d13, l),
-            },
-            angle_arcsec: PerPair {
-                ss12: lane(angles[0], l),
-                ss13: lane(angles[1], l),
-                ss23: lane(angles[2], l),
-            },
-        }))
+        let [d12, d13] = [d12, d13].map(|d| d.map(F64x4::to_array));
+        Some(FourEpochs {
+            t: *self.telemetry.t[row..]
+                .first_chunk()
+                .expect("four rows from `row`"),
+            arg_lat_deg: orbit_part.map(|(u, _)| u),
+            rate_deg_s: orbit_part.map(|(_, rate)| rate),
+            mode_difference: [d12[0], d12[1], d12[2], d13[0], d13[1], d13[2]],
+            angle_arcsec: angles.map(F64x4::to_array),
+        })
     }
 }
 
@@ -618,6 +752,55 @@ fn symmetric_window(t: &[f64], i: usize, half_window_s: f64) -> Range<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rem_euclid_360_is_rem_euclid_bit_for_bit() {
+        let same = |x: f64| {
+            let (fast, slow) = (rem_euclid_360(x), x.rem_euclid(360.0));
+            assert_eq!(
+                fast.to_bits(),
+                slow.to_bits(),
+                "{x:e}: {fast:e} vs {slow:e}"
+            );
+        };
+        // Whole turns and their neighbours, where the quotient's rounding matters.
+        for turns in [
+            -1e12f64, -2e5, -1440.0, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 7.0, 1e6, 3e12,
+        ] {
+            let whole = 360.0 * turns;
+            let mut below = whole;
+            let mut above = whole;
+            for _ in 0..4 {
+                (below, above) = (below.next_down(), above.next_up());
+                for x in [below, whole, above] {
+                    same(x);
+                }
+            }
+            for x in [whole - 180.0, whole + 180.0, whole + 1e-20, whole - 1e-20] {
+                same(x);
+            }
+        }
+        let mut seed = 11u64;
+        for _ in 0..200_000 {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let unit = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+            let scale = 10f64.powi((seed % 17) as i32 - 2);
+            same(unit * scale);
+        }
+        for x in [
+            f64::NAN,
+            f64::INFINITY,
+            -0.0,
+            1e300,
+            -1e300,
+            f64::MIN_POSITIVE,
+        ] {
+            let (fast, slow) = (rem_euclid_360(x), x.rem_euclid(360.0));
+            assert!(fast.to_bits() == slow.to_bits() || (fast.is_nan() && slow.is_nan()));
+        }
+    }
 
     #[test]
     fn symmetric_window_shrinks_at_run_edges() {

@@ -79,8 +79,10 @@ impl StreamingQr {
     /// Append a row given sparsely as `(column, value)` pairs (other entries are 0).
     pub(crate) fn push_sparse_row(&mut self, entries: &[(usize, f64)]) {
         let stride = self.block_capacity;
-        for column in 0..self.columns {
-            self.block[column * stride + self.block_rows] = 0.0;
+        // A flush leaves the block's rows dirty: cleared all at once (one contiguous fill)
+        // before its first sparse row rather than column by column for every row.
+        if self.block_rows == 0 {
+            self.block.fill(0.0);
         }
         for &(column, value) in entries {
             self.block[column * stride + self.block_rows] += value;

@@ -327,8 +327,11 @@ impl IntervalBlocks {
         for interval in 0..knots {
             accumulators.iter_mut().for_each(StreamingQr::clear);
             let first = next;
-            while next < samples.u.len() && locate(samples.u[next], knots).0 == interval {
-                let (_, t) = locate(samples.u[next], knots);
+            while let Some(&u) = samples.u.get(next) {
+                let (sample_interval, t) = locate(u, knots);
+                if sample_interval != interval {
+                    break;
+                }
                 row[..4].copy_from_slice(&basis_weights(t));
                 row[4..].copy_from_slice(&samples.values[next]);
                 accumulators[samples.fold[next]].push_row(&row);
