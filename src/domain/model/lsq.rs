@@ -26,7 +26,8 @@ pub(crate) struct StreamingQr {
     columns: usize,
     /// `columns × columns`, row-major, upper-triangular.
     factor: Vec<f64>,
-    /// Pending rows, column-major with stride `block_capacity`.
+    /// Pending rows, column-major with stride `block_capacity`; every row from `block_rows`
+    /// on is zero (a flush or a clear zeroes the block in one fill), which sparse rows rely on.
     block: Vec<f64>,
     block_capacity: usize,
     block_rows: usize,
@@ -53,6 +54,7 @@ impl StreamingQr {
     /// Forget every row, keeping the allocation.
     pub(crate) fn clear(&mut self) {
         self.factor.fill(0.0);
+        self.block.fill(0.0);
         self.block_rows = 0;
         self.rows_seen = 0;
     }
@@ -79,11 +81,7 @@ impl StreamingQr {
     /// Append a row given sparsely as `(column, value)` pairs (other entries are 0).
     pub(crate) fn push_sparse_row(&mut self, entries: &[(usize, f64)]) {
         let stride = self.block_capacity;
-        // A flush leaves the block's rows dirty: cleared all at once (one contiguous fill)
-        // before its first sparse row rather than column by column for every row.
-        if self.block_rows == 0 {
-            self.block.fill(0.0);
-        }
+        // The block's pending rows are zero (see `block`), so only the entries are written.
         for &(column, value) in entries {
             self.block[column * stride + self.block_rows] += value;
         }
@@ -133,6 +131,7 @@ impl StreamingQr {
                     .for_each(|(o, v)| *o -= tw * v);
             }
         }
+        self.block.fill(0.0);
         self.block_rows = 0;
     }
 
@@ -246,6 +245,35 @@ mod tests {
         for i in 0..3 {
             assert!((ours_sub[i * 2 + 1] - reference_sub[i]).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn sparse_and_dense_rows_mix_in_any_order_across_flushes() {
+        let rows: Vec<[f64; 4]> = (0..23)
+            .map(|i| {
+                let x = f64::from(i);
+                [1.0, x, if i % 3 == 0 { 0.0 } else { x * x }, 2.0 * x + 1.0]
+            })
+            .collect();
+        let mut dense = StreamingQr::new(3, 1, 5);
+        let mut mixed = StreamingQr::new(3, 1, 5);
+        for (i, row) in rows.iter().enumerate() {
+            dense.push_row(row);
+            if i % 2 == 0 {
+                mixed.push_row(row);
+            } else {
+                let entries: Vec<(usize, f64)> = row
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, v)| **v != 0.0)
+                    .map(|(c, &v)| (c, v))
+                    .collect();
+                mixed.push_sparse_row(&entries);
+            }
+        }
+        dense.flush();
+        mixed.flush();
+        assert_eq!(dense.solve_leading(3), mixed.solve_leading(3));
     }
 
     #[test]
