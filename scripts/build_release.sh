@@ -9,7 +9,9 @@ out="${1:-target/dist}"
 
 # --locked: the versions in Cargo.lock, as CI tests them.
 cargo build --release --locked --bin alfe
+# Where cargo put it: CARGO_TARGET_DIR moves it out of ./target (plain shell: the container's
+# builder has no Python for `cargo metadata`'s JSON).
 mkdir -p "$out"
-install -m 0755 target/release/alfe "$out/alfe"
+install -m 0755 "${CARGO_TARGET_DIR:-target}/release/alfe" "$out/alfe"
 # The binary must start on its own: no TLS library or other shared object beyond libc.
 "$out/alfe" --version
