@@ -75,8 +75,6 @@ pub struct LfeSeries {
     pub orbit: Vec<u32>,
     /// Contiguous runs of rows (no gap or outage inside).
     pub runs: Vec<Range<usize>>,
-    /// `D_p` as yaw, roll, pitch (arcsec) before filtering.
-    pub raw: PerModelPair<Vec<YawRollPitch>>,
     /// After the median filter and the sliding mean: the LFE the models are fitted to.
     pub smoothed: PerModelPair<Vec<YawRollPitch>>,
     /// Eq (1): smoothed angle between the pair's measured boresights minus its
@@ -185,10 +183,6 @@ pub fn extract_lfe(
     } = columns;
     let mut series = LfeSeries {
         orbit: orbit_counts(&t, &arg_lat_deg, &rate_deg_s),
-        raw: PerModelPair {
-            ss12: angles_of_columns(&mode_difference[..3]),
-            ss13: angles_of_columns(&mode_difference[3..]),
-        },
         t,
         arg_lat_deg,
         ..LfeSeries::default()
@@ -207,16 +201,34 @@ pub fn extract_lfe(
         config.mean_half_window_s,
     );
     // Eq (7)'s nine channels (three angles of each non-reference pair, three boresight
-    // angles) are independent: smoothed side by side on the allowed cores.
-    let channels: Vec<Vec<f64>> = mode_difference.into_iter().chain(angle_arcsec).collect();
-    let mut smoothed = super::parallel::map(channels, |x| smoother.smooth(&x));
+    // angles) are independent: filtered in place side by side on the allowed cores, in an
+    // order whose shares are even on two (five channels and four).
+    let [mut d12, mut d13] = mode_difference;
+    let [mut angle12, mut angle13, mut angle23] = angle_arcsec;
+    let inputs = vec![
+        Filtered::Angles(&mut d12),
+        Filtered::Channel(&mut angle12),
+        Filtered::Channel(&mut angle13),
+        Filtered::Angles(&mut d13),
+        Filtered::Channel(&mut angle23),
+    ];
+    super::parallel::map_with(
+        inputs,
+        SmoothScratch::default,
+        |scratch, input| match input {
+            Filtered::Angles(rows) => smoother.smooth_angles_in_place(rows, scratch),
+            Filtered::Channel(x) => smoother.smooth_in_place(x, scratch),
+        },
+    );
     series.smoothed = PerModelPair {
-        ss12: angles_of_columns(&smoothed[..3]),
-        ss13: angles_of_columns(&smoothed[3..6]),
+        ss12: d12,
+        ss13: d13,
     };
-    let [ss12, ss13, ss23] =
-        <[Vec<f64>; 3]>::try_from(smoothed.split_off(6)).expect("nine channels");
-    series.boresight_angle_arcsec = PerPair { ss12, ss13, ss23 };
+    series.boresight_angle_arcsec = PerPair {
+        ss12: angle12,
+        ss13: angle13,
+        ss23: angle23,
+    };
     Ok(series)
 }
 
@@ -226,8 +238,8 @@ struct Epoch {
     arg_lat_deg: f64,
     /// The rate of u, deg/s, for unwrapping the next epoch's u.
     rate_deg_s: f64,
-    /// `D_12` then `D_13` as yaw, roll, pitch, arcsec.
-    mode_difference: [f64; 6],
+    /// `D_12` and `D_13` as yaw, roll, pitch, arcsec.
+    mode_difference: [[f64; 3]; 2],
     /// Eq (1) before smoothing, arcsec.
     angle_arcsec: [f64; 3],
 }
@@ -237,41 +249,40 @@ struct FourEpochs {
     t: [Instant; lanes::LANES],
     arg_lat_deg: [f64; lanes::LANES],
     rate_deg_s: [f64; lanes::LANES],
-    mode_difference: [[f64; lanes::LANES]; 6],
+    /// `D_12` and `D_13`: yaw, roll, pitch, each one lane per epoch.
+    mode_difference: [[[f64; lanes::LANES]; 3]; 2],
     angle_arcsec: [[f64; lanes::LANES]; 3],
 }
 
-/// Epochs column by column, as the filter reads them: each of the nine channels is one
-/// contiguous column, and nothing is copied between solving and smoothing.
+/// Epochs as the series keeps them: each pair's mode differences one list of angles and
+/// each boresight angle one column, filtered in place, so nothing is copied between
+/// solving and smoothing.
 #[derive(Default)]
 struct EpochColumns {
     t: Vec<Instant>,
     arg_lat_deg: Vec<f64>,
     rate_deg_s: Vec<f64>,
-    /// `D_12` then `D_13` as yaw, roll, pitch, arcsec.
-    mode_difference: [Vec<f64>; 6],
+    /// `D_12` and `D_13` as yaw, roll, pitch, arcsec.
+    mode_difference: [Vec<YawRollPitch>; 2],
     /// Eq (1) of ss12, ss13, ss23 before smoothing, arcsec.
     angle_arcsec: [Vec<f64>; 3],
 }
 
 impl EpochColumns {
     fn with_capacity(rows: usize) -> Self {
-        let column = || Vec::with_capacity(rows);
-        Self {
-            t: Vec::with_capacity(rows),
-            arg_lat_deg: column(),
-            rate_deg_s: column(),
-            mode_difference: std::array::from_fn(|_| column()),
-            angle_arcsec: std::array::from_fn(|_| column()),
-        }
+        let mut columns = Self::default();
+        columns.reserve_exact(rows);
+        columns
     }
 
     fn push(&mut self, epoch: &Epoch) {
         self.t.push(epoch.t);
         self.arg_lat_deg.push(epoch.arg_lat_deg);
         self.rate_deg_s.push(epoch.rate_deg_s);
-        let values = epoch.mode_difference.iter().chain(&epoch.angle_arcsec);
-        for (column, &value) in self.channels_mut().zip(values) {
+        for (list, d) in self.mode_difference.iter_mut().zip(epoch.mode_difference) {
+            list.push(YawRollPitch::from_array(d));
+        }
+        for (column, &value) in self.angle_arcsec.iter_mut().zip(&epoch.angle_arcsec) {
             column.push(value);
         }
     }
@@ -280,7 +291,11 @@ impl EpochColumns {
         self.t.reserve_exact(rows);
         self.arg_lat_deg.reserve_exact(rows);
         self.rate_deg_s.reserve_exact(rows);
-        self.channels_mut()
+        self.mode_difference
+            .iter_mut()
+            .for_each(|list| list.reserve_exact(rows));
+        self.angle_arcsec
+            .iter_mut()
             .for_each(|column| column.reserve_exact(rows));
     }
 
@@ -288,8 +303,13 @@ impl EpochColumns {
         self.t.extend_from_slice(&four.t);
         self.arg_lat_deg.extend_from_slice(&four.arg_lat_deg);
         self.rate_deg_s.extend_from_slice(&four.rate_deg_s);
-        let lanes = four.mode_difference.iter().chain(&four.angle_arcsec);
-        for (column, lanes) in self.channels_mut().zip(lanes) {
+        for (list, [yaw, roll, pitch]) in self.mode_difference.iter_mut().zip(&four.mode_difference)
+        {
+            list.extend(
+                (0..lanes::LANES).map(|l| YawRollPitch::from_array([yaw[l], roll[l], pitch[l]])),
+            );
+        }
+        for (column, lanes) in self.angle_arcsec.iter_mut().zip(&four.angle_arcsec) {
             column.extend_from_slice(lanes);
         }
     }
@@ -304,19 +324,14 @@ impl EpochColumns {
             all.t.extend_from_slice(&share.t);
             all.arg_lat_deg.extend_from_slice(&share.arg_lat_deg);
             all.rate_deg_s.extend_from_slice(&share.rate_deg_s);
-            let (columns, share_columns) = (all.channels_mut(), share.mode_difference.iter());
-            for (column, values) in columns.zip(share_columns.chain(&share.angle_arcsec)) {
+            for (list, values) in all.mode_difference.iter_mut().zip(&share.mode_difference) {
+                list.extend_from_slice(values);
+            }
+            for (column, values) in all.angle_arcsec.iter_mut().zip(&share.angle_arcsec) {
                 column.extend_from_slice(values);
             }
         }
         all
-    }
-
-    /// The nine channels, the mode differences' six then the three boresight angles'.
-    fn channels_mut(&mut self) -> impl Iterator<Item = &mut Vec<f64>> {
-        self.mode_difference
-            .iter_mut()
-            .chain(&mut self.angle_arcsec)
     }
 }
 
@@ -381,18 +396,6 @@ fn rem_euclid_360(x: f64) -> f64 {
     } else {
         remainder
     }
-}
-
-/// Three columns (yaw, roll, pitch) as one list of angles.
-fn angles_of_columns(columns: &[Vec<f64>]) -> Vec<YawRollPitch> {
-    let [yaw, roll, pitch] = columns else {
-        unreachable!("three columns of angles")
-    };
-    yaw.iter()
-        .zip(roll)
-        .zip(pitch)
-        .map(|((&yaw, &roll), &pitch)| YawRollPitch::from_array([yaw, roll, pitch]))
-        .collect()
 }
 
 /// What every epoch is solved with.
@@ -471,10 +474,7 @@ impl EpochSolver<'_> {
             t: self.telemetry.t[row],
             arg_lat_deg: u,
             rate_deg_s,
-            mode_difference: {
-                let [d12, d13] = [r12, r13].map(mode_difference);
-                [d12[0], d12[1], d12[2], d13[0], d13[1], d13[2]]
-            },
+            mode_difference: [r12, r13].map(mode_difference),
             angle_arcsec,
         })
     }
@@ -520,7 +520,7 @@ impl EpochSolver<'_> {
                 .expect("four rows from `row`"),
             arg_lat_deg: orbit_part.map(|(u, _)| u),
             rate_deg_s: orbit_part.map(|(_, rate)| rate),
-            mode_difference: [d12[0], d12[1], d12[2], d13[0], d13[1], d13[2]],
+            mode_difference: [d12, d13],
             angle_arcsec: angles.map(F64x4::to_array),
         })
     }
@@ -547,20 +547,41 @@ pub fn smooth_channel(
     median_half_window_s: f64,
     mean_half_window_s: f64,
 ) -> Vec<f64> {
-    Smoother::new(t_s, runs, median_half_window_s, mean_half_window_s).smooth(x)
+    let mut out = x.to_vec();
+    Smoother::new(t_s, runs, median_half_window_s, mean_half_window_s)
+        .smooth_in_place(&mut out, &mut SmoothScratch::default());
+    out
 }
 
 /// Median filter then sliding mean, each over a window that is symmetric about the
 /// row and truncated symmetrically at run edges. The windows depend on the times
 /// only, so they are found once and shared by every channel.
 struct Smoother {
-    /// Per row, the rows of its median window and of its mean window (absolute indices).
-    median_windows: Vec<Range<usize>>,
-    mean_windows: Vec<Range<usize>>,
+    /// How each row's median is found, in row order.
+    median_plan: Vec<MedianStep>,
+    /// Per row, the rows of its mean window (absolute indices; a day at 4 Hz is far below
+    /// `u32::MAX` rows, and half the size of `usize` is half the fresh memory).
+    mean_windows: Vec<[u32; 2]>,
     runs: Vec<Range<usize>>,
-    /// The first rows of the groups of [`median17::GROUP`] rows whose median windows are
-    /// 17 consecutive rows sliding by one, in order: those take the network.
-    network_groups: Vec<usize>,
+}
+
+/// One step of the running medians.
+#[derive(Debug, Clone, PartialEq)]
+enum MedianStep {
+    /// The next [`median17::GROUP`] rows, whose windows are the 17 rows from `start` on,
+    /// sliding by one: by the network.
+    Network { start: usize },
+    /// The next row, whose window is not one of a network group's: by [`SortedSlide`].
+    Row(Range<usize>),
+}
+
+/// The buffers one channel's smoothing writes and the next channel's reuses.
+#[derive(Default)]
+struct SmoothScratch {
+    /// One angle of a list of angles, gathered.
+    channel: Vec<f64>,
+    medians: Vec<f64>,
+    prefix: Vec<f64>,
 }
 
 impl Smoother {
@@ -571,85 +592,137 @@ impl Smoother {
         mean_half_window_s: f64,
     ) -> Self {
         let windows = |half_window_s: f64| {
-            let mut out = Vec::with_capacity(t_s.len());
-            for run in runs {
-                let t = &t_s[run.clone()];
-                out.extend(
-                    symmetric_windows(t, half_window_s)
-                        .map(|w| run.start + w.start..run.start + w.end),
-                );
-            }
-            out
+            runs.iter().flat_map(move |run| {
+                symmetric_windows(&t_s[run.clone()], half_window_s)
+                    .map(|w| run.start + w.start..run.start + w.end)
+            })
         };
-        let median_windows = windows(median_half_window_s);
-        let mut network_groups = Vec::new();
-        let mut row = 0;
-        while let Some(group) = median_windows.get(row..row + median17::GROUP) {
-            let start = group[0].start;
-            if group
-                .iter()
-                .zip(start..)
-                .all(|(w, s)| *w == (s..s + median17::WINDOW))
-            {
-                network_groups.push(row);
-                row += median17::GROUP;
+        let mut median_plan = Vec::with_capacity(t_s.len() / median17::GROUP + 64);
+        // Rows whose windows slide by one row and hold 17, not yet a whole group.
+        let mut chain: Vec<Range<usize>> = Vec::with_capacity(median17::GROUP);
+        for w in windows(median_half_window_s) {
+            let full = w.len() == median17::WINDOW;
+            let continues = chain.last().is_none_or(|last| w.start == last.start + 1);
+            if !(full && continues) {
+                median_plan.extend(chain.drain(..).map(MedianStep::Row));
+            }
+            if full {
+                chain.push(w);
+                if chain.len() == median17::GROUP {
+                    median_plan.push(MedianStep::Network {
+                        start: chain[0].start,
+                    });
+                    chain.clear();
+                }
             } else {
-                row += 1;
+                median_plan.push(MedianStep::Row(w));
             }
         }
+        median_plan.extend(chain.drain(..).map(MedianStep::Row));
+        let as_u32 = |i: usize| u32::try_from(i).expect("fewer than 2³² rows");
         Self {
-            median_windows,
-            mean_windows: windows(mean_half_window_s),
+            median_plan,
+            mean_windows: windows(mean_half_window_s)
+                .map(|w| [as_u32(w.start), as_u32(w.end)])
+                .collect(),
             runs: runs.to_vec(),
-            network_groups,
         }
     }
 
-    /// The median of every row's window: by [`median17`]'s network for the planned groups,
-    /// else by [`SortedSlide`].
-    fn running_medians(&self, x: &[f64]) -> Vec<f64> {
-        let windows = &self.median_windows;
-        let mut medians = Vec::with_capacity(windows.len());
+    /// The median of every row's window into `medians` (cleared first).
+    fn running_medians(&self, x: &[f64], medians: &mut Vec<f64>) {
+        medians.clear();
+        medians.reserve(x.len());
         let mut slide = SortedSlide::default();
-        let mut groups = self.network_groups.iter().copied().peekable();
-        let mut row = 0;
-        while row < windows.len() {
-            if groups.next_if_eq(&row).is_some() {
-                let start = windows[row].start;
-                let values = &x[start..start + median17::INPUT];
-                medians.extend(median17::medians(
-                    values.try_into().expect("the group's rows"),
-                ));
-                row += median17::GROUP;
-            } else {
-                medians.push(slide.median(x, windows[row].clone()));
-                row += 1;
+        for step in &self.median_plan {
+            match step {
+                MedianStep::Network { start } => {
+                    let values = &x[*start..*start + median17::INPUT];
+                    medians.extend(median17::medians(
+                        values.try_into().expect("the group's rows"),
+                    ));
+                }
+                MedianStep::Row(window) => medians.push(slide.median(x, window.clone())),
             }
         }
-        medians
     }
 
-    fn smooth(&self, x: &[f64]) -> Vec<f64> {
-        // The means overwrite the medians run by run, once the run's prefix sums hold them.
-        let mut out = self.running_medians(x);
-        let mut prefix = Vec::new();
+    /// Eq (7) of channel `x`, written over it.
+    fn smooth_in_place(&self, x: &mut [f64], scratch: &mut SmoothScratch) {
+        self.running_medians(x, &mut scratch.medians);
+        self.means(&scratch.medians, &mut scratch.prefix, |i, mean| x[i] = mean);
+    }
+
+    /// Eq (7) of each angle of `rows`, written over it.
+    fn smooth_angles_in_place(&self, rows: &mut [YawRollPitch], scratch: &mut SmoothScratch) {
+        let SmoothScratch {
+            channel,
+            medians,
+            prefix,
+        } = scratch;
+        for angle in Angle::ALL {
+            channel.clear();
+            channel.extend(rows.iter().map(|r| angle.of(r)));
+            self.running_medians(channel, medians);
+            self.means(medians, prefix, |i, mean| {
+                *angle.of_mut(&mut rows[i]) = mean
+            });
+        }
+    }
+
+    /// The sliding mean of each row's mean window over `medians`, handed to `write`.
+    fn means(&self, medians: &[f64], prefix: &mut Vec<f64>, mut write: impl FnMut(usize, f64)) {
         for run in &self.runs {
             // Prefix sums about the run's first value keep the sums small.
-            let origin = out[run.start];
+            let origin = medians[run.start];
             prefix.clear();
             prefix.push(0.0);
             let mut acc = 0.0;
-            for m in &out[run.clone()] {
+            for m in &medians[run.clone()] {
                 acc += m - origin;
                 prefix.push(acc);
             }
-            for i in run.clone() {
-                let w = &self.mean_windows[i];
-                let (lo, hi) = (w.start - run.start, w.end - run.start);
-                out[i] = origin + (prefix[hi] - prefix[lo]) / (hi - lo) as f64;
+            for (i, &[lo, hi]) in run.clone().zip(&self.mean_windows[run.clone()]) {
+                let (lo, hi) = (lo as usize - run.start, hi as usize - run.start);
+                write(i, origin + (prefix[hi] - prefix[lo]) / (hi - lo) as f64);
             }
         }
-        out
+    }
+}
+
+/// One input of eq (7)'s filter, filtered in place.
+enum Filtered<'a> {
+    /// A pair's mode differences: three channels.
+    Angles(&'a mut [YawRollPitch]),
+    /// One boresight angle.
+    Channel(&'a mut [f64]),
+}
+
+/// Yaw, roll or pitch of a [`YawRollPitch`].
+#[derive(Clone, Copy)]
+enum Angle {
+    Yaw,
+    Roll,
+    Pitch,
+}
+
+impl Angle {
+    const ALL: [Self; 3] = [Self::Yaw, Self::Roll, Self::Pitch];
+
+    fn of(self, angles: &YawRollPitch) -> f64 {
+        match self {
+            Self::Yaw => angles.yaw,
+            Self::Roll => angles.roll,
+            Self::Pitch => angles.pitch,
+        }
+    }
+
+    fn of_mut(self, angles: &mut YawRollPitch) -> &mut f64 {
+        match self {
+            Self::Yaw => &mut angles.yaw,
+            Self::Roll => &mut angles.roll,
+            Self::Pitch => &mut angles.pitch,
+        }
     }
 }
 
@@ -834,8 +907,8 @@ mod tests {
         std::iter::once(0..n).collect()
     }
 
-    fn smoother_over(t: &[f64], runs: &[Range<usize>]) -> Smoother {
-        Smoother::new(t, runs, 2.0, 30.0)
+    fn smoothed_over(t: &[f64], runs: &[Range<usize>], x: &[f64]) -> Vec<f64> {
+        smooth_channel(t, runs, x, 2.0, 30.0)
     }
 
     #[test]
@@ -844,7 +917,7 @@ mod tests {
         let mut x: Vec<f64> = t.iter().map(|&s| 0.01 * s - 3.0).collect();
         x[700] += 100.0;
         let runs = runs_of_one(2000);
-        let y = smoother_over(&t, &runs).smooth(&x);
+        let y = smoothed_over(&t, &runs, &x);
         for (i, (&yi, &ti)) in y.iter().zip(&t).enumerate() {
             let truth = 0.01 * ti - 3.0;
             // Near the outlier the median shifts by one rank (one step of the trend,
@@ -870,16 +943,26 @@ mod tests {
         let runs = vec![0..120, 120..121, 121..300];
         for t in [even, uneven] {
             let smoother = Smoother::new(&t, &runs, 2.0, 30.0);
-            let by_network = smoother.network_groups.len() * median17::GROUP;
+            let networks = smoother
+                .median_plan
+                .iter()
+                .filter(|step| matches!(step, MedianStep::Network { .. }))
+                .count();
+            let by_network = networks * median17::GROUP;
             assert!(
                 (median17::GROUP..t.len()).contains(&by_network),
                 "{by_network}"
             );
-            let fast = smoother.running_medians(&x);
-            for (i, w) in smoother.median_windows.iter().enumerate() {
-                let mut window = x[w.clone()].to_vec();
-                window.sort_by(f64::total_cmp);
-                assert_eq!(fast[i], window[window.len() / 2], "row {i}");
+            let mut fast = Vec::new();
+            smoother.running_medians(&x, &mut fast);
+            assert_eq!(fast.len(), t.len());
+            for run in &runs {
+                for i in run.clone() {
+                    let w = symmetric_window(&t[run.clone()], i - run.start, 2.0);
+                    let mut window = x[run.start + w.start..run.start + w.end].to_vec();
+                    window.sort_by(f64::total_cmp);
+                    assert_eq!(fast[i], window[window.len() / 2], "row {i}");
+                }
             }
         }
     }
@@ -905,7 +988,7 @@ mod tests {
         let t: Vec<f64> = (0..400).map(|k| k as f64 * 0.25).collect();
         let x: Vec<f64> = (0..400).map(|k| if k < 200 { 0.0 } else { 10.0 }).collect();
         let runs = [0..200, 200..400];
-        let y = smoother_over(&t, &runs).smooth(&x);
+        let y = smoothed_over(&t, &runs, &x);
         assert!(y[..200].iter().all(|&v| v == 0.0));
         assert!(y[200..].iter().all(|&v| v == 10.0));
     }

@@ -50,9 +50,41 @@ where
     R: Send,
     F: Fn(T) -> R + Sync,
 {
+    map_with(items, || (), |(), item| f(item))
+}
+
+/// [`map`] with a state per share, made by `init` and handed to every call of `f` on
+/// that share: scratch buffers one item fills and the next reuses.
+///
+/// ```
+/// let lengths = alfe::domain::parallel::map_with(
+///     vec!["a", "bb", "ccc"],
+///     String::new,
+///     |buffer, s: &str| {
+///         buffer.clear();
+///         buffer.push_str(s);
+///         buffer.len()
+///     },
+/// );
+/// assert_eq!(lengths, [1, 2, 3]);
+/// ```
+pub fn map_with<T, S, R, I, F>(items: Vec<T>, init: I, f: F) -> Vec<R>
+where
+    T: Send,
+    R: Send,
+    I: Fn() -> S + Sync,
+    F: Fn(&mut S, T) -> R + Sync,
+{
     let threads = cores().min(items.len());
+    let run_share = |share: Vec<T>| {
+        let mut state = init();
+        share
+            .into_iter()
+            .map(|item| f(&mut state, item))
+            .collect::<Vec<R>>()
+    };
     if threads < 2 {
-        return items.into_iter().map(f).collect();
+        return run_share(items);
     }
     let share = items.len().div_ceil(threads);
     let mut shares: Vec<Vec<T>> = Vec::with_capacity(threads);
@@ -64,14 +96,14 @@ where
         }
         shares.push(next);
     }
-    let f = &f;
+    let run_share = &run_share;
     thread::scope(|scope| {
         let mut shares = shares.into_iter();
         let first = shares.next().expect("at least two shares");
         let others: Vec<_> = shares
-            .map(|share| scope.spawn(move || share.into_iter().map(f).collect::<Vec<R>>()))
+            .map(|share| scope.spawn(move || run_share(share)))
             .collect();
-        let mut out: Vec<R> = first.into_iter().map(f).collect();
+        let mut out = run_share(first);
         for handle in others {
             out.extend(joined(handle));
         }

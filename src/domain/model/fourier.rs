@@ -79,7 +79,7 @@ use serde::{Deserialize, Serialize};
 
 use super::lsq::StreamingQr;
 use super::{PerAngle, ResidualStats, YawRollPitch, check_fit_input, residual_stats, wrap_deg};
-use crate::domain::Error;
+use crate::domain::{Error, lanes};
 
 /// Largest number of harmonics per segment a fit accepts.
 pub const MAX_HARMONICS: usize = 64;
@@ -250,8 +250,7 @@ fn fourier_sums<const N: usize>(
         return [YawRollPitch::default(); N];
     };
     let mut sums: [[f64; N]; 3] = constant.to_array().map(|c| [c; N]);
-    let sin_cos = theta.map(f64::sin_cos);
-    let (sin_1, cos_1) = (sin_cos.map(|(s, _)| s), sin_cos.map(|(_, c)| c));
+    let (sin_1, cos_1) = sin_cos(theta);
     let (mut sin_j, mut cos_j) = (sin_1, cos_1);
     for pair in harmonics.chunks_exact(2) {
         let (a, b) = (pair[0].to_array(), pair[1].to_array());
@@ -270,11 +269,27 @@ fn fourier_sums<const N: usize>(
     std::array::from_fn(|l| YawRollPitch::from_array(sums.map(|sum| sum[l])))
 }
 
+/// `(sin θ, cos θ)` of up to four angles by one vector polynomial (`wide`'s, after Agner
+/// Fog's vector class library; within an ulp or two of libm's): the fit and the model use
+/// this one function, so what is fitted is what is evaluated.
+#[inline]
+fn sin_cos<const N: usize>(theta: [f64; N]) -> ([f64; N], [f64; N]) {
+    const { assert!(N <= lanes::LANES, "at most one vector of angles") };
+    let mut lanes = [0.0; lanes::LANES];
+    lanes[..N].copy_from_slice(&theta);
+    let (sin, cos) = lanes::F64x4::new(lanes).sin_cos();
+    let (sin, cos) = (sin.to_array(), cos.to_array());
+    (
+        std::array::from_fn(|l| sin[l]),
+        std::array::from_fn(|l| cos[l]),
+    )
+}
+
 /// Fill `row[..2J+1]` with the design row of eq 10 (plus the constant):
 /// `[1, cos θ, sin θ, cos 2θ, sin 2θ, …]`, by the same recurrence as [`fourier_sum`].
 fn fill_design_row(row: &mut [f64], theta: f64, harmonics: usize) {
     row[0] = 1.0;
-    let (sin_1, cos_1) = theta.sin_cos();
+    let ([sin_1], [cos_1]) = sin_cos([theta]);
     let (mut sin_j, mut cos_j) = (sin_1, cos_1);
     for j in 1..=harmonics {
         row[2 * j - 1] = cos_j;

@@ -11,7 +11,8 @@
 //!
 //! Because the right-hand sides ride along as extra columns, the factor holds
 //! everything the solution needs: with `R_aug = [[R, Qᵀb], [0, ·]]`, the solution is
-//! `R⁻¹·(Qᵀb)`. The leading `p × p` block of `R` with the first `p` rows of `Qᵀb` is
+//! `R⁻¹·(Qᵀb)`. Only the `n` columns of `A` are pivots: the `·` block (the residual's
+//! part, which nothing here reads) is never formed, and stays zero. The leading `p × p` block of `R` with the first `p` rows of `Qᵀb` is
 //! also the exact least-squares factor of the first `p` columns alone, so a model
 //! with fewer basis functions (ordered first) is solved without another data pass.
 //!
@@ -24,7 +25,7 @@
 pub(crate) struct StreamingQr {
     unknowns: usize,
     columns: usize,
-    /// `columns × columns`, row-major, upper-triangular.
+    /// `columns × columns`, row-major: `[[R, Qᵀb], [0, 0]]`, `R` upper-triangular.
     factor: Vec<f64>,
     /// Pending rows, column-major with stride `block_capacity`; every row from `block_rows`
     /// on is zero (a flush or a clear zeroes the block in one fill), which sparse rows rely on.
@@ -100,7 +101,10 @@ impl StreamingQr {
         }
         let columns = self.columns;
         let stride = self.block_capacity;
-        for k in 0..columns {
+        // Only the unknowns' columns are pivots: the rows of `R_aug` below `unknowns` hold
+        // the residual's part of `Qᵀb`, which no solution or rank reads, and a reflection
+        // of pivot k changes rows k and below only.
+        for k in 0..self.unknowns {
             let (head, tail) = self.block.split_at_mut((k + 1) * stride);
             let pivot_column = &mut head[k * stride..k * stride + rows];
             let sigma = sum_of_squares(pivot_column);
