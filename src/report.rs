@@ -412,17 +412,17 @@ fn attitude_scores(
             let (mut t, mut est, mut tru) = (Vec::new(), Vec::new(), Vec::new());
             let mut row = 0usize;
             for e in truth {
-                while row < telemetry.len() && telemetry.t[row] < e.t {
+                while row < telemetry.len() && telemetry.t(row) < e.t {
                     row += 1;
                 }
-                if row == telemetry.len() || telemetry.t[row] != e.t {
+                if row == telemetry.len() || telemetry.t(row) != e.t {
                     continue;
                 }
-                if !(telemetry.valid.get(a)[row] && telemetry.valid.get(b)[row]) {
+                if !(telemetry.valid(a, row) && telemetry.valid(b, row)) {
                     continue;
                 }
-                let q = &telemetry.q_j2000_from_sensor;
-                let Ok(initial) = attitude.initial(pair, &q.get(a)[row], &q.get(b)[row]) else {
+                let q = |sensor| telemetry.q_j2000_from_sensor(sensor, row);
+                let Ok(initial) = attitude.initial(pair, q(a), q(b)) else {
                     continue;
                 };
                 let estimate = match &model {

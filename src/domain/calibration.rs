@@ -152,8 +152,8 @@ pub fn calibrate(
     };
     let (first, last) = (lfe.t[0], lfe.t[lfe.len() - 1]);
     Ok(Calibration {
-        window_start: telemetry.t[0],
-        window_end: telemetry.t[telemetry.len() - 1],
+        window_start: telemetry.t(0),
+        window_end: telemetry.t(telemetry.len() - 1),
         epoch: first.plus_seconds(0.5 * last.seconds_since(first)),
         installation,
         models,
@@ -176,7 +176,7 @@ pub fn mode_difference_rms(
     let mut sums = PerModelPair::<[f64; 3]>::default();
     let mut n = 0usize;
     for i in (0..telemetry.len()).filter(|&i| telemetry.all_valid(i)) {
-        let Ok(u) = orbit.arg_lat_deg_at(telemetry.t[i]) else {
+        let Ok(u) = orbit.arg_lat_deg_at(telemetry.t(i)) else {
             continue;
         };
         let Ok(solved) = geometries.solve(&PairGeometries::boresights(telemetry, i)) else {

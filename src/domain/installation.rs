@@ -41,9 +41,11 @@ fn products_one(
     telemetry: &AlignedTelemetry,
     row: usize,
 ) -> Option<PerSensor<Matrix3<f64>>> {
-    let r = telemetry
-        .q_j2000_from_sensor
-        .map(|_, q| q[row].to_rotation_matrix());
+    let r = PerSensor::from_fn(|sensor| {
+        telemetry
+            .q_j2000_from_sensor(sensor, row)
+            .to_rotation_matrix()
+    });
     let r_j2000_from_body = reference
         .r_j2000_from_body(
             &r.ss2.matrix().column(2).into(),
@@ -61,9 +63,9 @@ fn products_x4(
     telemetry: &AlignedTelemetry,
     row: usize,
 ) -> Option<[PerSensor<Matrix3<f64>>; lanes::LANES]> {
-    let r = telemetry.q_j2000_from_sensor.map(|_, q| {
-        lanes::rotation_matrix_of(q[row..].first_chunk().expect("four rows from `row`"))
-    });
+    let r = telemetry
+        .quaternions::<{ lanes::LANES }>(row)
+        .map(|_, q| lanes::rotation_matrix_of(q));
     let boresight = |m: &lanes::Matrix3x4| [m[0][2], m[1][2], m[2][2]];
     let r_j2000_from_body =
         reference.r_j2000_from_body_x4(&boresight(&r.ss2), &boresight(&r.ss3))?;

@@ -115,9 +115,7 @@ impl PairGeometries {
 
     /// The three measured J2000 boresights at `telemetry` row `row`.
     pub fn boresights(telemetry: &AlignedTelemetry, row: usize) -> PerSensor<Vector3<f64>> {
-        telemetry
-            .q_j2000_from_sensor
-            .map(|_, q| boresight_of(&q[row]))
+        PerSensor::from_fn(|sensor| boresight_of(telemetry.q_j2000_from_sensor(sensor, row)))
     }
 
     /// `R_j2000_from_body` of every pair from the three measured J2000 boresights.
@@ -400,7 +398,7 @@ fn rem_euclid_360(x: f64) -> f64 {
 
 /// What every epoch is solved with.
 struct EpochSolver<'a> {
-    telemetry: &'a AlignedTelemetry,
+    telemetry: &'a AlignedTelemetry<'a>,
     geometries: &'a PairGeometries,
     orbit: &'a OrbitTrack,
     /// `(sin, cos)` of each pair's installed boresight angle.
@@ -440,7 +438,7 @@ impl EpochSolver<'_> {
         }
         let (position_m, velocity_mps) = self
             .orbit
-            .state_at_sweeping(self.telemetry.t[row], orbit_cursor)
+            .state_at_sweeping(self.telemetry.t(row), orbit_cursor)
             .ok()?;
         let u = super::orbit::arg_lat_deg_from_state(&position_m, &velocity_mps).ok()?;
         let rate_deg_s =
@@ -471,7 +469,7 @@ impl EpochSolver<'_> {
             ) / ARCSEC
         });
         Some(Epoch {
-            t: self.telemetry.t[row],
+            t: self.telemetry.t(row),
             arg_lat_deg: u,
             rate_deg_s,
             mode_difference: [r12, r13].map(mode_difference),
@@ -489,8 +487,8 @@ impl EpochSolver<'_> {
         }
         let z = self
             .telemetry
-            .q_j2000_from_sensor
-            .map(|_, q| lanes::boresight_of(q[row..].first_chunk().expect("four rows from `row`")));
+            .quaternions::<{ lanes::LANES }>(row)
+            .map(|_, q| lanes::boresight_of(q));
         let solve = |pair: Pair| {
             let (a, b) = pair.sensors();
             self.geometries
@@ -515,9 +513,7 @@ impl EpochSolver<'_> {
         }
         let [d12, d13] = [d12, d13].map(|d| d.map(F64x4::to_array));
         Some(FourEpochs {
-            t: *self.telemetry.t[row..]
-                .first_chunk()
-                .expect("four rows from `row`"),
+            t: std::array::from_fn(|l| self.telemetry.t(row + l)),
             arg_lat_deg: orbit_part.map(|(u, _)| u),
             rate_deg_s: orbit_part.map(|(_, rate)| rate),
             mode_difference: [d12, d13],
@@ -622,9 +618,19 @@ impl Smoother {
         let as_u32 = |i: usize| u32::try_from(i).expect("fewer than 2³² rows");
         Self {
             median_plan,
-            mean_windows: windows(mean_half_window_s)
-                .map(|w| [as_u32(w.start), as_u32(w.end)])
-                .collect(),
+            mean_windows: {
+                // Run by run into one list: a flattened iterator's per-row bookkeeping
+                // costs more than the sweep itself.
+                let mut mean_windows = Vec::with_capacity(t_s.len());
+                for run in runs {
+                    let offset = |i: usize| as_u32(run.start + i);
+                    mean_windows.extend(
+                        symmetric_windows(&t_s[run.clone()], mean_half_window_s)
+                            .map(|w| [offset(w.start), offset(w.end)]),
+                    );
+                }
+                mean_windows
+            },
             runs: runs.to_vec(),
         }
     }

@@ -359,7 +359,6 @@ pub async fn recomputed_lfe(
     let (pair, spatial) = (model.pair, model.model.clone());
     let computed = tokio::task::spawn_blocking(move || -> Result<LfePlot, String> {
         let telemetry = AlignedTelemetry::from_samples(&star);
-        drop(star);
         let track = OrbitTrack::new(&orbit, params.orbit_max_gap_s).map_err(|e| e.to_string())?;
         let series = extract_lfe(&telemetry, &installations, &track, &params.lfe)
             .map_err(|e| e.to_string())?;

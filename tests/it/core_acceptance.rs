@@ -211,17 +211,13 @@ fn the_symmetric_solver_beats_triad_on_non_reference_pairs() {
         let (a, b) = pair.sensors();
         let (mut t, mut est, mut tru) = (Vec::new(), Vec::new(), Vec::new());
         for (row, e) in span.truth.iter().filter(|e| !e.in_gap).enumerate() {
-            assert_eq!(telemetry.t[row], e.t);
+            assert_eq!(telemetry.t(row), e.t);
             if !(e.valid.get(a) & e.valid.get(b)) {
                 continue;
             }
-            let q = &telemetry.q_j2000_from_sensor;
+            let q = |sensor| telemetry.q_j2000_from_sensor(sensor, row);
             t.push(e.t);
-            est.push(
-                attitude
-                    .initial(pair, &q.get(a)[row], &q.get(b)[row])
-                    .unwrap(),
-            );
+            est.push(attitude.initial(pair, q(a), q(b)).unwrap());
             tru.push(Rotation3::from(e.q_j2000_from_body));
         }
         attitude_errors(&t, &est, &tru, 1.0, 30.0).rms_arcsec

@@ -239,57 +239,48 @@ fn fourier_sum(coefficients: &[YawRollPitch], theta: f64) -> YawRollPitch {
     sum
 }
 
-/// [`fourier_sum`] at `N` angles side by side: lane by lane the same operations, so the
-/// same bits, with the harmonics' recurrence and sums in vector registers.
+/// [`fourier_sum`] at up to four angles side by side: lane by lane the same operations,
+/// so the same bits, with the harmonics' recurrence and sums one vector per angle.
 #[inline]
 fn fourier_sums<const N: usize>(
     coefficients: &[YawRollPitch],
     theta: [f64; N],
 ) -> [YawRollPitch; N] {
+    use lanes::F64x4;
     let Some((constant, harmonics)) = coefficients.split_first() else {
         return [YawRollPitch::default(); N];
     };
-    let mut sums: [[f64; N]; 3] = constant.to_array().map(|c| [c; N]);
-    let (sin_1, cos_1) = sin_cos(theta);
+    let mut sums = constant.to_array().map(F64x4::splat);
+    let (sin_1, cos_1) = sin_cos_lanes(theta);
     let (mut sin_j, mut cos_j) = (sin_1, cos_1);
     for pair in harmonics.chunks_exact(2) {
         let (a, b) = (pair[0].to_array(), pair[1].to_array());
         for (angle, sum) in sums.iter_mut().enumerate() {
-            for l in 0..N {
-                sum[l] += a[angle] * cos_j[l] + b[angle] * sin_j[l];
-            }
+            *sum += F64x4::splat(a[angle]) * cos_j + F64x4::splat(b[angle]) * sin_j;
         }
-        for l in 0..N {
-            (cos_j[l], sin_j[l]) = (
-                cos_j[l] * cos_1[l] - sin_j[l] * sin_1[l],
-                sin_j[l] * cos_1[l] + cos_j[l] * sin_1[l],
-            );
-        }
+        (cos_j, sin_j) = (cos_j * cos_1 - sin_j * sin_1, sin_j * cos_1 + cos_j * sin_1);
     }
+    let sums = sums.map(F64x4::to_array);
     std::array::from_fn(|l| YawRollPitch::from_array(sums.map(|sum| sum[l])))
 }
 
-/// `(sin θ, cos θ)` of up to four angles by one vector polynomial (`wide`'s, after Agner
-/// Fog's vector class library; within an ulp or two of libm's): the fit and the model use
-/// this one function, so what is fitted is what is evaluated.
+/// `(sin θ, cos θ)` of up to four angles (the unused lanes 0) by one vector polynomial
+/// (`wide`'s, after Agner Fog's vector class library; within an ulp or two of libm's):
+/// the fit and the model use this one function, so what is fitted is what is evaluated.
 #[inline]
-fn sin_cos<const N: usize>(theta: [f64; N]) -> ([f64; N], [f64; N]) {
+fn sin_cos_lanes<const N: usize>(theta: [f64; N]) -> (lanes::F64x4, lanes::F64x4) {
     const { assert!(N <= lanes::LANES, "at most one vector of angles") };
     let mut lanes = [0.0; lanes::LANES];
     lanes[..N].copy_from_slice(&theta);
-    let (sin, cos) = lanes::F64x4::new(lanes).sin_cos();
-    let (sin, cos) = (sin.to_array(), cos.to_array());
-    (
-        std::array::from_fn(|l| sin[l]),
-        std::array::from_fn(|l| cos[l]),
-    )
+    lanes::F64x4::new(lanes).sin_cos()
 }
 
 /// Fill `row[..2J+1]` with the design row of eq 10 (plus the constant):
 /// `[1, cos θ, sin θ, cos 2θ, sin 2θ, …]`, by the same recurrence as [`fourier_sum`].
 fn fill_design_row(row: &mut [f64], theta: f64, harmonics: usize) {
     row[0] = 1.0;
-    let ([sin_1], [cos_1]) = sin_cos([theta]);
+    let (sin_1, cos_1) = sin_cos_lanes([theta]);
+    let (sin_1, cos_1) = (sin_1.to_array()[0], cos_1.to_array()[0]);
     let (mut sin_j, mut cos_j) = (sin_1, cos_1);
     for j in 1..=harmonics {
         row[2 * j - 1] = cos_j;

@@ -245,6 +245,22 @@ pub(crate) fn basis_weights(t: f64) -> [f64; 4] {
     ]
 }
 
+/// [`basis_weights`] at four fractions, lane by lane the same operations.
+#[inline]
+fn basis_weights_x4(t: crate::domain::lanes::F64x4) -> [crate::domain::lanes::F64x4; 4] {
+    use crate::domain::lanes::F64x4;
+    let (one, three, six) = (F64x4::ONE, F64x4::splat(3.0), F64x4::splat(6.0));
+    let s = one - t;
+    let t2 = t * t;
+    let t3 = t2 * t;
+    [
+        s * s * s / six,
+        (three * t3 - six * t2 + F64x4::splat(4.0)) / six,
+        (F64x4::splat(-3.0) * t3 + three * t2 + three * t + one) / six,
+        t3 / six,
+    ]
+}
+
 /// d/dt of [`basis_weights`].
 fn basis_weight_slopes(t: f64) -> [f64; 4] {
     let s = 1.0 - t;
@@ -610,6 +626,43 @@ impl PeriodicSpline {
         eval_coefficients(&self.coefficients, u_deg)
     }
 
+    /// [`Self::eval`] of every `u_deg` into `out`, the same values: four consecutive u in
+    /// one knot interval (rows of a time series nearly always are) side by side, the
+    /// weights and sums one vector per basis function and angle.
+    fn eval_into(&self, u_deg: &[f64], out: &mut [YawRollPitch]) {
+        use crate::domain::lanes::{F64x4, LANES};
+        let knots = self.coefficients.len();
+        let mut u_chunks = u_deg.chunks_exact(LANES);
+        let mut out_chunks = out.chunks_exact_mut(LANES);
+        for (u, out) in (&mut u_chunks).zip(&mut out_chunks) {
+            let located: [(usize, f64); LANES] =
+                std::array::from_fn(|l| locate(wrap_deg(u[l]), knots.max(1)));
+            let interval = located[0].0;
+            if knots == 0 || located.iter().any(|&(m, _)| m != interval) {
+                for (out, &u) in out.iter_mut().zip(u) {
+                    *out = self.eval(u);
+                }
+                continue;
+            }
+            let weights = basis_weights_x4(F64x4::new(located.map(|(_, t)| t)));
+            let mut sums = [F64x4::ZERO; 3];
+            for (&index, weight) in acting_indices(interval, knots).iter().zip(weights) {
+                let c = self.coefficients[index].to_array();
+                for (sum, c) in sums.iter_mut().zip(c) {
+                    *sum += weight * F64x4::splat(c);
+                }
+            }
+            let sums = sums.map(F64x4::to_array);
+            for (l, out) in out.iter_mut().enumerate() {
+                *out = YawRollPitch::from_array(sums.map(|sum| sum[l]));
+            }
+        }
+        let rest = out_chunks.into_remainder();
+        for (out, &u) in rest.iter_mut().zip(u_chunks.remainder()) {
+            *out = self.eval(u);
+        }
+    }
+
     /// ds/du at `u_deg`, arcsec per degree of u (continuous: the spline is C²).
     pub fn slope(&self, u_deg: f64) -> YawRollPitch {
         let knots = self.coefficients.len();
@@ -632,11 +685,7 @@ impl PeriodicSpline {
         u_deg: &[f64],
         values: &[YawRollPitch],
     ) -> Result<PerAngle<ResidualStats>, Error> {
-        residual_stats(u_deg, values, |u, out| {
-            for (out, &u) in out.iter_mut().zip(u) {
-                *out = self.eval(u);
-            }
-        })
+        residual_stats(u_deg, values, |u, out| self.eval_into(u, out))
     }
 
     /// Residual statistics over the data the model was fitted to.
