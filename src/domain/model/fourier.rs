@@ -265,8 +265,9 @@ fn fourier_sums<const N: usize>(
 }
 
 /// `(sin θ, cos θ)` of up to four angles (the unused lanes 0) by one vector polynomial
-/// (`wide`'s, after Agner Fog's vector class library; within an ulp or two of libm's):
-/// the fit and the model use this one function, so what is fitted is what is evaluated.
+/// (`wide`'s, after Agner Fog's vector class library; within half an ulp of 1 of libm's, see
+/// the tests): the fit and the model use this one function, so what is fitted is what is
+/// evaluated.
 #[inline]
 fn sin_cos_lanes<const N: usize>(theta: [f64; N]) -> (lanes::F64x4, lanes::F64x4) {
     const { assert!(N <= lanes::LANES, "at most one vector of angles") };

@@ -591,3 +591,32 @@ fn fit_recovers_coefficients_of_the_written_out_series() {
         eprintln!("{basis:?}: worst coefficient error {worst:.1e}″ (bound {FIT_BOUND:.1e}″)");
     }
 }
+
+#[test]
+fn the_vector_sin_cos_agrees_with_libm_to_an_ulp_of_one() {
+    // The basis angles are ω·x with x inside a segment (up to a half turn, half-range
+    // basis); a wider span and awkward points (multiples of π/2 and their neighbours) too.
+    let mut angles: Vec<f64> = (0..200_001)
+        .map(|i| -10.0 + 20.0 * i as f64 / 200_000.0)
+        .collect();
+    for k in -8..=8 {
+        let x = f64::from(k) * std::f64::consts::FRAC_PI_2;
+        angles.extend([x, x.next_up(), x.next_down()]);
+    }
+    let mut worst = 0.0f64;
+    for chunk in angles.chunks(lanes::LANES) {
+        let mut theta = [0.0; lanes::LANES];
+        theta[..chunk.len()].copy_from_slice(chunk);
+        let (sin, cos) = sin_cos_lanes(theta);
+        for (l, &x) in chunk.iter().enumerate() {
+            let (s, c) = x.sin_cos();
+            worst = worst
+                .max((sin.to_array()[l] - s).abs())
+                .max((cos.to_array()[l] - c).abs());
+        }
+    }
+    // Values are at most 1 in size, so an absolute bound in units of f64::EPSILON is an
+    // ulp of 1; measured: 1.1e-16, half of one.
+    eprintln!("worst |vector − libm| {worst:e}");
+    assert!(worst <= f64::EPSILON, "worst |vector − libm| {worst:e}");
+}
