@@ -49,6 +49,15 @@ pub fn div(a: &Vector3x4, d: F64x4) -> Vector3x4 {
     [a[0] / d, a[1] / d, a[2] / d]
 }
 
+/// Lane `l` of four vectors set to `v`.
+pub fn set_lane(a: &mut Vector3x4, l: usize, v: &nalgebra::Vector3<f64>) {
+    for (component, &value) in a.iter_mut().zip(v.iter()) {
+        let mut lanes = component.to_array();
+        lanes[l] = value;
+        *component = F64x4::new(lanes);
+    }
+}
+
 /// [`crate::domain::rotation::boresight_of`] of four quaternions.
 pub fn boresight_of(q_outer_from_sensor: &[UnitQuaternion<f64>; LANES]) -> Vector3x4 {
     let component = |k: usize| F64x4::new(q_outer_from_sensor.map(|q| q.coords[k]));

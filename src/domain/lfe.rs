@@ -481,10 +481,13 @@ impl EpochSolver<'_> {
     /// [`Self::one`]; `None` unless all four rows give an epoch that the lanes cover.
     fn four(&self, row: usize, orbit_cursor: &mut usize) -> Option<FourEpochs> {
         use lanes::F64x4;
-        let mut orbit_part = [(0.0, 0.0); lanes::LANES];
-        for (l, part) in orbit_part.iter_mut().enumerate() {
-            *part = self.orbit_at(row + l, orbit_cursor)?;
+        if !(row..row + lanes::LANES).all(|row| self.telemetry.all_valid(row)) {
+            return None;
         }
+        let t = std::array::from_fn(|l| self.telemetry.t(row + l));
+        let (position_m, velocity_mps) = self.orbit.states_at_sweeping_x4(t, orbit_cursor)?;
+        let (arg_lat_deg, rate_deg_s) =
+            super::orbit::arg_lat_deg_and_rate_x4(&position_m, &velocity_mps)?;
         let z = self
             .telemetry
             .quaternions::<{ lanes::LANES }>(row)
@@ -513,9 +516,9 @@ impl EpochSolver<'_> {
         }
         let [d12, d13] = [d12, d13].map(|d| d.map(F64x4::to_array));
         Some(FourEpochs {
-            t: std::array::from_fn(|l| self.telemetry.t(row + l)),
-            arg_lat_deg: orbit_part.map(|(u, _)| u),
-            rate_deg_s: orbit_part.map(|(_, rate)| rate),
+            t,
+            arg_lat_deg,
+            rate_deg_s,
             mode_difference: [d12, d13],
             angle_arcsec: angles.map(F64x4::to_array),
         })

@@ -6,6 +6,7 @@
 
 use nalgebra::Vector3;
 
+use super::lanes::{self, F64x4, Vector3x4};
 use super::telemetry::OrbitSample;
 use super::{Error, Instant};
 
@@ -92,6 +93,35 @@ pub fn arg_lat_deg_from_state(
         .dot(&n_hat.cross(position_m))
         .atan2(n_hat.dot(position_m));
     Ok(wrap_deg(u.to_degrees()))
+}
+
+/// [`arg_lat_deg_from_state`] of four states and the rate of u, deg/s (`|r × v| / |r|²`),
+/// lane by lane the same operations; `None` where the scalar function errs in any lane.
+pub fn arg_lat_deg_and_rate_x4(
+    position_m: &Vector3x4,
+    velocity_mps: &Vector3x4,
+) -> Option<([f64; lanes::LANES], [f64; lanes::LANES])> {
+    let h = lanes::cross(position_m, velocity_mps);
+    let z = [F64x4::ZERO, F64x4::ZERO, F64x4::ONE];
+    let node = lanes::cross(&z, &h);
+    let (h_norm, node_norm) = (lanes::norm(&h), lanes::norm(&node));
+    let (h_lanes, node_lanes) = (h_norm.to_array(), node_norm.to_array());
+    for (&h_norm, &node_norm) in h_lanes.iter().zip(&node_lanes) {
+        if !(h_norm.is_finite() && node_norm.is_finite())
+            || node_norm <= 1e-12 * h_norm.max(f64::MIN_POSITIVE)
+            || h_norm == 0.0
+        {
+            return None;
+        }
+    }
+    let (h_hat, n_hat) = (lanes::div(&h, h_norm), lanes::div(&node, node_norm));
+    let y = lanes::dot(&h_hat, &lanes::cross(&n_hat, position_m)).to_array();
+    let x = lanes::dot(&n_hat, position_m).to_array();
+    let rate = (h_norm / lanes::dot(position_m, position_m)).to_array();
+    Some((
+        std::array::from_fn(|l| wrap_deg(y[l].atan2(x[l]).to_degrees())),
+        rate.map(f64::to_degrees),
+    ))
 }
 
 /// Geocentric latitude, degrees, of a point at geodetic latitude `lat_deg` and
@@ -223,6 +253,91 @@ impl OrbitTrack {
         self.state_after(t, *cursor)
     }
 
+    /// [`Self::state_at_sweeping`] at four times in increasing order, lane by lane the
+    /// same operations (so the same bits); `None` if any of them is outside the ephemeris
+    /// or in a gap (the caller asks for those one at a time, for the error).
+    pub fn states_at_sweeping_x4(
+        &self,
+        t: [Instant; lanes::LANES],
+        cursor: &mut usize,
+    ) -> Option<(Vector3x4, Vector3x4)> {
+        let mut after = [0; lanes::LANES];
+        for (after, &t) in after.iter_mut().zip(&t) {
+            if *cursor > self.t.len() || (*cursor > 0 && self.t[*cursor - 1] > t) {
+                *cursor = self.t.partition_point(|&ti| ti <= t);
+            }
+            while *cursor < self.t.len() && self.t[*cursor] <= t {
+                *cursor += 1;
+            }
+            let i = *cursor;
+            if i == 0 || i == self.t.len() && self.t[i - 1] != t {
+                return None;
+            }
+            *after = i;
+        }
+        // As `state_after`: a time on a sample takes it as it is; between two, Hermite.
+        let on_sample = std::array::from_fn::<_, { lanes::LANES }, _>(|l| {
+            (self.t[after[l] - 1] == t[l]).then_some(after[l] - 1)
+        });
+        let mut dt = [1.0; lanes::LANES];
+        let mut s = [0.0; lanes::LANES];
+        let mut bracket = [[0; 2]; lanes::LANES];
+        for l in 0..lanes::LANES {
+            let i = after[l];
+            // On a sample, lane l computes from that sample alone and is overwritten below.
+            bracket[l] = if on_sample[l].is_some() {
+                [i - 1, i - 1]
+            } else {
+                [i - 1, i]
+            };
+            if on_sample[l].is_none() {
+                dt[l] = self.t[i].seconds_since(self.t[i - 1]);
+                if dt[l] > self.max_gap_s {
+                    return None;
+                }
+                s[l] = t[l].seconds_since(self.t[i - 1]) / dt[l];
+            }
+        }
+        let gather = |column: &[Vector3<f64>], end: usize| -> Vector3x4 {
+            std::array::from_fn(|k| F64x4::new(bracket.map(|b| column[b[end]][k])))
+        };
+        let dt = F64x4::new(dt);
+        let scaled = |v: Vector3x4| v.map(|c| c * dt);
+        let (p0, p1) = (gather(&self.position_m, 0), gather(&self.position_m, 1));
+        let (v0, v1) = (
+            scaled(gather(&self.velocity_mps, 0)),
+            scaled(gather(&self.velocity_mps, 1)),
+        );
+        let s = F64x4::new(s);
+        let (s2, s3) = (s * s, s * s * s);
+        let splat = F64x4::splat;
+        let combine = |w: [F64x4; 4]| -> Vector3x4 {
+            std::array::from_fn(|k| p0[k] * w[0] + v0[k] * w[1] + p1[k] * w[2] + v1[k] * w[3])
+        };
+        let mut position = combine([
+            splat(2.0) * s3 - splat(3.0) * s2 + F64x4::ONE,
+            s3 - splat(2.0) * s2 + s,
+            splat(-2.0) * s3 + splat(3.0) * s2,
+            s3 - s2,
+        ]);
+        let mut velocity = lanes::div(
+            &combine([
+                splat(6.0) * s2 - splat(6.0) * s,
+                splat(3.0) * s2 - splat(4.0) * s + F64x4::ONE,
+                splat(-6.0) * s2 + splat(6.0) * s,
+                splat(3.0) * s2 - splat(2.0) * s,
+            ]),
+            dt,
+        );
+        for (l, sample) in on_sample.iter().enumerate() {
+            if let &Some(i) = sample {
+                lanes::set_lane(&mut position, l, &self.position_m[i]);
+                lanes::set_lane(&mut velocity, l, &self.velocity_mps[i]);
+            }
+        }
+        Some((position, velocity))
+    }
+
     /// The state at `t`, with `i` the index of the first sample later than `t`.
     fn state_after(&self, t: Instant, i: usize) -> Result<(Vector3<f64>, Vector3<f64>), Error> {
         if i > 0 && self.t[i - 1] == t {
@@ -292,6 +407,53 @@ mod tests {
             let got = arg_lat_deg_from_state(&r, &v).unwrap();
             assert!((got - u).abs() < 1e-9, "u {u} got {got}");
         }
+    }
+
+    #[test]
+    fn four_lanes_of_states_and_u_are_the_scalar_ones_to_the_bit() {
+        // 1 s ephemeris with a 90 s gap after 20 s; four-lane sweeps at 0.25 s steps land
+        // between samples, on samples, at the ends and in the gap.
+        let t0 = Instant::from_tai_nanos(1_000_000_000_000_000_000);
+        let samples: Vec<OrbitSample> = (0..60)
+            .map(|k| {
+                let at_s = if k <= 20 { k as f64 } else { k as f64 + 90.0 };
+                let (position_m, velocity_mps) = circular_state(98.203, 40.0, 0.06 * at_s + 300.0);
+                OrbitSample {
+                    t: t0.plus_seconds(at_s),
+                    position_m,
+                    velocity_mps,
+                }
+            })
+            .collect();
+        let track = OrbitTrack::new(&samples, 60.0).unwrap();
+        let (mut vector_cursor, mut scalar_cursor) = (0, 0);
+        let (mut covered, mut refused) = (0, 0);
+        for start in 0..600 {
+            let t = std::array::from_fn(|l| t0.plus_seconds(-0.5 + 0.25 * (start + l) as f64));
+            let scalar: Vec<_> = t
+                .iter()
+                .map(|&t| track.state_at_sweeping(t, &mut scalar_cursor).ok())
+                .collect();
+            let Some((position, velocity)) = track.states_at_sweeping_x4(t, &mut vector_cursor)
+            else {
+                assert!(scalar.iter().any(Option::is_none), "refused at {start}");
+                refused += 1;
+                continue;
+            };
+            covered += 1;
+            let (u, rate) = arg_lat_deg_and_rate_x4(&position, &velocity).unwrap();
+            for (l, state) in scalar.iter().enumerate() {
+                let (r, v) = state.expect("the lanes cover only what the scalar covers");
+                let lane = |x: &Vector3x4| Vector3::from_fn(|k, _| x[k].to_array()[l]);
+                assert_eq!((lane(&position), lane(&velocity)), (r, v), "{start} {l}");
+                assert_eq!(u[l], arg_lat_deg_from_state(&r, &v).unwrap());
+                let scalar_rate = (r.cross(&v).norm() / r.norm_squared()).to_degrees();
+                assert_eq!(rate[l], scalar_rate);
+            }
+        }
+        // Between samples, on them (every fourth time), before the start and in the gap: the
+        // sweeps wholly inside the two covered spans (0–20 s and 111–149 s) are covered.
+        assert_eq!((covered, refused), (228, 372));
     }
 
     #[test]

@@ -32,6 +32,10 @@ pub(crate) struct StreamingQr {
     block: Vec<f64>,
     block_capacity: usize,
     block_rows: usize,
+    /// Per column, whether the pending block may hold a non-zero there: a column that holds
+    /// none, against a zero entry of the factor's row, is left out of a reflection, which
+    /// would add exact zeros to it (banded systems touch a few columns of many).
+    touched: Vec<bool>,
     rows_seen: usize,
 }
 
@@ -48,6 +52,7 @@ impl StreamingQr {
             block: vec![0.0; columns * block_capacity],
             block_capacity,
             block_rows: 0,
+            touched: vec![false; columns],
             rows_seen: 0,
         }
     }
@@ -56,6 +61,7 @@ impl StreamingQr {
     pub(crate) fn clear(&mut self) {
         self.factor.fill(0.0);
         self.block.fill(0.0);
+        self.touched.fill(false);
         self.block_rows = 0;
         self.rows_seen = 0;
     }
@@ -72,6 +78,7 @@ impl StreamingQr {
         for (column, &value) in row.iter().enumerate() {
             self.block[column * stride + self.block_rows] = value;
         }
+        self.touched.fill(true);
         self.block_rows += 1;
         self.rows_seen += 1;
         if self.block_rows == self.block_capacity {
@@ -85,6 +92,7 @@ impl StreamingQr {
         // The block's pending rows are zero (see `block`), so only the entries are written.
         for &(column, value) in entries {
             self.block[column * stride + self.block_rows] += value;
+            self.touched[column] = true;
         }
         self.block_rows += 1;
         self.rows_seen += 1;
@@ -105,6 +113,9 @@ impl StreamingQr {
         // the residual's part of `Qᵀb`, which no solution or rank reads, and a reflection
         // of pivot k changes rows k and below only.
         for k in 0..self.unknowns {
+            if !self.touched[k] {
+                continue;
+            }
             let (head, tail) = self.block.split_at_mut((k + 1) * stride);
             let pivot_column = &mut head[k * stride..k * stride + rows];
             let sigma = sum_of_squares(pivot_column);
@@ -121,6 +132,11 @@ impl StreamingQr {
             pivot_column.iter_mut().for_each(|x| *x *= scale);
             self.factor[k * columns + k] = beta;
             for j in (k + 1)..columns {
+                // Both zero: `w` below would be exactly zero.
+                if !self.touched[j] && self.factor[k * columns + j] == 0.0 {
+                    continue;
+                }
+                self.touched[j] = true;
                 let other = &mut tail[(j - k - 1) * stride..(j - k - 1) * stride + rows];
                 let factor_entry = &mut self.factor[k * columns + j];
                 let w = *factor_entry + dot(pivot_column, other);
@@ -135,7 +151,11 @@ impl StreamingQr {
                     .for_each(|(o, v)| *o -= tw * v);
             }
         }
-        self.block.fill(0.0);
+        for (column, touched) in self.touched.iter_mut().enumerate() {
+            if std::mem::take(touched) {
+                self.block[column * stride..column * stride + rows].fill(0.0);
+            }
+        }
         self.block_rows = 0;
     }
 
