@@ -128,27 +128,48 @@ pub fn calibrate(
     let rows: Vec<usize> = (0..lfe.len()).step_by(params.fit_stride).collect();
     let u: Vec<f64> = rows.iter().map(|&i| lfe.arg_lat_deg[i]).collect();
     let orbit_index: Vec<u32> = rows.iter().map(|&i| lfe.orbit[i]).collect();
-    let fit_pair = |smoothed: &[YawRollPitch]| -> Result<PairModels, Error> {
-        let values: Vec<YawRollPitch> = rows.iter().map(|&i| smoothed[i]).collect();
-        let fourier = PiecewiseFourier::fit(&u, &values, &params.fourier)?;
-        let (spline, spline_cv) =
-            PeriodicSpline::fit_cv(&u, &values, &orbit_index, &params.spline)?;
-        Ok(PairModels {
-            fourier_residuals: fourier.residuals(&lfe.arg_lat_deg, smoothed)?,
-            spline_residuals: spline.residuals(&lfe.arg_lat_deg, smoothed)?,
-            fourier,
-            spline,
-            spline_cv,
-        })
-    };
-    // The two pairs' fits share nothing: side by side when two cores are allowed.
-    let (ss12, ss13) = super::parallel::join(
-        || fit_pair(&lfe.smoothed.ss12),
-        || fit_pair(&lfe.smoothed.ss13),
+    let smoothed = [&lfe.smoothed.ss12[..], &lfe.smoothed.ss13[..]];
+    let values = smoothed.map(|smoothed| rows.iter().map(|&i| smoothed[i]).collect::<Vec<_>>());
+    let values = [&values[0][..], &values[1][..]];
+    // Both pairs are sampled at the same u, so each family fits them together (one basis,
+    // the pairs as right-hand sides); the two families share nothing and run side by side
+    // when two cores are allowed.
+    let (fourier, spline) = super::parallel::join(
+        || -> Result<_, Error> {
+            let models = PiecewiseFourier::fit_jointly(&u, values, &params.fourier)?;
+            let residuals = PiecewiseFourier::residuals_jointly(
+                &models.each_ref(),
+                &lfe.arg_lat_deg,
+                smoothed,
+            )?;
+            Ok((models, residuals))
+        },
+        || -> Result<_, Error> {
+            let fitted = PeriodicSpline::fit_cv_jointly(&u, values, &orbit_index, &params.spline)?;
+            let mut residuals = Vec::with_capacity(fitted.len());
+            for ((spline, _), smoothed) in fitted.iter().zip(smoothed) {
+                residuals.push(spline.residuals(&lfe.arg_lat_deg, smoothed)?);
+            }
+            Ok((fitted, residuals))
+        },
     );
+    let ([fourier12, fourier13], [fourier_residuals12, fourier_residuals13]) = fourier?;
+    let ([(spline12, cv12), (spline13, cv13)], spline_residuals) = spline?;
     let models = PerModelPair {
-        ss12: ss12?,
-        ss13: ss13?,
+        ss12: PairModels {
+            fourier: fourier12,
+            spline: spline12,
+            spline_cv: cv12,
+            fourier_residuals: fourier_residuals12,
+            spline_residuals: spline_residuals[0],
+        },
+        ss13: PairModels {
+            fourier: fourier13,
+            spline: spline13,
+            spline_cv: cv13,
+            fourier_residuals: fourier_residuals13,
+            spline_residuals: spline_residuals[1],
+        },
     };
     let (first, last) = (lfe.t[0], lfe.t[lfe.len() - 1]);
     Ok(Calibration {

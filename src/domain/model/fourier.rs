@@ -78,7 +78,9 @@ use std::f64::consts::PI;
 use serde::{Deserialize, Serialize};
 
 use super::lsq::StreamingQr;
-use super::{PerAngle, ResidualStats, YawRollPitch, check_fit_input, residual_stats, wrap_deg};
+use super::{
+    PerAngle, ResidualStats, YawRollPitch, check_fit_input, residual_stats_jointly, wrap_deg,
+};
 use crate::domain::{Error, lanes};
 
 /// Largest number of harmonics per segment a fit accepts.
@@ -246,22 +248,48 @@ fn fourier_sums<const N: usize>(
     coefficients: &[YawRollPitch],
     theta: [f64; N],
 ) -> [YawRollPitch; N] {
+    let [sums] = fourier_sums_jointly([coefficients], theta);
+    sums
+}
+
+/// [`fourier_sums`] of `S` series of coefficients at the same angles: the sine, cosine
+/// and recurrence once for all, each series' sums as [`fourier_sums`] forms them.
+#[inline]
+fn fourier_sums_jointly<const N: usize, const S: usize>(
+    coefficients: [&[YawRollPitch]; S],
+    theta: [f64; N],
+) -> [[YawRollPitch; N]; S] {
     use lanes::F64x4;
-    let Some((constant, harmonics)) = coefficients.split_first() else {
-        return [YawRollPitch::default(); N];
-    };
-    let mut sums = constant.to_array().map(F64x4::splat);
+    let mut sums = coefficients.map(|c| {
+        c.first()
+            .map(|constant| constant.to_array().map(F64x4::splat))
+    });
+    let harmonics = coefficients
+        .iter()
+        .map(|c| c.len().saturating_sub(1) / 2)
+        .max()
+        .unwrap_or(0);
     let (sin_1, cos_1) = sin_cos_lanes(theta);
     let (mut sin_j, mut cos_j) = (sin_1, cos_1);
-    for pair in harmonics.chunks_exact(2) {
-        let (a, b) = (pair[0].to_array(), pair[1].to_array());
-        for (angle, sum) in sums.iter_mut().enumerate() {
-            *sum += F64x4::splat(a[angle]) * cos_j + F64x4::splat(b[angle]) * sin_j;
+    for j in 0..harmonics {
+        for (sums, coefficients) in sums.iter_mut().zip(coefficients) {
+            let (Some(sums), Some([a, b])) = (sums, coefficients.get(1 + 2 * j..3 + 2 * j)) else {
+                continue;
+            };
+            let (a, b) = (a.to_array(), b.to_array());
+            for (angle, sum) in sums.iter_mut().enumerate() {
+                *sum += F64x4::splat(a[angle]) * cos_j + F64x4::splat(b[angle]) * sin_j;
+            }
         }
         (cos_j, sin_j) = (cos_j * cos_1 - sin_j * sin_1, sin_j * cos_1 + cos_j * sin_1);
     }
-    let sums = sums.map(F64x4::to_array);
-    std::array::from_fn(|l| YawRollPitch::from_array(sums.map(|sum| sum[l])))
+    sums.map(|sums| {
+        let Some(sums) = sums else {
+            return [YawRollPitch::default(); N];
+        };
+        let sums = sums.map(F64x4::to_array);
+        std::array::from_fn(|l| YawRollPitch::from_array(sums.map(|sum| sum[l])))
+    })
 }
 
 /// `(sin θ, cos θ)` of up to four angles (the unused lanes 0) by one vector polynomial
@@ -341,8 +369,23 @@ impl PiecewiseFourier {
         values: &[YawRollPitch],
         config: &FourierConfig,
     ) -> Result<Self, Error> {
+        let [model] = Self::fit_jointly(u_deg, [values], config)?;
+        Ok(model)
+    }
+
+    /// [`Self::fit`] of `S` series sampled at the same u (the two non-reference pairs' LFE)
+    /// in one pass: the design rows and their reflections are shared, the series ride along
+    /// as right-hand sides, and each model is, to the bit, the one [`Self::fit`] gives it
+    /// (a reflection never mixes right-hand sides).
+    pub fn fit_jointly<const S: usize>(
+        u_deg: &[f64],
+        values: [&[YawRollPitch]; S],
+        config: &FourierConfig,
+    ) -> Result<[Self; S], Error> {
         config.validate()?;
-        check_fit_input(u_deg, values)?;
+        for values in values {
+            check_fit_input(u_deg, values)?;
+        }
         let segment_count = config.segments;
         let width = config.segment_width_deg();
         let omega = config.basis.omega_rad_per_deg(width);
@@ -368,59 +411,72 @@ impl PiecewiseFourier {
             next_slot[k] += 1;
         }
 
-        let mut qr = StreamingQr::new(unknowns, 3, QR_BLOCK_ROWS);
-        let mut row = vec![0.0; unknowns + 3];
+        let mut qr = StreamingQr::new(unknowns, 3 * S, QR_BLOCK_ROWS);
+        let mut row = vec![0.0; unknowns + 3 * S];
         let mut occupied = vec![false; sub_bins];
-        let mut fitted: Vec<Option<FourierSegment>> = Vec::with_capacity(segment_count);
-        let mut summaries = Vec::with_capacity(segment_count);
+        let mut fitted: [Vec<Option<FourierSegment>>; S] =
+            std::array::from_fn(|_| Vec::with_capacity(segment_count));
+        let mut summaries: [Vec<SegmentData>; S] =
+            std::array::from_fn(|_| Vec::with_capacity(segment_count));
         for k in 0..segment_count {
             let start = k as f64 * width;
             let members = &order[segment_starts[k]..segment_starts[k + 1]];
             qr.clear();
             occupied.fill(false);
-            let mut lowest = [f64::INFINITY; 3];
-            let mut highest = [f64::NEG_INFINITY; 3];
+            let mut lowest = [[f64::INFINITY; 3]; S];
+            let mut highest = [[f64::NEG_INFINITY; 3]; S];
             for &i in members {
                 let x = u_deg[i] - start;
                 let sub_bin = ((x / width * sub_bins as f64).max(0.0) as usize).min(sub_bins - 1);
                 occupied[sub_bin] = true;
                 fill_design_row(&mut row, omega * x, harmonics);
-                let value = values[i].to_array();
-                row[unknowns..].copy_from_slice(&value);
-                for angle in 0..3 {
-                    lowest[angle] = lowest[angle].min(value[angle]);
-                    highest[angle] = highest[angle].max(value[angle]);
+                for (series, values) in values.iter().enumerate() {
+                    let value = values[i].to_array();
+                    row[unknowns + 3 * series..unknowns + 3 * series + 3].copy_from_slice(&value);
+                    for angle in 0..3 {
+                        lowest[series][angle] = lowest[series][angle].min(value[angle]);
+                        highest[series][angle] = highest[series][angle].max(value[angle]);
+                    }
                 }
                 qr.push_row(&row);
             }
             qr.flush();
-            let data = SegmentData {
-                samples: members.len(),
-                occupied_sub_bins: occupied.iter().filter(|&&o| o).count(),
-                lowest,
-                highest,
-            };
-            fitted.push(if data.samples >= MIN_SEGMENT_SAMPLES {
-                Some(fit_segment(&qr, &data, start, width, omega, config))
-            } else {
-                None
-            });
-            summaries.push(data);
+            for series in 0..S {
+                let data = SegmentData {
+                    samples: members.len(),
+                    occupied_sub_bins: occupied.iter().filter(|&&o| o).count(),
+                    lowest: lowest[series],
+                    highest: highest[series],
+                };
+                fitted[series].push(if data.samples >= MIN_SEGMENT_SAMPLES {
+                    Some(fit_segment(&qr, series, &data, start, width, omega, config))
+                } else {
+                    None
+                });
+                summaries[series].push(data);
+            }
         }
 
-        let segments = bridge_empty_segments(fitted, &summaries, width, omega)?;
-        let mut model = PiecewiseFourier {
-            config: *config,
-            segments,
-            fit_residuals: PerAngle::default(),
-        };
-        if !model.coefficients_are_finite() {
-            return Err(Error::NonFinite(
-                "Fourier coefficients (input magnitude too large)",
-            ));
+        let mut models = Vec::with_capacity(S);
+        for (fitted, summaries) in fitted.into_iter().zip(&summaries) {
+            let model = PiecewiseFourier {
+                config: *config,
+                segments: bridge_empty_segments(fitted, summaries, width, omega)?,
+                fit_residuals: PerAngle::default(),
+            };
+            if !model.coefficients_are_finite() {
+                return Err(Error::NonFinite(
+                    "Fourier coefficients (input magnitude too large)",
+                ));
+            }
+            models.push(model);
         }
-        model.fit_residuals = model.residuals(u_deg, values)?;
-        Ok(model)
+        let mut models: [Self; S] = models.try_into().expect("one model per series");
+        let residuals = Self::residuals_jointly(&models.each_ref(), u_deg, values)?;
+        for (model, residuals) in models.iter_mut().zip(residuals) {
+            model.fit_residuals = residuals;
+        }
+        Ok(models)
     }
 
     /// The LFE at argument of latitude `u_deg` (wrapped into `[0, 360)`), arcsec.
@@ -438,38 +494,71 @@ impl PiecewiseFourier {
         self.segments[index].eval_at_offset(x, width, self.config.basis.omega_rad_per_deg(width))
     }
 
-    /// [`Self::eval`] of every `u_deg` into `out`, the same values: four consecutive
-    /// u in one Fourier segment (rows of a time series nearly always are) are summed side
-    /// by side by [`fourier_sums`].
-    fn eval_into(&self, u_deg: &[f64], out: &mut [YawRollPitch]) {
+    /// [`Self::eval`] of every `u_deg` into each model's `out`, the same values: four
+    /// consecutive u in one Fourier segment (rows of a time series nearly always are) are
+    /// summed side by side by [`fourier_sums_jointly`], for all models at once when they
+    /// share their segments and basis.
+    fn eval_into_jointly<const S: usize>(
+        models: &[&Self; S],
+        u_deg: &[f64],
+        out: [&mut [YawRollPitch]; S],
+    ) {
         const LANES: usize = 4;
-        let count = self.segments.len();
+        let Some(first) = models.first() else {
+            return;
+        };
+        let count = first.segments.len();
+        if models
+            .iter()
+            .any(|m| m.segments.len() != count || m.config.basis != first.config.basis)
+        {
+            for (model, out) in models.iter().zip(out) {
+                Self::eval_into_jointly(&[*model], u_deg, [out]);
+            }
+            return;
+        }
         let width = 360.0 / count as f64;
-        let omega = self.config.basis.omega_rad_per_deg(width);
-        let mut u_chunks = u_deg.chunks_exact(LANES);
-        let mut out_chunks = out.chunks_exact_mut(LANES);
-        for (u, out) in (&mut u_chunks).zip(&mut out_chunks) {
-            let u: [f64; LANES] = std::array::from_fn(|l| wrap_deg(u[l]));
-            let index = u.map(|u| ((u / width) as usize).min(count.saturating_sub(1)));
-            let shape = self.segments.get(index[0]).map(|segment| &segment.shape);
-            match shape {
-                Some(SegmentShape::Fourier { coefficients })
-                    if index.iter().all(|&k| k == index[0]) =>
-                {
-                    let start = index[0] as f64 * width;
-                    let theta = u.map(|u| omega * (u - start));
-                    out.copy_from_slice(&fourier_sums(coefficients, theta));
+        let omega = first.config.basis.omega_rad_per_deg(width);
+        let mut out = out;
+        for (chunk, u) in u_deg.chunks(LANES).enumerate() {
+            let rows = chunk * LANES..chunk * LANES + u.len();
+            let scalar = |out: &mut [&mut [YawRollPitch]; S], series: usize| {
+                for (row, &u) in rows.clone().zip(u) {
+                    out[series][row] = models[series].eval(u);
                 }
-                _ => {
-                    for (out, &u) in out.iter_mut().zip(&u) {
-                        *out = self.eval(u);
-                    }
+            };
+            let Ok(u) = <[f64; LANES]>::try_from(u) else {
+                (0..S).for_each(|series| scalar(&mut out, series));
+                continue;
+            };
+            let u = u.map(wrap_deg);
+            let index = u.map(|u| ((u / width) as usize).min(count.saturating_sub(1)));
+            let coefficients = models.map(|model| match model.segments.get(index[0]) {
+                Some(FourierSegment {
+                    shape: SegmentShape::Fourier { coefficients },
+                    ..
+                }) if index.iter().all(|&k| k == index[0]) => Some(coefficients.as_slice()),
+                _ => None,
+            });
+            let theta = u.map(|u| omega * (u - index[0] as f64 * width));
+            if let Some(coefficients) = coefficients.iter().copied().collect::<Option<Vec<_>>>() {
+                let coefficients: [&[YawRollPitch]; S] =
+                    coefficients.try_into().expect("one list per series");
+                for (out, sums) in out
+                    .iter_mut()
+                    .zip(fourier_sums_jointly(coefficients, theta))
+                {
+                    out[rows.clone()].copy_from_slice(&sums);
+                }
+                continue;
+            }
+            for (series, coefficients) in coefficients.iter().enumerate() {
+                match coefficients {
+                    Some(coefficients) => out[series][rows.clone()]
+                        .copy_from_slice(&fourier_sums(coefficients, theta)),
+                    None => scalar(&mut out, series),
                 }
             }
-        }
-        let rest = out_chunks.into_remainder();
-        for (out, &u) in rest.iter_mut().zip(u_chunks.remainder()) {
-            *out = self.eval(u);
         }
     }
 
@@ -480,7 +569,20 @@ impl PiecewiseFourier {
         u_deg: &[f64],
         values: &[YawRollPitch],
     ) -> Result<PerAngle<ResidualStats>, Error> {
-        residual_stats(u_deg, values, |u, out| self.eval_into(u, out))
+        let [stats] = Self::residuals_jointly(&[self], u_deg, [values])?;
+        Ok(stats)
+    }
+
+    /// [`Self::residuals`] of `S` models over the same u, each against its own values, in
+    /// one pass (the basis once for all; each model's statistics to the bit its own pass's).
+    pub fn residuals_jointly<const S: usize>(
+        models: &[&Self; S],
+        u_deg: &[f64],
+        values: [&[YawRollPitch]; S],
+    ) -> Result<[PerAngle<ResidualStats>; S], Error> {
+        residual_stats_jointly(u_deg, values, |u, out| {
+            Self::eval_into_jointly(models, u, out)
+        })
     }
 
     /// Residual statistics over the data the model was fitted to.
@@ -570,6 +672,7 @@ impl PiecewiseFourier {
 /// coverage rule, rank guard, extrapolation guard).
 fn fit_segment(
     qr: &StreamingQr,
+    series: usize,
     data: &SegmentData,
     start: f64,
     width: f64,
@@ -582,9 +685,12 @@ fn fit_segment(
     let sub_bins = config.coverage_sub_bins();
     loop {
         let solution = qr.solve_leading(2 * harmonics + 1);
+        let right_hand_sides = solution.len() / (2 * harmonics + 1);
         let coefficients: Vec<YawRollPitch> = solution
-            .chunks_exact(3)
-            .map(|c| YawRollPitch::from_array([c[0], c[1], c[2]]))
+            .chunks_exact(right_hand_sides)
+            .map(|c| {
+                YawRollPitch::from_array([c[3 * series], c[3 * series + 1], c[3 * series + 2]])
+            })
             .collect();
         let within_envelope = || {
             let probes = (0..sub_bins)

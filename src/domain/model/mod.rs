@@ -145,42 +145,65 @@ fn residual_stats(
     values: &[YawRollPitch],
     model_into: impl Fn(&[f64], &mut [YawRollPitch]),
 ) -> Result<PerAngle<ResidualStats>, Error> {
-    // Rows evaluated per batch: the model's values stay in a buffer on the stack.
+    let [stats] = residual_stats_jointly(u_deg, [values], |u, [out]| model_into(u, out))?;
+    Ok(stats)
+}
+
+/// [`residual_stats`] of `S` models over the same u, each against its own values:
+/// `model_into` writes every model at a batch of u, and each model's statistics are
+/// accumulated as [`residual_stats`] accumulates them.
+fn residual_stats_jointly<const S: usize>(
+    u_deg: &[f64],
+    values: [&[YawRollPitch]; S],
+    model_into: impl Fn(&[f64], [&mut [YawRollPitch]; S]),
+) -> Result<[PerAngle<ResidualStats>; S], Error> {
+    // Rows evaluated per batch: the models' values stay in a buffer on the stack.
     const BATCH: usize = 64;
-    check_lengths(u_deg, values)?;
+    for values in values {
+        check_lengths(u_deg, values)?;
+    }
     if u_deg.is_empty() {
         return Err(Error::InsufficientData(
             "no samples to compute residuals over".into(),
         ));
     }
-    check_finite(u_deg, values)?;
-    let mut accumulators = [ResidualAccumulator::default(); 3];
-    let mut modelled = [YawRollPitch::default(); BATCH];
-    for (u, values) in u_deg.chunks(BATCH).zip(values.chunks(BATCH)) {
-        let modelled = &mut modelled[..u.len()];
-        model_into(u, modelled);
-        for (value, fitted) in values.iter().zip(modelled.iter()) {
-            for ((accumulator, data), fitted) in accumulators
-                .iter_mut()
-                .zip(value.to_array())
-                .zip(fitted.to_array())
-            {
-                accumulator.add(data - fitted);
+    for values in values {
+        check_finite(u_deg, values)?;
+    }
+    let mut accumulators = [[ResidualAccumulator::default(); 3]; S];
+    let mut modelled = [[YawRollPitch::default(); BATCH]; S];
+    for (batch, u) in u_deg.chunks(BATCH).enumerate() {
+        let rows = batch * BATCH..batch * BATCH + u.len();
+        model_into(u, modelled.each_mut().map(|m| &mut m[..u.len()]));
+        for ((accumulators, values), modelled) in accumulators.iter_mut().zip(values).zip(&modelled)
+        {
+            for (value, fitted) in values[rows.clone()].iter().zip(modelled) {
+                for ((accumulator, data), fitted) in accumulators
+                    .iter_mut()
+                    .zip(value.to_array())
+                    .zip(fitted.to_array())
+                {
+                    accumulator.add(data - fitted);
+                }
             }
         }
     }
-    let [yaw, roll, pitch] = accumulators.map(|a| a.finish().unwrap_or_default());
-    let stats = PerAngle { yaw, roll, pitch };
-    if stats
-        .to_array()
-        .iter()
-        .any(|s| !(s.rms.is_finite() && s.mean.is_finite()))
-    {
-        return Err(Error::NonFinite(
-            "model residuals (input magnitude too large)",
-        ));
+    let mut all = Vec::with_capacity(S);
+    for accumulators in accumulators {
+        let [yaw, roll, pitch] = accumulators.map(|a| a.finish().unwrap_or_default());
+        let stats = PerAngle { yaw, roll, pitch };
+        if stats
+            .to_array()
+            .iter()
+            .any(|s| !(s.rms.is_finite() && s.mean.is_finite()))
+        {
+            return Err(Error::NonFinite(
+                "model residuals (input magnitude too large)",
+            ));
+        }
+        all.push(stats);
     }
-    Ok(stats)
+    Ok(all.try_into().expect("one set of statistics per series"))
 }
 
 fn check_lengths(u_deg: &[f64], values: &[YawRollPitch]) -> Result<(), Error> {

@@ -86,11 +86,9 @@ pub const DEFAULT_PENALTY: f64 = 1e-6;
 pub const DEFAULT_CV_TOLERANCE: f64 = 1e-3;
 /// u-blocks per fold in the fallback fold scheme.
 const U_BLOCKS_PER_FOLD: usize = 8;
-/// Width of a local interval block: 4 coefficients + 3 angles.
-const LOCAL_COLUMNS: usize = 7;
-/// Stored rows per local block (the rows that involve the coefficients).
+/// Stored rows per local block (the rows that involve the coefficients); a block is
+/// 4 coefficients wide plus 3 angles per series.
 const LOCAL_ROWS: usize = 4;
-const LOCAL_BLOCK_LEN: usize = LOCAL_ROWS * LOCAL_COLUMNS;
 
 /// How to fit a [`PeriodicSpline`] by cross-validation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -301,45 +299,52 @@ pub(crate) fn acting_indices(interval: usize, knots: usize) -> [usize; 4] {
     [before, interval, after, after_next]
 }
 
-/// Samples sorted by u, with their fold.
-struct SortedSamples {
+/// Samples sorted by u, with their fold; `S` series of values at each u.
+struct SortedSamples<const S: usize> {
     u: Vec<f64>,
-    values: Vec<[f64; 3]>,
+    values: Vec<[[f64; 3]; S]>,
     fold: Vec<usize>,
 }
 
-impl SortedSamples {
-    fn new(u_deg: &[f64], values: &[YawRollPitch], fold: &[usize]) -> Self {
+impl<const S: usize> SortedSamples<S> {
+    fn new(u_deg: &[f64], values: [&[YawRollPitch]; S], fold: &[usize]) -> Self {
         let mut order: Vec<usize> = (0..u_deg.len()).collect();
         order.sort_unstable_by(|&a, &b| u_deg[a].total_cmp(&u_deg[b]));
         Self {
             u: order.iter().map(|&i| u_deg[i]).collect(),
-            values: order.iter().map(|&i| values[i].to_array()).collect(),
+            values: order
+                .iter()
+                .map(|&i| values.map(|values| values[i].to_array()))
+                .collect(),
             fold: order.iter().map(|&i| fold[i]).collect(),
         }
     }
 }
 
-/// Each (fold, knot interval)'s samples reduced to a 4 × 7 triangular block.
-struct IntervalBlocks {
+/// Each (fold, knot interval)'s samples reduced to a 4 × (4 + 3·S) triangular block.
+struct IntervalBlocks<const S: usize> {
     knots: usize,
     folds: usize,
-    /// `LOCAL_BLOCK_LEN` values per block, block `(fold · knots + interval)`, row-major.
+    /// `Self::BLOCK_LEN` values per block, block `(fold · knots + interval)`, row-major.
     rows: Vec<f64>,
     samples_per_fold: Vec<usize>,
     empty_intervals: usize,
 }
 
-impl IntervalBlocks {
-    fn reduce(samples: &SortedSamples, folds: usize, knots: usize) -> Self {
-        let mut rows = vec![0.0; folds * knots * LOCAL_BLOCK_LEN];
+impl<const S: usize> IntervalBlocks<S> {
+    /// A block's width: 4 coefficients, then 3 angles per series.
+    const COLUMNS: usize = 4 + 3 * S;
+    const BLOCK_LEN: usize = LOCAL_ROWS * Self::COLUMNS;
+
+    fn reduce(samples: &SortedSamples<S>, folds: usize, knots: usize) -> Self {
+        let mut rows = vec![0.0; folds * knots * Self::BLOCK_LEN];
         let mut samples_per_fold = vec![0; folds];
         let mut accumulators: Vec<StreamingQr> = (0..folds)
-            .map(|_| StreamingQr::new(LOCAL_ROWS, 3, 32))
+            .map(|_| StreamingQr::new(LOCAL_ROWS, 3 * S, 32))
             .collect();
         let mut empty_intervals = 0;
         let mut next = 0;
-        let mut row = [0.0; LOCAL_COLUMNS];
+        let mut row = vec![0.0; Self::COLUMNS];
         for interval in 0..knots {
             accumulators.iter_mut().for_each(StreamingQr::clear);
             let first = next;
@@ -349,7 +354,9 @@ impl IntervalBlocks {
                     break;
                 }
                 row[..4].copy_from_slice(&basis_weights(t));
-                row[4..].copy_from_slice(&samples.values[next]);
+                for (columns, values) in row[4..].chunks_exact_mut(3).zip(&samples.values[next]) {
+                    columns.copy_from_slice(values);
+                }
                 accumulators[samples.fold[next]].push_row(&row);
                 next += 1;
             }
@@ -363,9 +370,9 @@ impl IntervalBlocks {
                 }
                 samples_per_fold[fold] += accumulator.rows_seen();
                 accumulator.flush();
-                let block = (fold * knots + interval) * LOCAL_BLOCK_LEN;
+                let block = (fold * knots + interval) * Self::BLOCK_LEN;
                 for r in 0..LOCAL_ROWS {
-                    rows[block + r * LOCAL_COLUMNS..block + (r + 1) * LOCAL_COLUMNS]
+                    rows[block + r * Self::COLUMNS..block + (r + 1) * Self::COLUMNS]
                         .copy_from_slice(accumulator.factor_row(r));
                 }
             }
@@ -379,32 +386,37 @@ impl IntervalBlocks {
         }
     }
 
-    /// Solve the penalised least squares with the blocks of the folds `use_fold`
-    /// accepts; `None` if the result is not finite.
-    fn solve(&self, penalty: f64, use_fold: impl Fn(usize) -> bool) -> Option<Vec<YawRollPitch>> {
+    /// Solve the penalised least squares of every series with the blocks of the folds
+    /// `use_fold` accepts; `None` for a series whose result is not finite (for all of them
+    /// when the system is rank-deficient).
+    fn solve(
+        &self,
+        penalty: f64,
+        use_fold: impl Fn(usize) -> bool,
+    ) -> [Option<Vec<YawRollPitch>>; S] {
         let knots = self.knots;
+        let columns = Self::COLUMNS;
         let training_folds: Vec<usize> = (0..self.folds).filter(|&f| use_fold(f)).collect();
         let training_samples: usize = training_folds
             .iter()
             .map(|&f| self.samples_per_fold[f])
             .sum();
         let penalty_row_scale = (penalty * training_samples as f64 / knots as f64).sqrt();
-        let mut global = StreamingQr::new(knots, 3, LOCAL_ROWS * training_folds.len() + 1);
-        let mut entries = [(0usize, 0.0f64); LOCAL_COLUMNS];
+        let mut global = StreamingQr::new(knots, 3 * S, LOCAL_ROWS * training_folds.len() + 1);
+        let mut entries = vec![(0usize, 0.0f64); columns];
         for interval in 0..knots {
             let acting = acting_indices(interval, knots);
             for &fold in &training_folds {
-                let block = (fold * knots + interval) * LOCAL_BLOCK_LEN;
+                let block = (fold * knots + interval) * Self::BLOCK_LEN;
                 for r in 0..LOCAL_ROWS {
-                    let local =
-                        &self.rows[block + r * LOCAL_COLUMNS..block + (r + 1) * LOCAL_COLUMNS];
+                    let local = &self.rows[block + r * columns..block + (r + 1) * columns];
                     if local.iter().all(|&v| v == 0.0) {
                         continue;
                     }
                     for c in 0..4 {
                         entries[c] = (acting[c], local[c]);
                     }
-                    for a in 0..3 {
+                    for a in 0..3 * S {
                         entries[4 + a] = (knots + a, local[4 + a]);
                     }
                     global.push_sparse_row(&entries);
@@ -419,18 +431,19 @@ impl IntervalBlocks {
             global.flush();
         }
         if global.leading_rank(1e-15) < knots {
-            return None;
+            return std::array::from_fn(|_| None);
         }
         let solution = global.solve_leading(knots);
-        if !solution.iter().all(|v| v.is_finite()) {
-            return None;
-        }
-        Some(
-            solution
-                .chunks_exact(3)
-                .map(|c| YawRollPitch::from_array([c[0], c[1], c[2]]))
-                .collect(),
-        )
+        std::array::from_fn(|series| {
+            let coefficients: Vec<YawRollPitch> = solution
+                .chunks_exact(3 * S)
+                .map(|c| YawRollPitch::from_array([0, 1, 2].map(|a| c[3 * series + a])))
+                .collect();
+            coefficients
+                .iter()
+                .all(|c| c.yaw.is_finite() && c.roll.is_finite() && c.pitch.is_finite())
+                .then_some(coefficients)
+        })
     }
 }
 
@@ -484,6 +497,64 @@ fn assign_folds(u_deg: &[f64], orbit: &[u32], folds: usize) -> (Vec<usize>, Fold
     (fold, FoldScheme::ArgumentOfLatitudeBlocks { blocks }, folds)
 }
 
+/// One candidate N of [`PeriodicSpline::fit_cv_jointly`]: each fold predicted by the fit
+/// to the others, scored per series, with the blocks the final fit reuses.
+fn cross_validate<const S: usize>(
+    samples: &SortedSamples<S>,
+    folds: usize,
+    knots: usize,
+    penalty: f64,
+) -> Result<([CvCandidate; S], IntervalBlocks<S>), Error> {
+    let blocks = IntervalBlocks::reduce(samples, folds, knots);
+    let non_empty_folds = blocks.samples_per_fold.iter().filter(|&&n| n > 0).count();
+    if non_empty_folds < 2 {
+        return Err(Error::InsufficientData(
+            "cross-validation needs samples in at least two folds".into(),
+        ));
+    }
+    let models: Vec<[Option<Vec<YawRollPitch>>; S]> = (0..folds)
+        .map(|held_out| {
+            if blocks.samples_per_fold[held_out] == 0 {
+                std::array::from_fn(|_| None)
+            } else {
+                blocks.solve(penalty, |f| f != held_out)
+            }
+        })
+        .collect();
+    let mut squared = [[0.0; 3]; S];
+    let mut count = 0usize;
+    for ((&u, values), &f) in samples.u.iter().zip(&samples.values).zip(&samples.fold) {
+        // `eval_coefficients` of each series' held-out model, the basis found once.
+        let (interval, t) = locate(wrap_deg(u), knots);
+        let (indices, weights) = (acting_indices(interval, knots), basis_weights(t));
+        for ((squared, value), model) in squared.iter_mut().zip(values).zip(&models[f]) {
+            let Some(model) = model else {
+                return Err(Error::NonFinite("cross-validation spline fit"));
+            };
+            let predicted = combine(model, indices, weights).to_array();
+            for a in 0..3 {
+                let r = value[a] - predicted[a];
+                squared[a] += r * r;
+            }
+        }
+        count += 1;
+    }
+    let mut scores = Vec::with_capacity(S);
+    for squared in squared {
+        let rms = squared.map(|s| (s / count as f64).sqrt());
+        let combined_rms = ((squared.iter().sum::<f64>()) / (3.0 * count as f64)).sqrt();
+        if !combined_rms.is_finite() {
+            return Err(Error::NonFinite("cross-validation residuals"));
+        }
+        scores.push(CvCandidate {
+            knots,
+            rms: PerAngle::from_array(rms),
+            combined_rms,
+        });
+    }
+    Ok((scores.try_into().expect("one score per series"), blocks))
+}
+
 impl PeriodicSpline {
     /// Fit with a given knot count N and penalty λ on all samples (`u ∈ [0, 360)`).
     ///
@@ -504,9 +575,9 @@ impl PeriodicSpline {
                 "no samples to fit a spline to".into(),
             ));
         }
-        let samples = SortedSamples::new(u_deg, values, &vec![0; u_deg.len()]);
+        let samples = SortedSamples::new(u_deg, [values], &vec![0; u_deg.len()]);
         let blocks = IntervalBlocks::reduce(&samples, 1, knots);
-        Self::from_blocks(&blocks, penalty, u_deg, values)
+        Self::from_blocks(&blocks, 0, penalty, u_deg, values)
     }
 
     /// Choose N among `config.candidates` by cross-validation blocked by orbit
@@ -517,8 +588,25 @@ impl PeriodicSpline {
         orbit: &[u32],
         config: &SplineConfig,
     ) -> Result<(Self, CvReport), Error> {
+        let [fitted] = Self::fit_cv_jointly(u_deg, [values], orbit, config)?;
+        Ok(fitted)
+    }
+
+    /// [`Self::fit_cv`] of `S` series sampled at the same u (the two non-reference pairs'
+    /// LFE): the sort, the folds, each candidate's basis weights and reflections are shared
+    /// (the series ride along as right-hand sides, which a reflection never mixes), each
+    /// series chooses its own N, and each result is, to the bit, what [`Self::fit_cv`]
+    /// gives that series. The candidates are independent and run on the allowed cores.
+    pub fn fit_cv_jointly<const S: usize>(
+        u_deg: &[f64],
+        values: [&[YawRollPitch]; S],
+        orbit: &[u32],
+        config: &SplineConfig,
+    ) -> Result<[(Self, CvReport); S], Error> {
         config.validate()?;
-        check_fit_input(u_deg, values)?;
+        for values in values {
+            check_fit_input(u_deg, values)?;
+        }
         if orbit.len() != u_deg.len() {
             return Err(Error::InvalidParameter(format!(
                 "{} orbit numbers for {} samples",
@@ -537,78 +625,63 @@ impl PeriodicSpline {
         candidates_knots.sort_unstable();
         candidates_knots.dedup();
 
-        let mut candidates = Vec::with_capacity(candidates_knots.len());
-        let mut all_blocks = Vec::with_capacity(candidates_knots.len());
-        for &knots in &candidates_knots {
-            let blocks = IntervalBlocks::reduce(&samples, folds, knots);
-            let non_empty_folds = blocks.samples_per_fold.iter().filter(|&&n| n > 0).count();
-            if non_empty_folds < 2 {
-                return Err(Error::InsufficientData(
-                    "cross-validation needs samples in at least two folds".into(),
-                ));
+        let cross_validated = crate::domain::parallel::map(candidates_knots, |knots| {
+            cross_validate(&samples, folds, knots, config.penalty)
+        });
+        let mut candidates: [Vec<CvCandidate>; S] = std::array::from_fn(|_| Vec::new());
+        let mut all_blocks = Vec::with_capacity(cross_validated.len());
+        for result in cross_validated {
+            let (scores, blocks) = result?;
+            for (candidates, score) in candidates.iter_mut().zip(scores) {
+                candidates.push(score);
             }
-            let models: Vec<Option<Vec<YawRollPitch>>> = (0..folds)
-                .map(|held_out| {
-                    if blocks.samples_per_fold[held_out] == 0 {
-                        None
-                    } else {
-                        blocks.solve(config.penalty, |f| f != held_out)
-                    }
-                })
-                .collect();
-            let mut squared = [0.0; 3];
-            let mut count = 0usize;
-            for ((&u, value), &f) in samples.u.iter().zip(&samples.values).zip(&samples.fold) {
-                let Some(model) = &models[f] else {
-                    return Err(Error::NonFinite("cross-validation spline fit"));
-                };
-                let predicted = eval_coefficients(model, u).to_array();
-                for a in 0..3 {
-                    let r = value[a] - predicted[a];
-                    squared[a] += r * r;
-                }
-                count += 1;
-            }
-            let rms = squared.map(|s| (s / count as f64).sqrt());
-            let combined_rms = ((squared.iter().sum::<f64>()) / (3.0 * count as f64)).sqrt();
-            if !combined_rms.is_finite() {
-                return Err(Error::NonFinite("cross-validation residuals"));
-            }
-            candidates.push(CvCandidate {
-                knots,
-                rms: PerAngle::from_array(rms),
-                combined_rms,
-            });
             all_blocks.push(blocks);
         }
-        let best = candidates
-            .iter()
-            .map(|c| c.combined_rms)
-            .fold(f64::INFINITY, f64::min);
-        let chosen = candidates
-            .iter()
-            .position(|c| c.combined_rms <= best * (1.0 + config.tolerance))
-            .unwrap_or(0);
-        let model = Self::from_blocks(&all_blocks[chosen], config.penalty, u_deg, values)?;
-        let report = CvReport {
-            scheme,
-            folds,
-            chosen_knots: candidates[chosen].knots,
-            candidates,
-            tolerance: config.tolerance,
-        };
-        Ok((model, report))
+        let mut fitted = Vec::with_capacity(S);
+        for (series, candidates) in candidates.into_iter().enumerate() {
+            let best = candidates
+                .iter()
+                .map(|c| c.combined_rms)
+                .fold(f64::INFINITY, f64::min);
+            let chosen = candidates
+                .iter()
+                .position(|c| c.combined_rms <= best * (1.0 + config.tolerance))
+                .unwrap_or(0);
+            let model = Self::from_blocks(
+                &all_blocks[chosen],
+                series,
+                config.penalty,
+                u_deg,
+                values[series],
+            )?;
+            let report = CvReport {
+                scheme,
+                folds,
+                chosen_knots: candidates[chosen].knots,
+                candidates,
+                tolerance: config.tolerance,
+            };
+            fitted.push((model, report));
+        }
+        Ok(fitted.try_into().expect("one model per series"))
     }
 
-    fn from_blocks(
-        blocks: &IntervalBlocks,
+    /// Series `series`'s model from all of `blocks`, with its residuals over the samples.
+    fn from_blocks<const S: usize>(
+        blocks: &IntervalBlocks<S>,
+        series: usize,
         penalty: f64,
         u_deg: &[f64],
         values: &[YawRollPitch],
     ) -> Result<Self, Error> {
-        let coefficients = blocks.solve(penalty, |_| true).ok_or(Error::NonFinite(
-            "spline coefficients (input magnitude too large)",
-        ))?;
+        let coefficients = blocks
+            .solve(penalty, |_| true)
+            .into_iter()
+            .nth(series)
+            .flatten()
+            .ok_or(Error::NonFinite(
+                "spline coefficients (input magnitude too large)",
+            ))?;
         let mut model = PeriodicSpline {
             coefficients,
             penalty,

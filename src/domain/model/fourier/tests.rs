@@ -200,11 +200,44 @@ fn batch_evaluation_gives_the_bits_of_eval() {
         let last = u[u.len() - 1];
         u.push(last + 0.5 * rng.uniform());
     }
-    let mut batch = vec![YawRollPitch::default(); u.len()];
-    model.eval_into(&u, &mut batch);
-    for (&u, batch) in u.iter().zip(&batch) {
-        assert_eq!(batch.to_array(), model.eval(u).to_array(), "u = {u}");
+    // With a model of other segments beside it (all fitted, other harmonics), jointly.
+    let config = FourierConfig::default();
+    let grid = uniform_grid(36_000);
+    let wavy: Vec<_> = grid
+        .iter()
+        .map(|&u| YawRollPitch::from_array(smooth_truth(u).to_array().map(|v| v * (u * 0.1).cos())))
+        .collect();
+    let other = PiecewiseFourier::fit(&grid, &wavy, &config).unwrap();
+    let mut alone = vec![YawRollPitch::default(); u.len()];
+    let mut beside = [alone.clone(), alone.clone()];
+    PiecewiseFourier::eval_into_jointly(&[&model], &u, [&mut alone]);
+    let [first, second] = &mut beside;
+    PiecewiseFourier::eval_into_jointly(&[&model, &other], &u, [first, second]);
+    for (l, &u) in u.iter().enumerate() {
+        assert_eq!(alone[l].to_array(), model.eval(u).to_array(), "u = {u}");
+        assert_eq!(beside[0][l].to_array(), model.eval(u).to_array(), "u = {u}");
+        assert_eq!(beside[1][l].to_array(), other.eval(u).to_array(), "u = {u}");
     }
+}
+
+#[test]
+fn a_joint_fit_gives_each_series_the_bits_of_its_own_fit() {
+    // A smooth truth, and a noisy one whose sparse segment keeps fewer harmonics.
+    let config = FourierConfig::default();
+    let u = uniform_grid(20_000);
+    let mut rng = TestRng::new(11);
+    let smooth: Vec<_> = u.iter().map(|&u| smooth_truth(u)).collect();
+    let noisy: Vec<_> = smooth
+        .iter()
+        .map(|v| YawRollPitch::from_array(v.to_array().map(|v| v + rng.normal())))
+        .collect();
+    let [a, b] = PiecewiseFourier::fit_jointly(&u, [&smooth, &noisy], &config).unwrap();
+    assert_eq!(a, PiecewiseFourier::fit(&u, &smooth, &config).unwrap());
+    assert_eq!(b, PiecewiseFourier::fit(&u, &noisy, &config).unwrap());
+    assert_ne!(a, b);
+    let [ra, rb] = PiecewiseFourier::residuals_jointly(&[&a, &b], &u, [&noisy, &smooth]).unwrap();
+    assert_eq!(ra, a.residuals(&u, &noisy).unwrap());
+    assert_eq!(rb, b.residuals(&u, &smooth).unwrap());
 }
 
 #[test]

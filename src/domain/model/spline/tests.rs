@@ -155,6 +155,25 @@ fn cross_validation_picks_more_knots_for_a_wigglier_truth() {
 }
 
 #[test]
+fn a_joint_cross_validation_gives_each_series_the_bits_of_its_own() {
+    // Two truths that choose different knot counts, fitted together and alone.
+    let (u, orbit) = orbit_track(30_000, 6.0);
+    let config = SplineConfig::default();
+    let smooth = noisy_samples(&u, smooth_truth, 1.0, 3);
+    let wiggly = noisy_samples(&u, wiggly_truth, 1.0, 4);
+    let [a, b] = PeriodicSpline::fit_cv_jointly(&u, [&smooth, &wiggly], &orbit, &config).unwrap();
+    assert_ne!(a.1.chosen_knots, b.1.chosen_knots);
+    assert_eq!(
+        a,
+        PeriodicSpline::fit_cv(&u, &smooth, &orbit, &config).unwrap()
+    );
+    assert_eq!(
+        b,
+        PeriodicSpline::fit_cv(&u, &wiggly, &orbit, &config).unwrap()
+    );
+}
+
+#[test]
 fn half_an_orbit_without_data_stays_finite_and_tame() {
     let (u_all, orbit_all) = orbit_track(40_000, 4.0);
     let (u, orbit): (Vec<f64>, Vec<u32>) = u_all
