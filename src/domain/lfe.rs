@@ -360,7 +360,10 @@ fn orbit_counts(t: &[Instant], arg_lat_deg: &[f64], rate_deg_s: &[f64]) -> Vec<u
 /// Below 2⁵⁰, `x − 360·n` is exact for any whole `n` within a turn of the true quotient
 /// (`x` is a multiple of its ulp ≤ 1/4, `360·n` is a whole number, and the difference is
 /// no larger than `x` or a turn), so the truncated quotient, corrected by one turn where
-/// its division rounded across a whole number, gives `fmod`'s exact remainder.
+/// it rounded across a whole number, gives `fmod`'s exact remainder. The quotient is a
+/// product with `1/360` (within two ulps of `x/360`, so at most one turn off, which the
+/// correction takes back): the unwrapping waits on this chain at every row, and a
+/// division is three times a product's latency.
 fn rem_euclid_360(x: f64) -> f64 {
     if (0.0..360.0).contains(&x) {
         return x;
@@ -369,7 +372,7 @@ fn rem_euclid_360(x: f64) -> f64 {
     if x.abs() >= (1u64 << 50) as f64 || x.is_nan() {
         return x.rem_euclid(360.0);
     }
-    let turns = (x / 360.0) as i64 as f64;
+    let turns = (x * (1.0 / 360.0)) as i64 as f64;
     let mut remainder = x - 360.0 * turns;
     // `fmod`: the sign of `x`, magnitude below a turn.
     if x > 0.0 {

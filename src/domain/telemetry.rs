@@ -60,15 +60,19 @@ impl<'a> AlignedTelemetry<'a> {
 /// Whether `samples` are rows already: ss1, ss2, ss3 of one `t`, the rows' `t` increasing.
 fn is_aligned(samples: &[StarSample]) -> bool {
     let (rows, rest) = samples.as_chunks::<SENSORS>();
+    // One pass: a day is 50 MB, read from memory once here rather than twice.
+    let mut previous_t = None;
     rest.is_empty()
         && rows.iter().all(|[s1, s2, s3]| {
-            s1.sensor == Sensor::Ss1
+            let in_order = previous_t.is_none_or(|previous| previous < s1.t);
+            previous_t = Some(s1.t);
+            in_order
+                && s1.sensor == Sensor::Ss1
                 && s2.sensor == Sensor::Ss2
                 && s3.sensor == Sensor::Ss3
                 && s1.t == s2.t
                 && s2.t == s3.t
         })
-        && rows.windows(2).all(|pair| pair[0][0].t < pair[1][0].t)
 }
 
 /// Samples in `(t, sensor)` order joined into rows; an absent sensor is an invalid sample.
