@@ -175,14 +175,15 @@ pub fn extract_lfe(
     let EpochColumns {
         t,
         arg_lat_deg,
-        rate_deg_s,
+        orbit,
         mode_difference,
         angle_arcsec,
+        ..
     } = columns;
     let mut series = LfeSeries {
-        orbit: orbit_counts(&t, &arg_lat_deg, &rate_deg_s),
         t,
         arg_lat_deg,
+        orbit,
         ..LfeSeries::default()
     };
 
@@ -259,6 +260,11 @@ struct FourEpochs {
 struct EpochColumns {
     t: Vec<Instant>,
     arg_lat_deg: Vec<f64>,
+    /// Orbit counts, by `counter` as the epochs come; without one (a share that does not
+    /// start the series, whose first epoch's count waits on the share before), the rates
+    /// of u are kept in `rate_deg_s` for [`Self::concatenate`] to count with.
+    orbit: Vec<u32>,
+    counter: Option<OrbitCounter>,
     rate_deg_s: Vec<f64>,
     /// `D_12` and `D_13` as yaw, roll, pitch, arcsec.
     mode_difference: [Vec<YawRollPitch>; 2],
@@ -267,16 +273,28 @@ struct EpochColumns {
 }
 
 impl EpochColumns {
-    fn with_capacity(rows: usize) -> Self {
-        let mut columns = Self::default();
+    /// Room for `rows` epochs; `counting` if these are the series' first, which then count
+    /// their orbits as they come.
+    fn with_capacity(rows: usize, counting: bool) -> Self {
+        let mut columns = Self {
+            counter: counting.then(OrbitCounter::default),
+            ..Self::default()
+        };
         columns.reserve_exact(rows);
         columns
+    }
+
+    fn count_orbit(&mut self, t: Instant, arg_lat_deg: f64, rate_deg_s: f64) {
+        match &mut self.counter {
+            Some(counter) => self.orbit.push(counter.count(t, arg_lat_deg, rate_deg_s)),
+            None => self.rate_deg_s.push(rate_deg_s),
+        }
     }
 
     fn push(&mut self, epoch: &Epoch) {
         self.t.push(epoch.t);
         self.arg_lat_deg.push(epoch.arg_lat_deg);
-        self.rate_deg_s.push(epoch.rate_deg_s);
+        self.count_orbit(epoch.t, epoch.arg_lat_deg, epoch.rate_deg_s);
         for (list, d) in self.mode_difference.iter_mut().zip(epoch.mode_difference) {
             list.push(YawRollPitch::from_array(d));
         }
@@ -288,7 +306,11 @@ impl EpochColumns {
     fn reserve_exact(&mut self, rows: usize) {
         self.t.reserve_exact(rows);
         self.arg_lat_deg.reserve_exact(rows);
-        self.rate_deg_s.reserve_exact(rows);
+        if self.counter.is_some() {
+            self.orbit.reserve_exact(rows);
+        } else {
+            self.rate_deg_s.reserve_exact(rows);
+        }
         self.mode_difference
             .iter_mut()
             .for_each(|list| list.reserve_exact(rows));
@@ -300,7 +322,9 @@ impl EpochColumns {
     fn extend_four(&mut self, four: &FourEpochs) {
         self.t.extend_from_slice(&four.t);
         self.arg_lat_deg.extend_from_slice(&four.arg_lat_deg);
-        self.rate_deg_s.extend_from_slice(&four.rate_deg_s);
+        for l in 0..lanes::LANES {
+            self.count_orbit(four.t[l], four.arg_lat_deg[l], four.rate_deg_s[l]);
+        }
         for (list, [yaw, roll, pitch]) in self.mode_difference.iter_mut().zip(&four.mode_difference)
         {
             list.extend(
@@ -312,16 +336,26 @@ impl EpochColumns {
         }
     }
 
-    /// The shares' columns one after the other, in the first share's allocations.
+    /// The shares' columns one after the other, in the first share's allocations, the later
+    /// shares' orbits counted on from where the share before left the count.
     fn concatenate(shares: Vec<Self>) -> Self {
         let rows: usize = shares.iter().map(|share| share.t.len()).sum();
         let mut shares = shares.into_iter();
-        let mut all = shares.next().unwrap_or_default();
+        let mut all = shares
+            .next()
+            .unwrap_or_else(|| Self::with_capacity(0, true));
         all.reserve_exact(rows - all.t.len());
         for share in shares {
+            for ((&t, &u), &rate) in share
+                .t
+                .iter()
+                .zip(&share.arg_lat_deg)
+                .zip(&share.rate_deg_s)
+            {
+                all.count_orbit(t, u, rate);
+            }
             all.t.extend_from_slice(&share.t);
             all.arg_lat_deg.extend_from_slice(&share.arg_lat_deg);
-            all.rate_deg_s.extend_from_slice(&share.rate_deg_s);
             for (list, values) in all.mode_difference.iter_mut().zip(&share.mode_difference) {
                 list.extend_from_slice(values);
             }
@@ -333,25 +367,28 @@ impl EpochColumns {
     }
 }
 
-/// Orbit count of each row: u unwrapped against the motion predicted from the row
-/// before, in whole turns since the first row.
-fn orbit_counts(t: &[Instant], arg_lat_deg: &[f64], rate_deg_s: &[f64]) -> Vec<u32> {
-    let mut counts = Vec::with_capacity(t.len());
-    let mut unwrapped_u_deg = 0.0;
-    for i in 0..t.len() {
-        let u = arg_lat_deg[i];
-        unwrapped_u_deg = match i.checked_sub(1) {
-            None => u,
-            Some(previous) => {
-                let predicted =
-                    unwrapped_u_deg + rate_deg_s[previous] * t[i].seconds_since(t[previous]);
-                predicted + rem_euclid_360(u - predicted + 180.0) - 180.0
+/// Orbit counts, epoch by epoch: u unwrapped against the motion predicted from the epoch
+/// before, in whole turns since the first.
+#[derive(Debug, Clone, Copy, Default)]
+struct OrbitCounter {
+    /// The last epoch's time, unwrapped u and rate of u.
+    last: Option<(Instant, f64, f64)>,
+}
+
+impl OrbitCounter {
+    /// The orbit count of the next epoch.
+    fn count(&mut self, t: Instant, arg_lat_deg: f64, rate_deg_s: f64) -> u32 {
+        let unwrapped_u_deg = match self.last {
+            None => arg_lat_deg,
+            Some((last_t, last_unwrapped_u_deg, last_rate_deg_s)) => {
+                let predicted = last_unwrapped_u_deg + last_rate_deg_s * t.seconds_since(last_t);
+                predicted + rem_euclid_360(arg_lat_deg - predicted + 180.0) - 180.0
             }
         };
+        self.last = Some((t, unwrapped_u_deg, rate_deg_s));
         // `as` saturates and sends NaN to 0: `floor().max(0.0) as u32` without the call.
-        counts.push((unwrapped_u_deg / 360.0).max(0.0) as u32);
+        (unwrapped_u_deg / 360.0).max(0.0) as u32
     }
-    counts
 }
 
 /// `x.rem_euclid(360.0)`, bit for bit, without `fmod`'s long division (the unwrapping
@@ -413,7 +450,7 @@ impl EpochSolver<'_> {
     /// outside the ephemeris or with parallel boresights give none. Four rows at a time where
     /// [`lanes`] covers them (nearly everywhere), else one by one.
     fn epochs(&self, rows: Range<usize>) -> EpochColumns {
-        let mut epochs = EpochColumns::with_capacity(rows.len());
+        let mut epochs = EpochColumns::with_capacity(rows.len(), rows.start == 0);
         let mut orbit_cursor = 0;
         let mut row = rows.start;
         while row < rows.end {
