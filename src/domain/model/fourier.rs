@@ -501,7 +501,7 @@ impl PiecewiseFourier {
     fn eval_into_jointly<const S: usize>(
         models: &[&Self; S],
         u_deg: &[f64],
-        out: [&mut [YawRollPitch]; S],
+        mut out: [&mut [YawRollPitch]; S],
     ) {
         const LANES: usize = 4;
         let Some(first) = models.first() else {
@@ -519,7 +519,6 @@ impl PiecewiseFourier {
         }
         let width = 360.0 / count as f64;
         let omega = first.config.basis.omega_rad_per_deg(width);
-        let mut out = out;
         for (chunk, u) in u_deg.chunks(LANES).enumerate() {
             let rows = chunk * LANES..chunk * LANES + u.len();
             let scalar = |out: &mut [&mut [YawRollPitch]; S], series: usize| {
