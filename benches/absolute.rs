@@ -9,7 +9,7 @@ use std::time::Duration;
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{DMatrix, DVector, Rotation3};
 
-use alfe::domain::absolute::{AbsoluteConfig, Observation, fit};
+use alfe::domain::absolute::{AbsoluteConfig, Observation, default_max_sigma_arcsec, fit};
 use alfe::domain::frames::r_wgs84_from_j2000;
 use alfe::domain::geolocation::{Camera, LightModel, LineGeometry};
 use alfe::domain::simulator::{ImagingPlan, PushBroomOptics, Simulator, SimulatorConfig};
@@ -79,6 +79,7 @@ fn absolute(c: &mut Criterion) {
                 &camera,
                 LightModel::default(),
                 &config,
+                default_max_sigma_arcsec(&camera),
             )
             .expect("fit")
         })

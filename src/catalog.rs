@@ -243,6 +243,8 @@ pub struct Compensated<'s> {
 pub struct AbsoluteApplied<'s> {
     pub r_j2000_from_body: Rotation3<f64>,
     pub angles_arcsec: YawRollPitch,
+    /// Its 1-σ at u from the fit's covariance; `None` for versions fitted before it was kept.
+    pub sigma_arcsec: Option<YawRollPitch>,
     pub version: &'s AbsoluteId,
 }
 
@@ -365,6 +367,7 @@ impl VersionView {
         Some(AbsoluteApplied {
             r_j2000_from_body: r_j2000_from_body * angles_arcsec.to_rotation(),
             angles_arcsec,
+            sigma_arcsec: version.correction.sigma_at(arg_lat_deg),
             version: &version.id,
         })
     }

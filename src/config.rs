@@ -158,6 +158,10 @@ pub struct AbsoluteSection {
     pub window_days: f64,
     /// Fewer usable points than this and the job fits none (`absolute_skipped` says so).
     pub min_points: usize,
+    /// The correction is served where its own 1-σ, as a line-of-sight angle, is within this,
+    /// arcsec; unset, a tenth of the camera's pixel (`domain::absolute::default_max_sigma_arcsec`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_sigma_arcsec: Option<f64>,
     /// The fit's own settings (`[absolute.fit]`, see `domain::absolute`).
     pub fit: AbsoluteConfig,
 }
@@ -167,6 +171,7 @@ impl Default for AbsoluteSection {
         Self {
             window_days: 3.0,
             min_points: 200,
+            max_sigma_arcsec: None,
             fit: AbsoluteConfig::default(),
         }
     }
@@ -421,6 +426,19 @@ impl Config {
         Ok(self)
     }
 
+    /// Keys an older configuration may still hold that no longer do anything: each is one
+    /// sentence for the log at start. They load (an upgrade never fails on them).
+    pub fn warnings(&self) -> Vec<String> {
+        let mut warnings = Vec::new();
+        if let Some(gap) = self.absolute.fit.coverage_gap_deg {
+            warnings.push(format!(
+                "absolute.fit.coverage_gap_deg = {gap} is no longer used: the absolute correction \
+                 is served where its own σ is within absolute.max_sigma_arcsec"
+            ));
+        }
+        warnings
+    }
+
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("configuration serialises")
     }
@@ -501,6 +519,9 @@ impl Config {
                 "absolute",
                 "window_days must be in (0, 31] and min_points positive",
             ));
+        }
+        if a.max_sigma_arcsec.is_some_and(|v| !positive(v)) {
+            return Err(invalid("absolute.max_sigma_arcsec", "must be a positive number"));
         }
         a.fit.validate().map_err(|e| invalid("absolute.fit", e))?;
         if self.storage.retain_days == Some(0) {

@@ -15,6 +15,9 @@ fn router(app: &App) -> axum::Router {
 }
 
 pub async fn serve(config: Config) -> anyhow::Result<()> {
+    for warning in config.warnings() {
+        tracing::warn!("{warning}");
+    }
     let store = storage::connect(&config.database.url)
         .await
         .with_context(|| format!("opening the database {}", config.database.redacted_url()))?;

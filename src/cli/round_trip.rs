@@ -234,6 +234,11 @@ fn compensation_batch() {
             roll: -1.25,
             pitch: 2.0,
         }),
+        absolute_sigma_arcsec: Some(YawRollPitch {
+            yaw: 4.0,
+            roll: 0.25,
+            pitch: 0.125,
+        }),
         absolute_version: Some("2".parse().unwrap()),
     };
     let batch = CompensationBatchDto {

@@ -109,26 +109,43 @@ fn body(listed: &[AbsoluteVersion], shown: Option<&(AbsoluteVersion, AbsoluteDet
     }
 }
 
-/// Roll, pitch and yaw of the correction over its covered arcs (broken outside them).
+/// Roll, pitch and yaw of the correction over its covered arcs (broken outside them), each
+/// with its ±1σ band from the fit's covariance, drawn over the whole circle: where the band
+/// is wide the correction is not served.
 fn correction_chart(version: &AbsoluteVersion) -> LineChart {
     let mut chart = LineChart::new(
-        format!("absolute version {}: R_ABS(u)", version.id),
+        format!("absolute version {}: R_ABS(u) with ±1σ", version.id),
         "argument of latitude u (deg)",
         "angle (arcsec)",
     );
     chart.x_range = Some((0.0, 360.0));
     chart.x_ticks = Some(u_ticks());
     let steps = (360.0 * CURVE_STEPS_PER_DEG) as usize;
+    let grid = || (0..=steps).map(|i| i as f64 / CURVE_STEPS_PER_DEG);
+    let correction = &version.correction;
     let curve = |angle: usize| -> Vec<(f64, f64)> {
-        (0..=steps)
-            .map(|i| {
-                let u = i as f64 / CURVE_STEPS_PER_DEG;
-                let value = version
-                    .correction
-                    .at(u)
-                    .map_or(f64::NAN, |a| a.to_array()[angle]);
+        grid()
+            .map(|u| {
+                let value = correction.at(u).map_or(f64::NAN, |a| a.to_array()[angle]);
                 (u, value)
             })
+            .collect()
+    };
+    // The upper edge, a break, then the lower edge: one dashed series a band. The edges
+    // follow the curve where it is served and the unserved fit elsewhere.
+    let band = |angle: usize| -> Vec<(f64, f64)> {
+        let edge = |sign: f64| {
+            grid().map(move |u| {
+                let value = correction.fitted_at(u).to_array()[angle];
+                let sigma = correction
+                    .sigma_at(u)
+                    .map_or(f64::NAN, |s| s.to_array()[angle]);
+                (u, value + sign * sigma)
+            })
+        };
+        edge(1.0)
+            .chain(std::iter::once((f64::NAN, f64::NAN)))
+            .chain(edge(-1.0))
             .collect()
     };
     for (angle, (name, color)) in [
@@ -142,6 +159,12 @@ fn correction_chart(version: &AbsoluteVersion) -> LineChart {
         chart
             .series
             .push(Series::new(name, curve(angle), SeriesStyle::Line).color(color));
+        if correction.covariance_band.is_empty() {
+            continue;
+        }
+        chart.series.push(
+            Series::new(format!("{name} ±1σ"), band(angle), SeriesStyle::Dashed).color(color),
+        );
     }
     chart
 }

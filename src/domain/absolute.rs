@@ -50,17 +50,41 @@
 //! (k = 2), and from the third pass on, points with `q > 4·ŝ` are left out (weight 0) and
 //! flagged as outliers. A 2-D Gaussian radius passes 4σ with probability e⁻⁸ ≈ 3·10⁻⁴.
 //!
-//! # Coverage
+//! The weights are `w_i = r_i/(ŝ·σ_i)²` with `r_i` the robust weight: the points' noise is
+//! what their residuals show, not only what they claim, so that its balance against τ (and
+//! the covariance below) is the data's own.
 //!
-//! The correction exists only on the arcs of u the inlier points cover: points are sorted
-//! by u and an arc ends where two neighbours are more than `coverage_gap_deg` apart; arcs
-//! with fewer than `min_arc_points` points are dropped. Outside them nothing is applied.
+//! # Smoothness by cross-validation
+//!
+//! λ is not a constant of one simulator: how smooth `R_ABS` may be assumed depends on how
+//! the points fall (a chip library samples the same few arcs of u every day; a jittered
+//! plan spreads images over the band) and on how much the reference imagery scatters.
+//! After the reweighting has settled, each candidate λ ([`AbsoluteConfig::penalty_candidates`])
+//! is scored by leave-images-out cross-validation: the images go to F folds (image g to
+//! fold g mod F), each fold is predicted by the fit to the others, and a held-out point's
+//! residual keeps its image's offset (unknown to a fit that never saw the image), so the
+//! score is what a new image would see. The score is the robust-weighted RMS radius of
+//! the held-out residuals in pixels; the rule takes the largest λ (the smoothest curve)
+//! within [`CV_TOLERANCE`] of the best score, as the LFE spline takes the fewest knots. The
+//! folds' normal equations are summed once, so each candidate costs F small solves.
+//!
+//! # Coverage from the fit's own uncertainty
+//!
+//! The covariance of the control values is `H⁻¹`, H the penalised normal matrix with the
+//! image effects eliminated (so their uncertainty is in it); read as a Bayesian posterior
+//! with the penalty as a smoothness prior (Wahba 1983), `σ_k(u)² = bᵀ·C_k·b` over the four
+//! acting knots' block of axis k. Far from points that σ grows; between points on both
+//! sides it stays small as long as the smoothness the data chose can bridge the gap. The
+//! correction is served where every axis' σ, as a line-of-sight angle, is within the
+//! service's limit: roll and pitch as they are, yaw times the sine of the camera's
+//! half field of view (yaw turns a pixel at the swath's edge by that share of itself; at
+//! the centre, not at all). Arcs must also hold `min_arc_points` inlier points.
 
 use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
 
 use super::geolocation::{self, Camera, Geodetic, LightModel, LineGeometry, ecef_from_geodetic};
 use super::model::spline::{acting_indices, basis_weights, eval_coefficients, locate};
-use super::model::wrap_deg;
+use super::model::{PerAngle, wrap_deg};
 use super::rotation::ARCSEC;
 use super::{Error, YawRollPitch};
 
@@ -78,8 +102,13 @@ const PASSES_BEFORE_REJECTION: usize = 2;
 pub struct AbsoluteConfig {
     /// N, uniform knots of each axis' periodic spline over u (4..=360).
     pub knots: usize,
-    /// λ, the dimensionless curvature penalty (> 0).
+    /// λ, the dimensionless curvature penalty (> 0) the reweighting starts from, and the
+    /// one used when `penalty_candidates` is empty.
     pub penalty: f64,
+    /// λ values leave-images-out cross-validation chooses from (each > 0).
+    pub penalty_candidates: Vec<f64>,
+    /// F, the cross-validation's folds of images (≥ 2).
+    pub cv_folds: usize,
     /// Huber's k, in robust sigmas.
     pub huber_k: f64,
     /// Points whose residual passes this many robust sigmas are outliers (> huber_k).
@@ -88,9 +117,12 @@ pub struct AbsoluteConfig {
     pub iterations: usize,
     /// The reference imagery's per-image offset σ (m) the EM estimate starts from.
     pub image_offset_sigma_m: f64,
-    /// A gap in u wider than this between neighbouring points ends a covered arc, degrees.
-    pub coverage_gap_deg: f64,
-    /// Arcs with fewer inlier points are not covered.
+    /// No longer used: coverage comes from the fit's own σ (`[absolute] max_sigma_arcsec`).
+    /// Accepted so that an older configuration still loads; the service warns.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub coverage_gap_deg: Option<f64>,
+    /// A covered arc holds at least this many inlier points; a fit needs at least this
+    /// many points (and 10).
     pub min_arc_points: usize,
 }
 
@@ -99,11 +131,13 @@ impl Default for AbsoluteConfig {
         Self {
             knots: 24,
             penalty: 1e-3,
+            penalty_candidates: vec![1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3, 1e4],
+            cv_folds: 5,
             huber_k: 2.0,
             outlier_sigmas: 4.0,
             iterations: 12,
             image_offset_sigma_m: 5.0,
-            coverage_gap_deg: 3.0,
+            coverage_gap_deg: None,
             min_arc_points: 20,
         }
     }
@@ -118,6 +152,16 @@ impl AbsoluteConfig {
         if !(self.penalty.is_finite() && self.penalty > 0.0) {
             return fail("penalty must be > 0");
         }
+        if !self
+            .penalty_candidates
+            .iter()
+            .all(|l| l.is_finite() && *l > 0.0)
+        {
+            return fail("penalty_candidates must all be > 0");
+        }
+        if !(2..=100).contains(&self.cv_folds) {
+            return fail("cv_folds must lie in 2..=100");
+        }
         if !(self.huber_k.is_finite() && self.huber_k > 0.0) {
             return fail("huber_k must be > 0");
         }
@@ -130,11 +174,22 @@ impl AbsoluteConfig {
         if !(self.image_offset_sigma_m.is_finite() && self.image_offset_sigma_m > 0.0) {
             return fail("image_offset_sigma_m must be > 0");
         }
-        if !(self.coverage_gap_deg.is_finite() && self.coverage_gap_deg > 0.0) {
-            return fail("coverage_gap_deg must be > 0");
-        }
         Ok(())
     }
+}
+
+/// The CV rule's tolerance: the largest λ whose score is within this fraction of the best.
+/// The score is `√(s² + e²)` with s the scatter no correction removes (the imagery's
+/// offsets and the points' noise, ~0.4 px) and e the correction's error, so 0.1 % accepts
+/// an e of `s·√0.002` ≈ 4.5 % of s (≈ 0.02 px), below what the data can tell apart.
+pub const CV_TOLERANCE: f64 = 0.0;
+
+/// The default `[absolute] max_sigma_arcsec`: a tenth of the camera's detector pixel as
+/// an angle (0.59″ for GF-5B's 5.9″). A correction is worth serving where it is known an
+/// order of magnitude better than the pixel it places, and better than the ~0.2 px error
+/// of the reference mode it removes; coarser than that it would add as much as it takes.
+pub fn default_max_sigma_arcsec(camera: &Camera) -> f64 {
+    0.1 * camera.pixel_pitch_m / camera.focal_length_m / ARCSEC
 }
 
 /// One control point, ready for the fit.
@@ -177,6 +232,11 @@ pub struct AbsoluteCorrection {
     /// Control values `c_j` of knot `u_j = j·360°/N`, as in the LFE spline's layout.
     pub coefficients: Vec<YawRollPitch>,
     pub coverage: Vec<Arc>,
+    /// Per knot j and axis: the covariance of `c_j` with `c_{j+d}` (d = 0..4, indices mod
+    /// N), arcsec²: all of the covariance that σ(u) needs, where four consecutive knots act.
+    /// Empty in versions fitted before it was kept; they serve no σ.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub covariance_band: Vec<PerAngle<[f64; 4]>>,
 }
 
 impl AbsoluteCorrection {
@@ -206,10 +266,41 @@ impl AbsoluteCorrection {
         self.coverage.iter().any(|arc| arc.contains(u_deg))
     }
 
+    /// The correction's 1-σ at u per axis (arcsec), from the fit's covariance, covered or
+    /// not; `None` for a version fitted before the covariance was kept.
+    pub fn sigma_at(&self, u_deg: f64) -> Option<YawRollPitch> {
+        let n = self.coefficients.len();
+        if self.covariance_band.len() != n {
+            return None;
+        }
+        let (interval, t) = locate(wrap_deg(u_deg), n);
+        let (indices, weights) = (acting_indices(interval, n), basis_weights(t));
+        let variance = |axis: fn(&PerAngle<[f64; 4]>) -> &[f64; 4]| {
+            let mut sum = 0.0;
+            for p in 0..4 {
+                let row = axis(&self.covariance_band[indices[p]]);
+                sum += weights[p] * weights[p] * row[0];
+                for q in p + 1..4 {
+                    sum += 2.0 * weights[p] * weights[q] * row[q - p];
+                }
+            }
+            sum.max(0.0).sqrt()
+        };
+        Some(YawRollPitch {
+            yaw: variance(|c| &c.yaw),
+            roll: variance(|c| &c.roll),
+            pitch: variance(|c| &c.pitch),
+        })
+    }
+
     /// The correction's angles at u, when an arc covers it.
     pub fn at(&self, u_deg: f64) -> Option<YawRollPitch> {
-        self.covers(u_deg)
-            .then(|| eval_coefficients(&self.coefficients, u_deg))
+        self.covers(u_deg).then(|| self.fitted_at(u_deg))
+    }
+
+    /// The fitted curve at u, covered or not: what a chart draws beside its σ; never served.
+    pub fn fitted_at(&self, u_deg: f64) -> YawRollPitch {
+        eval_coefficients(&self.coefficients, u_deg)
     }
 
     /// `R_j2000_from_body_absolute = R_j2000_from_body_compensated · R_ABS(u)`, when covered.
@@ -249,6 +340,20 @@ pub struct AbsoluteFit {
     /// ŝ, the robust scale of the residuals in units of the points' σ.
     pub robust_scale: f64,
     pub passes: usize,
+    /// λ per axis as chosen (or as configured, with no candidates).
+    pub penalty: PerAngle<f64>,
+    /// Every λ the cross-validation scored, in the order it did (empty when nothing was
+    /// chosen): first one λ for all axes, then each axis in turn.
+    pub cv: Vec<PenaltyScore>,
+}
+
+/// One candidate of the leave-images-out cross-validation.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PenaltyScore {
+    pub penalty: PerAngle<f64>,
+    /// Robust-weighted RMS radius of the held-out points' residuals, image offsets
+    /// included, pixels.
+    pub held_out_px: f64,
 }
 
 /// A point's fixed geometry: the design rows and targets in arcsec.
@@ -330,20 +435,27 @@ impl Row {
 }
 
 /// Fit `R_ABS(u)` to control points (see the module docs). `images` is the number of
-/// distinct images the observations index.
+/// distinct images the observations index; the correction is served where its σ as a
+/// line-of-sight angle is within `max_sigma_arcsec`.
 pub fn fit(
     observations: &[Observation],
     images: usize,
     camera: &Camera,
     light: LightModel,
     config: &AbsoluteConfig,
+    max_sigma_arcsec: f64,
 ) -> Result<AbsoluteFit, Error> {
     config.validate()?;
-    if observations.len() < config.min_arc_points.max(10) {
+    if !(max_sigma_arcsec.is_finite() && max_sigma_arcsec > 0.0) {
+        return Err(Error::InvalidParameter(
+            "absolute: max_sigma_arcsec must be > 0".into(),
+        ));
+    }
+    let fewest = config.min_arc_points.max(10);
+    if observations.len() < fewest {
         return Err(Error::InsufficientData(format!(
-            "{} control points, at least {} needed",
-            observations.len(),
-            config.min_arc_points.max(10)
+            "{} control points, at least {fewest} needed",
+            observations.len()
         )));
     }
     if let Some(o) = observations.iter().find(|o| o.image >= images) {
@@ -358,46 +470,34 @@ pub fn fit(
         .collect::<Result<_, _>>()?;
     let mean_range_m = rows.iter().map(|r| r.range_m).sum::<f64>() / rows.len() as f64;
 
-    let mut robust = vec![1.0; rows.len()];
-    let mut tau = config.image_offset_sigma_m / mean_range_m / ARCSEC;
-    let mut solution = Solution {
-        x: DVector::zeros(3 * config.knots),
-        ..Solution::default()
+    let mut state = Reweighting {
+        robust: vec![1.0; rows.len()],
+        tau: config.image_offset_sigma_m / mean_range_m / ARCSEC,
+        scale: 1.0,
+        solution: Solution {
+            x: DVector::zeros(3 * config.knots),
+            ..Solution::default()
+        },
+        passes: 0,
     };
-    let mut scale = 1.0;
-    let mut passes = 0;
-    for pass in 0..config.iterations {
-        passes = pass + 1;
-        let next = solve(&rows, &robust, images, tau, config)?;
-        let change = (&next.x - &solution.x).amax();
-        solution = next;
-        let q: Vec<f64> = rows
-            .iter()
-            .map(|r| within_image(r, &solution).hypot_over_sigma())
-            .collect();
-        scale = robust_scale(&q);
-        let reject = pass >= PASSES_BEFORE_REJECTION;
-        for (w, &q) in robust.iter_mut().zip(&q) {
-            *w = if reject && q > config.outlier_sigmas * scale {
-                0.0
-            } else if q > config.huber_k * scale {
-                config.huber_k * scale / q
-            } else {
-                1.0
-            };
-        }
-        tau = solution.tau_estimate(tau);
-        if pass > PASSES_BEFORE_REJECTION && change < 1e-4 {
-            break;
-        }
+    let initial = PerAngle::from_array([config.penalty; 3]);
+    state.run(&rows, images, config, initial, 0)?;
+    let (penalty, cv) = match CrossValidation::new(&rows, images, &state, config) {
+        Some(mut cv) => (cv.choose(config)?, cv.scores),
+        None => (initial, Vec::new()),
+    };
+    if penalty != initial {
+        // The weights have settled: a few passes with the chosen λ finish the fit.
+        state.run(&rows, images, config, penalty, PASSES_BEFORE_REJECTION + 1)?;
     }
+    let solution = &state.solution;
     let q: Vec<f64> = rows
         .iter()
-        .map(|r| within_image(r, &solution).hypot_over_sigma())
+        .map(|r| within_image(r, solution).hypot_over_sigma())
         .collect();
     let outlier: Vec<bool> = q
         .iter()
-        .map(|&q| q > config.outlier_sigmas * scale)
+        .map(|&q| q > config.outlier_sigmas * state.scale)
         .collect();
     let coefficients = (0..config.knots)
         .map(|j| YawRollPitch {
@@ -412,13 +512,21 @@ pub fn fit(
         .filter(|(_, out)| !**out)
         .map(|(r, _)| r.u_deg)
         .collect();
-    let correction = AbsoluteCorrection {
+    let mut correction = AbsoluteCorrection {
         coefficients,
-        coverage: coverage_arcs(inlier_u, config.coverage_gap_deg, config.min_arc_points),
+        coverage: Vec::new(),
+        covariance_band: solution.covariance_band(config.knots),
     };
+    let rule = CoverageRule {
+        max_sigma_arcsec,
+        yaw_lever: camera.half_field_sine(),
+        min_points: config.min_arc_points,
+    };
+    correction.coverage = rule.arcs(&correction, inlier_u);
     if correction.coverage.is_empty() {
         return Err(Error::InsufficientData(format!(
-            "no arc of u holds {} inlier control points",
+            "no arc of u where the correction is known within {max_sigma_arcsec:.3} arcsec \
+             and {} inlier control points fall",
             config.min_arc_points
         )));
     }
@@ -461,10 +569,262 @@ pub fn fit(
         outlier,
         residual_px,
         images: per_image,
-        image_offset_sigma_m: tau * ARCSEC * mean_range_m,
-        robust_scale: scale,
-        passes,
+        image_offset_sigma_m: state.tau * ARCSEC * mean_range_m,
+        robust_scale: state.scale,
+        passes: state.passes,
+        penalty,
+        cv,
     })
+}
+
+/// The iteratively reweighted fit's state between passes.
+struct Reweighting {
+    robust: Vec<f64>,
+    /// τ, arcsec.
+    tau: f64,
+    /// ŝ, in units of the points' σ.
+    scale: f64,
+    solution: Solution,
+    passes: usize,
+}
+
+impl Reweighting {
+    /// `w_i = r_i/(ŝ·σ_i)²`.
+    fn weights(&self, rows: &[Row]) -> Vec<f64> {
+        rows.iter()
+            .zip(&self.robust)
+            .map(|(row, r)| r / (self.scale * row.sigma).powi(2))
+            .collect()
+    }
+
+    /// Reweighting passes with penalty `lambda` until the control values settle or
+    /// `config.iterations` are done; `already` passes of an earlier run count, so outliers
+    /// stay left out and the settling test applies at once.
+    fn run(
+        &mut self,
+        rows: &[Row],
+        images: usize,
+        config: &AbsoluteConfig,
+        lambda: PerAngle<f64>,
+        already: usize,
+    ) -> Result<(), Error> {
+        for pass in already..config.iterations.max(already + 1) {
+            self.passes += 1;
+            let next = solve(rows, &self.weights(rows), images, self.tau, config.knots, lambda)?;
+            let change = (&next.x - &self.solution.x).amax();
+            self.solution = next;
+            let q: Vec<f64> = rows
+                .iter()
+                .map(|r| within_image(r, &self.solution).hypot_over_sigma())
+                .collect();
+            self.scale = robust_scale(&q);
+            let reject = pass >= PASSES_BEFORE_REJECTION;
+            for (w, &q) in self.robust.iter_mut().zip(&q) {
+                *w = if reject && q > config.outlier_sigmas * self.scale {
+                    0.0
+                } else if q > config.huber_k * self.scale {
+                    config.huber_k * self.scale / q
+                } else {
+                    1.0
+                };
+            }
+            self.tau = self.solution.tau_estimate(self.tau);
+            if pass > PASSES_BEFORE_REJECTION && change < 1e-4 {
+                break;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Leave-images-out cross-validation of λ with the settled weights (module docs): the
+/// folds' normal equations, summed once, and every score computed so far.
+struct CrossValidation<'a> {
+    rows: &'a [Row],
+    robust: &'a [f64],
+    normals: Vec<Normal>,
+    knots: usize,
+    scores: Vec<PenaltyScore>,
+}
+
+impl<'a> CrossValidation<'a> {
+    /// `None` when there are no candidates, or too few images for the folds.
+    fn new(
+        rows: &'a [Row],
+        images: usize,
+        state: &'a Reweighting,
+        config: &AbsoluteConfig,
+    ) -> Option<Self> {
+        let folds = config.cv_folds;
+        if config.penalty_candidates.is_empty() || images < 2 * folds {
+            return None;
+        }
+        let weights = state.weights(rows);
+        let normals = (0..folds)
+            .map(|f| {
+                let kept: Vec<f64> = rows
+                    .iter()
+                    .zip(&weights)
+                    .map(|(row, &w)| if row.image % folds == f { w } else { 0.0 })
+                    .collect();
+                accumulate(rows, &kept, images, state.tau, config.knots).0
+            })
+            .collect();
+        Some(Self {
+            rows,
+            robust: &state.robust,
+            normals,
+            knots: config.knots,
+            scores: Vec::new(),
+        })
+    }
+
+    /// The held-out score of `lambda`: the robust-weighted RMS radius of every point's
+    /// residual predicted by the fit to the other folds, its image's offset kept, pixels.
+    fn score(&mut self, lambda: PerAngle<f64>) -> Result<f64, Error> {
+        if let Some(known) = self.scores.iter().find(|s| s.penalty == lambda) {
+            return Ok(known.held_out_px);
+        }
+        let folds = self.normals.len();
+        let (mut sum, mut weight) = (0.0, 0.0);
+        for held_out in 0..folds {
+            let mut training = Normal::zeros(3 * self.knots);
+            for (f, normal) in self.normals.iter().enumerate() {
+                if f != held_out {
+                    training.add(normal);
+                }
+            }
+            if training.total_weight == 0.0 {
+                continue;
+            }
+            let x = training.solve(lambda, self.knots)?.0;
+            for (row, &r) in self.rows.iter().zip(self.robust) {
+                if row.image % folds != held_out || r == 0.0 {
+                    continue;
+                }
+                let (ex, ey) = row.residual(&row.theta(&x));
+                sum += r * (ex * ex + ey * ey) / (row.ifov * row.ifov);
+                weight += r;
+            }
+        }
+        let held_out_px = if weight > 0.0 {
+            (sum / weight).sqrt()
+        } else {
+            f64::INFINITY
+        };
+        self.scores.push(PenaltyScore {
+            penalty: lambda,
+            held_out_px,
+        });
+        Ok(held_out_px)
+    }
+
+    /// Of `candidates`, the largest λ whose score is within [`CV_TOLERANCE`] of their best.
+    fn best_of(&mut self, candidates: Vec<PerAngle<f64>>, pick: fn(&PerAngle<f64>) -> f64) -> Result<PerAngle<f64>, Error> {
+        let mut scored = Vec::with_capacity(candidates.len());
+        for lambda in candidates {
+            scored.push((lambda, self.score(lambda)?));
+        }
+        let best = scored.iter().map(|s| s.1).fold(f64::INFINITY, f64::min);
+        Ok(scored
+            .into_iter()
+            .filter(|s| s.1 <= best * (1.0 + CV_TOLERANCE))
+            .max_by(|a, b| pick(&a.0).total_cmp(&pick(&b.0)))
+            .expect("at least one candidate")
+            .0)
+    }
+
+    /// One λ for all axes first; then, twice over, each axis' own λ with the others held.
+    /// The axes are seen differently (roll across track, pitch along it, yaw only through
+    /// the swath's edges) and vary differently over the orbit, so each gets the smoothness
+    /// its own data supports, and with it an honest σ.
+    fn choose(&mut self, config: &AbsoluteConfig) -> Result<PerAngle<f64>, Error> {
+        let mut grid = config.penalty_candidates.clone();
+        grid.sort_by(f64::total_cmp);
+        grid.dedup();
+        let joint: Vec<PerAngle<f64>> = grid
+            .iter()
+            .map(|&l| PerAngle::from_array([l; 3]))
+            .collect();
+        let mut chosen = self.best_of(joint, |l| l.roll)?;
+        for _ in 0..2 {
+            for axis in 0..3 {
+                let candidates = grid
+                    .iter()
+                    .map(|&l| {
+                        let mut lambda = chosen.to_array();
+                        lambda[axis] = l;
+                        PerAngle::from_array(lambda)
+                    })
+                    .collect();
+                let pick: fn(&PerAngle<f64>) -> f64 = match axis {
+                    0 => |l| l.yaw,
+                    1 => |l| l.roll,
+                    _ => |l| l.pitch,
+                };
+                chosen = self.best_of(candidates, pick)?;
+            }
+        }
+        Ok(chosen)
+    }
+}
+
+/// Where a correction is served: its σ within the limit, as a line-of-sight angle.
+struct CoverageRule {
+    max_sigma_arcsec: f64,
+    /// A yaw of 1″ turns the line of sight at the swath's edge by this much.
+    yaw_lever: f64,
+    min_points: usize,
+}
+
+/// The grid σ(u) is checked on, degrees.
+const COVERAGE_STEP_DEG: f64 = 0.1;
+
+impl CoverageRule {
+    fn within(&self, sigma: YawRollPitch) -> bool {
+        sigma.roll.max(sigma.pitch).max(sigma.yaw * self.yaw_lever) <= self.max_sigma_arcsec
+    }
+
+    /// The arcs of a `COVERAGE_STEP_DEG` grid where σ is within the limit, holding at
+    /// least `min_points` of `inlier_u`.
+    fn arcs(&self, correction: &AbsoluteCorrection, mut inlier_u: Vec<f64>) -> Vec<Arc> {
+        let steps = (360.0 / COVERAGE_STEP_DEG).round() as usize;
+        let at = |i: usize| i as f64 * COVERAGE_STEP_DEG;
+        let ok: Vec<bool> = (0..steps)
+            .map(|i| correction.sigma_at(at(i)).is_some_and(|s| self.within(s)))
+            .collect();
+        if ok.iter().all(|&b| b) {
+            return vec![Arc {
+                from_deg: 0.0,
+                to_deg: 360.0,
+            }];
+        }
+        // Start the scan at a grid point outside every arc, so no arc is cut at 0°.
+        let first_out = ok.iter().position(|&b| !b).expect("some point outside");
+        let mut arcs = Vec::new();
+        let mut open: Option<usize> = None;
+        for k in 1..=steps {
+            let i = (first_out + k) % steps;
+            match (ok[i], open) {
+                (true, None) => open = Some(i),
+                (false, Some(from)) => {
+                    let last = (i + steps - 1) % steps;
+                    arcs.push(Arc {
+                        from_deg: at(from),
+                        to_deg: at(last),
+                    });
+                    open = None;
+                }
+                _ => {}
+            }
+        }
+        inlier_u.sort_unstable_by(f64::total_cmp);
+        arcs.retain(|arc| {
+            let held = inlier_u.iter().filter(|&&u| arc.contains(u)).count();
+            held >= self.min_points
+        });
+        arcs
+    }
 }
 
 /// The stacked unknowns and the image effects of one solve.
@@ -479,9 +839,31 @@ struct Solution {
     beta_var: Vec<f64>,
     /// Whether the image held any weighted point.
     seen: Vec<bool>,
+    /// `H⁻¹`, the control values' covariance (arcsec²), image effects marginalised.
+    covariance: DMatrix<f64>,
 }
 
 impl Solution {
+    /// Per knot and axis, the covariance with the next three knots (see
+    /// [`AbsoluteCorrection::covariance_band`]).
+    fn covariance_band(&self, knots: usize) -> Vec<PerAngle<[f64; 4]>> {
+        let c = &self.covariance;
+        if c.nrows() != 3 * knots {
+            return Vec::new();
+        }
+        // x[3j + k]: k = roll, pitch, yaw.
+        let band = |j: usize, k: usize| -> [f64; 4] {
+            std::array::from_fn(|d| c[(3 * j + k, 3 * ((j + d) % knots) + k)])
+        };
+        (0..knots)
+            .map(|j| PerAngle {
+                roll: band(j, 0),
+                pitch: band(j, 1),
+                yaw: band(j, 2),
+            })
+            .collect()
+    }
+
     /// EM's update of τ: the mean over images of `E[α²] = α̂² + var α̂` (both axes).
     fn tau_estimate(&self, previous: f64) -> f64 {
         let mut sum = 0.0;
@@ -602,159 +984,183 @@ impl IntervalBlock {
     }
 }
 
-/// One weighted solve with the image effects eliminated (see the module docs).
-fn solve(
+/// The data's normal equations with the image effects eliminated, before the penalty.
+#[derive(Debug, Clone)]
+struct Normal {
+    h: DMatrix<f64>,
+    b: DVector<f64>,
+    total_weight: f64,
+}
+
+impl Normal {
+    fn zeros(unknowns: usize) -> Self {
+        Self {
+            h: DMatrix::zeros(unknowns, unknowns),
+            b: DVector::zeros(unknowns),
+            total_weight: 0.0,
+        }
+    }
+
+    /// The normal equations of a set of images joined with another's (images never share
+    /// rows, so their eliminated parts add).
+    fn add(&mut self, other: &Normal) {
+        self.h += &other.h;
+        self.b += &other.b;
+        self.total_weight += other.total_weight;
+    }
+
+    /// The control values with the curvature penalty, per axis weighted as λ knot
+    /// intervals' worth of data, and their covariance `H⁻¹`.
+    fn solve(
+        &self,
+        lambda: PerAngle<f64>,
+        knots: usize,
+    ) -> Result<(DVector<f64>, DMatrix<f64>), Error> {
+        let mut h = self.h.clone();
+        // Column k of a knot is roll, pitch, yaw.
+        let scale = self.total_weight / knots as f64;
+        let per_column = [lambda.roll, lambda.pitch, lambda.yaw].map(|l| l * scale);
+        for j in 0..knots {
+            let idx = [(j + knots - 1) % knots, j, (j + 1) % knots];
+            let coef = [1.0, -2.0, 1.0];
+            for (k, lambda) in per_column.into_iter().enumerate() {
+                for (p, cp) in idx.iter().zip(coef) {
+                    for (q, cq) in idx.iter().zip(coef) {
+                        h[(3 * p + k, 3 * q + k)] += lambda * cp * cq;
+                    }
+                }
+            }
+        }
+        let cholesky = h.cholesky().ok_or(Error::Degenerate(
+            "the absolute fit's normal matrix is not positive definite",
+        ))?;
+        Ok((cholesky.solve(&self.b), cholesky.inverse()))
+    }
+}
+
+/// What recovers each image's effects once θ is known: the diagonal of its 2×2 block, its
+/// coupling to θ (stored dense, 2 per column, with the columns it touched) and its
+/// right-hand side.
+struct ImageParts {
+    d: Vec<[f64; 2]>,
+    coupling: Vec<[f64; 2]>,
+    touched: Vec<Vec<usize>>,
+    rhs: Vec<[f64; 2]>,
+    seen: Vec<bool>,
+    unknowns: usize,
+}
+
+/// The normal equations of the rows with weights `weights` (0 leaves a row out), each
+/// image's effects eliminated by a Schur complement (see the module docs).
+fn accumulate(
     rows: &[Row],
-    robust: &[f64],
+    weights: &[f64],
     images: usize,
     tau: f64,
-    config: &AbsoluteConfig,
-) -> Result<Solution, Error> {
-    let unknowns = 3 * config.knots;
-    let mut h = DMatrix::<f64>::zeros(unknowns, unknowns);
-    let mut b = DVector::<f64>::zeros(unknowns);
-    // Per image: the diagonal of its 2×2 block, its coupling to θ and its right-hand side.
+    knots: usize,
+) -> (Normal, ImageParts) {
+    let unknowns = 3 * knots;
+    let mut normal = Normal::zeros(unknowns);
     let prior = 1.0 / (tau * tau);
-    let mut d = vec![[prior, prior]; images];
-    // An image spans a few knot intervals: its coupling is stored dense (2 per column), but
-    // only the columns it touched enter the Schur complement.
-    let mut coupling = vec![[0.0; 2]; images * unknowns];
-    let mut touched: Vec<Vec<usize>> = vec![Vec::new(); images];
+    let mut parts = ImageParts {
+        d: vec![[prior, prior]; images],
+        coupling: vec![[0.0; 2]; images * unknowns],
+        touched: vec![Vec::new(); images],
+        rhs: vec![[0.0, 0.0]; images],
+        seen: vec![false; images],
+        unknowns,
+    };
     let mut is_touched = vec![false; images * unknowns];
-    let mut rhs = vec![[0.0, 0.0]; images];
-    let mut seen = vec![false; images];
-    let mut total_weight = 0.0;
     // Rows come by time, so long runs of them share a knot interval and with it the 12
     // columns they touch: their part of H is summed in a small block of its own and added
     // to H when the interval changes, instead of 144 scattered updates a row.
     let mut block = IntervalBlock::default();
-    for (row, &robust) in rows.iter().zip(robust) {
-        let w = robust / (row.sigma * row.sigma);
+    for (row, &w) in rows.iter().zip(weights) {
         if w == 0.0 {
             continue;
         }
-        total_weight += w;
+        normal.total_weight += w;
         let g = row.image;
-        seen[g] = true;
+        parts.seen[g] = true;
         if block.indices != Some(row.indices) {
-            block.add_to(&mut h);
+            block.add_to(&mut normal.h);
             block = IntervalBlock::new(row.indices);
         }
         block.add_row(row, w);
-        let image_coupling = &mut coupling[g * unknowns..(g + 1) * unknowns];
+        let image_coupling = &mut parts.coupling[g * unknowns..(g + 1) * unknowns];
         for (m, bw) in row.weights.into_iter().enumerate() {
             for k in 0..3 {
                 let (cp, xp, yp) = (block.columns[3 * m + k], bw * row.jx[k], bw * row.jy[k]);
-                b[cp] += w * (xp * row.zx + yp * row.zy);
+                normal.b[cp] += w * (xp * row.zx + yp * row.zy);
                 if !is_touched[g * unknowns + cp] {
                     is_touched[g * unknowns + cp] = true;
-                    touched[g].push(cp);
+                    parts.touched[g].push(cp);
                 }
                 image_coupling[cp][0] += w * xp;
                 image_coupling[cp][1] += w * yp;
             }
         }
-        d[g][0] += w;
-        d[g][1] += w;
-        rhs[g][0] += w * row.zx;
-        rhs[g][1] += w * row.zy;
+        parts.d[g][0] += w;
+        parts.d[g][1] += w;
+        parts.rhs[g][0] += w * row.zx;
+        parts.rhs[g][1] += w * row.zy;
     }
-    block.add_to(&mut h);
-    if total_weight == 0.0 {
+    block.add_to(&mut normal.h);
+    // Schur complement: x-rows see α with coefficient 1, y-rows β.
+    for g in (0..images).filter(|&g| parts.seen[g]) {
+        let c = &parts.coupling[g * unknowns..(g + 1) * unknowns];
+        let [d0, d1] = parts.d[g];
+        for &p in &parts.touched[g] {
+            normal.b[p] -= c[p][0] * parts.rhs[g][0] / d0 + c[p][1] * parts.rhs[g][1] / d1;
+            for &q in &parts.touched[g] {
+                normal.h[(p, q)] -= c[p][0] * c[q][0] / d0 + c[p][1] * c[q][1] / d1;
+            }
+        }
+    }
+    (normal, parts)
+}
+
+/// One weighted solve with the image effects eliminated (see the module docs).
+fn solve(
+    rows: &[Row],
+    weights: &[f64],
+    images: usize,
+    tau: f64,
+    knots: usize,
+    lambda: PerAngle<f64>,
+) -> Result<Solution, Error> {
+    let (normal, parts) = accumulate(rows, weights, images, tau, knots);
+    if normal.total_weight == 0.0 {
         return Err(Error::InsufficientData(
             "every control point was left out".into(),
         ));
     }
-    // The curvature penalty, per axis, weighted as λ knot intervals' worth of data.
-    let lambda = config.penalty * total_weight / config.knots as f64;
-    let n = config.knots;
-    for j in 0..n {
-        let idx = [(j + n - 1) % n, j, (j + 1) % n];
-        let coef = [1.0, -2.0, 1.0];
-        for k in 0..3 {
-            for (p, cp) in idx.iter().zip(coef) {
-                for (q, cq) in idx.iter().zip(coef) {
-                    h[(3 * p + k, 3 * q + k)] += lambda * cp * cq;
-                }
-            }
-        }
-    }
-    // Schur complement: x-rows see α with coefficient 1, y-rows β.
-    for g in (0..images).filter(|&g| seen[g]) {
-        let c = &coupling[g * unknowns..(g + 1) * unknowns];
-        let [d0, d1] = d[g];
-        for &p in &touched[g] {
-            b[p] -= c[p][0] * rhs[g][0] / d0 + c[p][1] * rhs[g][1] / d1;
-            for &q in &touched[g] {
-                h[(p, q)] -= c[p][0] * c[q][0] / d0 + c[p][1] * c[q][1] / d1;
-            }
-        }
-    }
-    let x = h
-        .cholesky()
-        .ok_or(Error::Degenerate(
-            "the absolute fit's normal matrix is not positive definite",
-        ))?
-        .solve(&b);
+    let (x, covariance) = normal.solve(lambda, knots)?;
     let mut solution = Solution {
         alpha: vec![0.0; images],
         beta: vec![0.0; images],
         alpha_var: vec![tau * tau; images],
         beta_var: vec![tau * tau; images],
-        seen,
+        seen: parts.seen.clone(),
+        covariance,
         x,
     };
-    for g in (0..images).filter(|&g| solution.seen[g]) {
+    let unknowns = parts.unknowns;
+    for g in (0..images).filter(|&g| parts.seen[g]) {
         // α = (Σ w·z − C·θ)/d, the sign of x = J·θ + α − z.
-        let c = &coupling[g * unknowns..(g + 1) * unknowns];
-        let c_theta =
-            |axis: usize| -> f64 { touched[g].iter().map(|&p| c[p][axis] * solution.x[p]).sum() };
-        solution.alpha[g] = (rhs[g][0] - c_theta(0)) / d[g][0];
-        solution.beta[g] = (rhs[g][1] - c_theta(1)) / d[g][1];
-        solution.alpha_var[g] = 1.0 / d[g][0];
-        solution.beta_var[g] = 1.0 / d[g][1];
+        let c = &parts.coupling[g * unknowns..(g + 1) * unknowns];
+        let c_theta = |axis: usize| -> f64 {
+            parts.touched[g]
+                .iter()
+                .map(|&p| c[p][axis] * solution.x[p])
+                .sum()
+        };
+        solution.alpha[g] = (parts.rhs[g][0] - c_theta(0)) / parts.d[g][0];
+        solution.beta[g] = (parts.rhs[g][1] - c_theta(1)) / parts.d[g][1];
+        solution.alpha_var[g] = 1.0 / parts.d[g][0];
+        solution.beta_var[g] = 1.0 / parts.d[g][1];
     }
     Ok(solution)
-}
-
-/// The arcs the sorted `u` values cover (see the module docs).
-fn coverage_arcs(mut u: Vec<f64>, gap_deg: f64, min_points: usize) -> Vec<Arc> {
-    if u.is_empty() {
-        return Vec::new();
-    }
-    u.sort_unstable_by(f64::total_cmp);
-    // Runs of neighbours closer than the gap: (first index, last index).
-    let mut runs: Vec<(usize, usize)> = Vec::new();
-    let mut first = 0;
-    for i in 1..u.len() {
-        if u[i] - u[i - 1] > gap_deg {
-            runs.push((first, i - 1));
-            first = i;
-        }
-    }
-    runs.push((first, u.len() - 1));
-    let count = |(a, b): (usize, usize)| b - a + 1;
-    let mut arcs: Vec<(f64, f64, usize)> = runs
-        .iter()
-        .map(|&(a, b)| (u[a], u[b], count((a, b))))
-        .collect();
-    // The last run continues into the first through 360° → 0°.
-    if arcs.len() > 1 {
-        let (last, first) = (arcs[arcs.len() - 1], arcs[0]);
-        if first.0 + 360.0 - last.1 <= gap_deg {
-            arcs[0] = (last.0, first.1, last.2 + first.2);
-            arcs.pop();
-        }
-    } else if u[0] + 360.0 - u[u.len() - 1] <= gap_deg {
-        return vec![Arc {
-            from_deg: 0.0,
-            to_deg: 360.0,
-        }];
-    }
-    arcs.into_iter()
-        .filter(|&(_, _, n)| n >= min_points)
-        .map(|(from_deg, to_deg, _)| Arc { from_deg, to_deg })
-        .collect()
 }
 
 #[cfg(test)]

@@ -3,6 +3,7 @@
 
 use super::installation::{InstallationCalibration, Installations, calibrate_installations};
 use super::lfe::{LfeConfig, LfeSeries, PairGeometries, extract_lfe};
+use super::model::spline::assign_folds;
 use super::model::{
     CvReport, FourierConfig, PerAngle, PeriodicSpline, PiecewiseFourier, ResidualStats,
     SpatialModel, SplineConfig,
@@ -103,6 +104,111 @@ pub struct Calibration {
     pub installation: InstallationCalibration,
     pub models: PerModelPair<PairModels>,
     pub lfe: LfeSeries,
+}
+
+/// What a window's own LFE says of its new model against another (the active one): both
+/// scored on the rows the fit used, the new one held out. The new model's residuals are
+/// orbit-blocked cross-validation's (each fold predicted by the fit to the other orbits, the
+/// folds of [`super::model::spline`]), so a model that only memorised the window scores no
+/// better than it predicts; the other model was fitted on other data and is scored as it is.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HeldOutScore {
+    /// `√(mean over rows and angles of r²)` of the new model's held-out residuals, arcsec.
+    pub new_rms_arcsec: f64,
+    /// The same of the other model on the same rows, arcsec.
+    pub other_rms_arcsec: f64,
+    /// Rows scored (every `fit_stride`-th smoothed LFE epoch).
+    pub epochs: usize,
+}
+
+impl HeldOutScore {
+    /// Whether the window's data predicts better with the new model than with the other.
+    pub fn favours_new(&self) -> bool {
+        self.new_rms_arcsec < self.other_rms_arcsec
+    }
+}
+
+impl Calibration {
+    /// The rows the models were fitted on: `(u, value of pair)` of every `fit_stride`-th
+    /// smoothed LFE epoch, with their orbit numbers.
+    fn fit_rows(&self, pair: Pair, fit_stride: usize) -> (Vec<f64>, Vec<YawRollPitch>, Vec<u32>) {
+        let smoothed = self.lfe.smoothed.get(pair).expect("non-reference pair");
+        let rows = (0..self.lfe.len()).step_by(fit_stride.max(1));
+        let mut u = Vec::new();
+        let mut values = Vec::new();
+        let mut orbit = Vec::new();
+        for i in rows {
+            u.push(self.lfe.arg_lat_deg[i]);
+            values.push(smoothed[i]);
+            orbit.push(self.lfe.orbit[i]);
+        }
+        (u, values, orbit)
+    }
+
+    /// [`HeldOutScore`] of `pair`'s model under `params.family` against `other`. The spline's
+    /// held-out residuals are its knot choice's own cross-validation; the Fourier family is
+    /// refitted once per fold (the same folds).
+    pub fn held_out_score(
+        &self,
+        pair: Pair,
+        params: &CalibrationParams,
+        other: &SpatialModel,
+    ) -> Result<HeldOutScore, Error> {
+        let models = self.models.get(pair).ok_or(Error::InvalidParameter(
+            "the reference pair has no model".into(),
+        ))?;
+        let (u, values, orbit) = self.fit_rows(pair, params.fit_stride);
+        let combined = |sum_of_squares: f64| (sum_of_squares / (3 * u.len()).max(1) as f64).sqrt();
+        let squared = |a: YawRollPitch, b: YawRollPitch| {
+            let (a, b) = (a.to_array(), b.to_array());
+            (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>()
+        };
+        let other_rms_arcsec = combined(
+            u.iter()
+                .zip(&values)
+                .map(|(&u, &v)| squared(v, other.eval(u)))
+                .sum(),
+        );
+        let new_rms_arcsec = match params.family {
+            ModelFamily::PeriodicSpline => {
+                let report = &models.spline_cv;
+                report
+                    .candidates
+                    .iter()
+                    .find(|c| c.knots == report.chosen_knots)
+                    .map(|c| c.combined_rms)
+                    .ok_or(Error::Degenerate("the chosen knot count has no CV score"))?
+            }
+            ModelFamily::PiecewiseFourier => {
+                let (fold, _, folds) = assign_folds(&u, &orbit, params.spline.folds);
+                let mut sum = 0.0;
+                for held_out in 0..folds {
+                    let (train_u, train_values): (Vec<f64>, Vec<YawRollPitch>) = u
+                        .iter()
+                        .zip(&values)
+                        .zip(&fold)
+                        .filter(|(_, f)| **f != held_out)
+                        .map(|((&u, &v), _)| (u, v))
+                        .unzip();
+                    let [model] =
+                        PiecewiseFourier::fit_jointly(&train_u, [&train_values[..]], &params.fourier)?;
+                    sum += u
+                        .iter()
+                        .zip(&values)
+                        .zip(&fold)
+                        .filter(|(_, f)| **f == held_out)
+                        .map(|((&u, &v), _)| squared(v, model.eval(u)))
+                        .sum::<f64>();
+                }
+                combined(sum)
+            }
+        };
+        Ok(HeldOutScore {
+            new_rms_arcsec,
+            other_rms_arcsec,
+            epochs: u.len(),
+        })
+    }
 }
 
 /// Calibrate from raw samples over one window.

@@ -46,6 +46,25 @@ impl Camera {
         Ok(Vector3::new(x, 0.0, self.focal_length_m).normalize())
     }
 
+    /// The sine of the angle between the boresight and the detector's outermost sample: the
+    /// share of a yaw that moves that pixel's line of sight.
+    ///
+    /// ```
+    /// # use alfe::domain::geolocation::Camera;
+    /// # use nalgebra::Rotation3;
+    /// let camera = Camera { r_body_from_camera: Rotation3::identity(), focal_length_m: 0.7,
+    ///     pixel_pitch_m: 2e-5, samples: 3000, center_sample: 1499.5 };
+    /// assert!((camera.half_field_sine() - 0.042804).abs() < 1e-6);
+    /// ```
+    pub fn half_field_sine(&self) -> f64 {
+        let edge = self
+            .center_sample
+            .abs()
+            .max((f64::from(self.samples) - 1.0 - self.center_sample).abs());
+        let x = edge * self.pixel_pitch_m;
+        x / x.hypot(self.focal_length_m)
+    }
+
     /// The detector sample whose look direction, in the camera frame, is nearest `d`
     /// (its projection on the focal plane), for inverse geolocation.
     pub fn sample_of(&self, look_camera: &Vector3<f64>) -> f64 {

@@ -9,6 +9,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::Instant;
+use super::calibration::HeldOutScore;
 use super::model::SpatialModel;
 
 /// Where a version stands.
@@ -182,7 +183,8 @@ pub struct GateLimits {
     pub max_u_gap_deg: f64,
     /// The fit's residual RMS on any axis, arcsec.
     pub max_residual_rms_arcsec: f64,
-    /// The largest change from the active version at the same u on any axis, arcsec.
+    /// A change from the active version at the same u above this (any axis, arcsec) must be
+    /// backed by the window's data ([`change_check`]); below it, it is only reported.
     pub max_change_arcsec: f64,
     /// RMS ground error of the window's control points with the new versions over that with
     /// the active ones (1.05: not worse by more than 5 %, which the fit's own noise can be).
@@ -247,15 +249,65 @@ pub fn residual_check(pair: &str, rms_arcsec: [f64; 3], limits: &GateLimits) -> 
     )
 }
 
-/// The change gate of one pair: the largest |new − active| over any axis at the same u.
-pub fn change_check(pair: &str, active: i64, max_change_arcsec: f64, limits: &GateLimits) -> Check {
-    Check::at_most(
+/// What a window's data says of a pair's new version against the active one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ChangeEvidence {
+    /// The active model's id.
+    pub active: i64,
+    /// The largest |new − active| over any axis at the same u, arcsec ([`max_change_arcsec`]).
+    pub max_change_arcsec: f64,
+    /// Both models on the window's held-out LFE epochs.
+    pub held_out: HeldOutScore,
+}
+
+/// The change gate of one pair. The change is always reported; it rejects only when it is
+/// over `max_change_arcsec` *and* the window's own data does not support the new version
+/// better than the active one: its held-out LFE epochs predicted no better by the new model,
+/// or (where the window has control points) its points geolocated worse with the new
+/// versions. The LFE moves with the season, so after a gap of weeks a large change that the
+/// data backs is the calibration working, not a fault (CONTRACT, the gates paragraph).
+pub fn change_check(
+    pair: &str,
+    evidence: &ChangeEvidence,
+    points: Option<&Validation>,
+    limits: &GateLimits,
+) -> Check {
+    let held_out = &evidence.held_out;
+    let points_agree = points.is_none_or(|v| v.new_rms_m <= v.active_rms_m);
+    let supported = held_out.favours_new() && points_agree;
+    let mut check = Check::at_most(
         format!("change {pair}"),
-        max_change_arcsec,
+        evidence.max_change_arcsec,
         limits.max_change_arcsec,
         "arcsec",
-        &format!("largest change from active model {active} at the same u"),
-    )
+        &format!(
+            "largest change from active model {} at the same u",
+            evidence.active
+        ),
+    );
+    let mut data = format!(
+        "held-out LFE RMS {:.3} arcsec with the new version against {:.3} with the active one \
+         ({} epochs)",
+        held_out.new_rms_arcsec, held_out.other_rms_arcsec, held_out.epochs
+    );
+    if let Some(v) = points {
+        data.push_str(&format!(
+            ", control points {:.2} m against {:.2} m ({} points)",
+            v.new_rms_m, v.active_rms_m, v.points
+        ));
+    }
+    if !check.passed {
+        check.passed = supported;
+        let verdict = if supported {
+            "the window's data supports it"
+        } else {
+            "the window's data does not support it"
+        };
+        check.reason = format!("{}; {verdict}: {data}", check.reason);
+    } else {
+        check.reason = format!("{}; {data}", check.reason);
+    }
+    check
 }
 
 /// The largest |a − b| of two models over a 1° grid of u, on any axis, arcsec.
@@ -490,5 +542,48 @@ mod tests {
             worse.reason
         );
         assert_eq!(compare_errors(&[(f64::NAN, 1.0)]), None);
+    }
+
+    fn evidence(change: f64, new: f64, active: f64) -> ChangeEvidence {
+        ChangeEvidence {
+            active: 3,
+            max_change_arcsec: change,
+            held_out: HeldOutScore {
+                new_rms_arcsec: new,
+                other_rms_arcsec: active,
+                epochs: 5000,
+            },
+        }
+    }
+
+    #[test]
+    fn a_large_change_passes_when_the_held_out_data_backs_it() {
+        let limits = GateLimits::default();
+        // After a gap of weeks: 9.8″ of change, and the window predicts far better with it.
+        let backed = change_check("ss12", &evidence(9.8, 0.2, 7.5), None, &limits);
+        assert!(backed.passed, "{backed:?}");
+        assert_eq!(backed.value, 9.8);
+        assert!(
+            backed.reason.contains("the window's data supports it")
+                && backed.reason.contains("0.200 arcsec with the new version against 7.500"),
+            "{}",
+            backed.reason
+        );
+        // The same change that its own window predicts worse with is rejected, naming the data.
+        let unbacked = change_check("ss12", &evidence(9.8, 7.6, 7.5), None, &limits);
+        assert!(!unbacked.passed);
+        assert!(unbacked.reason.contains("does not support it"), "{}", unbacked.reason);
+        // Control points that geolocate worse with the new versions withhold the support.
+        let points = compare_errors(&[(12.0, 10.0), (12.0, 10.0)]).unwrap();
+        let contradicted = change_check("ss13", &evidence(9.8, 0.2, 7.5), Some(&points), &limits);
+        assert!(!contradicted.passed);
+        assert!(
+            contradicted.reason.contains("control points 12.00 m against 10.00 m (2 points)"),
+            "{}",
+            contradicted.reason
+        );
+        // A small change is only reported, whatever the scores.
+        let small = change_check("ss13", &evidence(0.4, 0.3, 0.2), Some(&points), &limits);
+        assert!(small.passed && small.reason.contains("within the limit"), "{small:?}");
     }
 }

@@ -11,7 +11,8 @@ use super::error::ErrorBody;
 use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::Instant;
-use crate::domain::absolute::AbsoluteCorrection;
+use crate::domain::absolute::{AbsoluteCorrection, PenaltyScore};
+use crate::domain::model::PerAngle;
 use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::service::versions;
 use crate::storage::{AbsoluteDetail, AbsoluteId, AbsoluteVersion, InstallationId};
@@ -54,6 +55,16 @@ pub struct AbsoluteVersionSummary {
     pub residual_px: ResidualPx,
     /// The reference imagery's per-image offset σ the fit estimated, m.
     pub image_offset_sigma_m: f64,
+    /// The curvature penalty λ per axis chosen by leave-images-out cross-validation
+    /// (absent for versions fitted before alfe chose it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub penalty: Option<PerAngle<f64>>,
+    /// The cross-validation's scores: each λ tried with the held-out points' RMS residual
+    /// radius, pixels.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    #[schema(value_type = Vec<Object>)]
+    pub cv: Vec<PenaltyScore>,
     /// The installation version whose relative compensation the correction sits on.
     #[schema(value_type = String)]
     pub installation_version: InstallationId,
@@ -104,6 +115,8 @@ impl From<&AbsoluteVersion> for AbsoluteVersionSummary {
                 m_xy: s.residual_px.m_xy,
             },
             image_offset_sigma_m: s.image_offset_sigma_m,
+            penalty: s.penalty,
+            cv: s.cv.clone(),
             installation_version: v.installation_id,
             created_at: v.created_at,
             status: v.status,

@@ -151,6 +151,11 @@ pub struct CompensationResultDto {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Object>)]
     pub absolute_arcsec: Option<YawRollPitch>,
+    /// `R_ABS(u)`'s 1-σ per axis, arcsec, from the fit's covariance (image offsets included),
+    /// when one applies (absent for versions fitted before alfe kept it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub absolute_sigma_arcsec: Option<YawRollPitch>,
     /// The absolute version applied; null when none covers `t` and u.
     #[schema(value_type = Option<String>)]
     pub absolute_version: Option<AbsoluteId>,
@@ -182,6 +187,7 @@ impl CompensationResultDto {
                 .as_ref()
                 .map(|a| to_dto(&a.r_j2000_from_body)),
             absolute_arcsec: compensated.absolute.as_ref().map(|a| a.angles_arcsec),
+            absolute_sigma_arcsec: compensated.absolute.as_ref().and_then(|a| a.sigma_arcsec),
             absolute_version: compensated.absolute.as_ref().map(|a| *a.version),
         }
     }

@@ -240,6 +240,9 @@ pub async fn fit_for_job(
     }
 
     let config = section.fit;
+    let max_sigma_arcsec = section
+        .max_sigma_arcsec
+        .unwrap_or_else(|| absolute::default_max_sigma_arcsec(&camera));
     let image_count = images.len();
     let fitted = tokio::task::spawn_blocking(move || {
         absolute::fit(
@@ -248,6 +251,7 @@ pub async fn fit_for_job(
             &camera,
             LightModel::default(),
             &config,
+            max_sigma_arcsec,
         )
         .map(|fit| (fit, observations))
     })
@@ -359,6 +363,8 @@ fn new_absolute(
             images: images.len() as u64,
             residual_px: fit.residual,
             image_offset_sigma_m: fit.image_offset_sigma_m,
+            penalty: Some(fit.penalty),
+            cv: fit.cv.clone(),
         },
         correction: fit.correction.clone(),
         detail: AbsoluteDetail { points, images },

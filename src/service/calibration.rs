@@ -6,10 +6,11 @@ use std::sync::Arc;
 use std::time::Instant as WallInstant;
 
 use crate::app::App;
+use crate::catalog::VersionView;
 use crate::domain::calibration::{Calibration, CalibrationParams, calibrate};
 use crate::domain::lifecycle::{
-    Check, GateLimits, VersionStatus, change_check, coverage_check, max_change_arcsec,
-    residual_check, status_after_gates, validation_check, verdict,
+    ChangeEvidence, Check, GateLimits, Validation, VersionStatus, change_check, coverage_check,
+    max_change_arcsec, residual_check, status_after_gates, validation_check, verdict,
 };
 use crate::domain::model::SpatialModel;
 use crate::domain::{Instant, Pair};
@@ -133,7 +134,9 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
     let limits = app.config().gates.limits();
     let job_id = job.id;
     let held = Arc::clone(&window);
-    let calibration = tokio::task::spawn_blocking(move || {
+    // The versions the new ones would replace, as they were when the job started.
+    let active = app.catalog().snapshot().active();
+    let (calibration, evidence) = tokio::task::spawn_blocking(move || {
         let fitting = WallInstant::now();
         let (star, orbit) = (&held.star, &held.orbit);
         let calibration =
@@ -155,16 +158,25 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
         );
         let mut stored = new_calibration(&calibration, &params);
         stored.checks = fit_checks(&calibration, &stored, &limits);
-        Ok::<_, CalibrationError>(stored)
+        let evidence = change_evidence(&calibration, &stored, &params, &active).map_err(
+            |source| CalibrationError::Core {
+                start: request.start,
+                end: request.end,
+                source,
+            },
+        )?;
+        Ok::<_, CalibrationError>((stored, evidence))
     })
     .await
     .map_err(|e| CalibrationError::Task(e.to_string()))??;
     // The control points inside the window take their telemetry from the loaded window.
-    let mut calibration = with_absolute(app, &request, calibration, &window).await?;
+    let (mut calibration, validation) = with_absolute(app, &request, calibration, &window).await?;
     drop(window);
     calibration
         .checks
-        .extend(change_checks(app, &calibration, &limits));
+        .extend(evidence.iter().map(|(pair, evidence)| {
+            change_check(pair.as_str(), evidence, validation.as_ref(), &limits)
+        }));
     calibration.status = status_after_gates(&calibration.checks, app.config().gates.auto_activate);
     tracing::info!(
         job = %job_id,
@@ -193,35 +205,44 @@ fn fit_checks(
     checks
 }
 
-/// The change gate of each pair against the active model nearest the new epoch (none when
-/// nothing is active yet).
-fn change_checks(app: &App, calibration: &NewCalibration, limits: &GateLimits) -> Vec<Check> {
-    let active = app.catalog().snapshot().active();
-    calibration
-        .models
-        .iter()
-        .filter_map(|new| {
-            let current = active.nearest_model(new.pair, new.epoch)?;
-            Some(change_check(
-                new.pair.as_str(),
-                current.id.get(),
-                max_change_arcsec(&new.model, &current.model),
-                limits,
-            ))
-        })
-        .collect()
+/// What the window's data says of each pair's new model against the active model nearest
+/// the new epoch (none when nothing is active yet): the change and both models' held-out
+/// LFE residuals.
+fn change_evidence(
+    calibration: &Calibration,
+    stored: &NewCalibration,
+    params: &CalibrationParams,
+    active: &VersionView,
+) -> Result<Vec<(Pair, ChangeEvidence)>, crate::domain::Error> {
+    let mut evidence = Vec::new();
+    for new in &stored.models {
+        let Some(current) = active.nearest_model(new.pair, new.epoch) else {
+            continue;
+        };
+        let held_out = calibration.held_out_score(new.pair, params, &current.model)?;
+        evidence.push((
+            new.pair,
+            ChangeEvidence {
+                active: current.id.get(),
+                max_change_arcsec: max_change_arcsec(&new.model, &current.model),
+                held_out,
+            },
+        ));
+    }
+    Ok(evidence)
 }
 
-/// The job's absolute correction added to its calibration (or why there is none).
+/// The job's absolute correction added to its calibration (or why there is none), with the
+/// validation of its relative versions on the window's control points when there are any.
 async fn with_absolute(
     app: &App,
     request: &JobRequest,
     mut calibration: NewCalibration,
     held: &Window,
-) -> Result<NewCalibration, CalibrationError> {
+) -> Result<(NewCalibration, Option<Validation>), CalibrationError> {
     if !request.absolute {
         calibration.absolute_skipped = Some("not asked for (\"absolute\": false)".into());
-        return Ok(calibration);
+        return Ok((calibration, None));
     }
     let fitting = WallInstant::now();
     let outcome = absolute::fit_for_job(app, request.end, &calibration, Some(held)).await?;
@@ -248,13 +269,13 @@ async fn with_absolute(
             calibration.absolute_skipped = Some(reason);
         }
     }
-    if let Some(validation) = outcome.validation {
+    if let Some(validation) = &outcome.validation {
         let limits = app.config().gates.limits();
         calibration
             .checks
-            .push(validation_check(&validation, &limits));
+            .push(validation_check(validation, &limits));
     }
-    Ok(calibration)
+    Ok((calibration, outcome.validation))
 }
 
 /// What to store for a calibration.

@@ -3,8 +3,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::{AbsoluteId, InstallationId};
-use crate::domain::absolute::{AbsoluteCorrection, Arc};
+use crate::domain::absolute::{AbsoluteCorrection, Arc, PenaltyScore};
 use crate::domain::geolocation::AccuracyStats;
+use crate::domain::model::PerAngle;
 use crate::domain::lifecycle::{Check, VersionStatus};
 use crate::domain::{Instant, Pair};
 
@@ -39,6 +40,12 @@ pub struct AbsoluteSummary {
     pub residual_px: AccuracyStats,
     /// The reference imagery's per-image offset σ the fit estimated, m.
     pub image_offset_sigma_m: f64,
+    /// The curvature penalty λ leave-images-out cross-validation chose, and its curve
+    /// (absent in versions fitted before alfe chose it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub penalty: Option<PerAngle<f64>>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub cv: Vec<PenaltyScore>,
 }
 
 /// What the dashboard draws of a version: each point's residual and each image's.

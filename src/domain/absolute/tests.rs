@@ -96,24 +96,52 @@ fn observations(s: &Scenario) -> Vec<Observation> {
         .collect()
 }
 
-/// RMS per angle of (fitted − planted) over the covered part of a 0.5° grid.
-fn error_vs_planted(correction: &AbsoluteCorrection) -> (YawRollPitch, usize) {
-    let mut sums = [0.0; 3];
-    let mut n = 0;
+/// What a fit got right against the planted error, on a 0.5° grid.
+struct Recovery {
+    /// RMS per angle of (fitted − planted) over the covered grid points, arcsec.
+    error: YawRollPitch,
+    /// RMS per angle of (fitted − planted)/σ there: 1 when the fit's σ is honest.
+    z: YawRollPitch,
+    /// The same RMS error over the grid points within `data`, the arc of u the points span.
+    error_on_data: YawRollPitch,
+    covered: usize,
+}
+
+fn recovery(correction: &AbsoluteCorrection, data: (f64, f64)) -> Recovery {
+    let (mut sums, mut z, mut on_data) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+    let (mut n, mut m) = (0, 0);
     for i in 0..720 {
         let u = i as f64 * 0.5;
         if let Some(fitted) = correction.at(u) {
             let (f, p) = (fitted.to_array(), planted(u).to_array());
+            let sigma = correction.sigma_at(u).expect("a σ").to_array();
+            let inside = (data.0..=data.1).contains(&u);
             for k in 0..3 {
                 sums[k] += (f[k] - p[k]).powi(2);
+                z[k] += ((f[k] - p[k]) / sigma[k]).powi(2);
+                if inside {
+                    on_data[k] += (f[k] - p[k]).powi(2);
+                }
             }
             n += 1;
+            m += usize::from(inside);
         }
     }
-    (
-        YawRollPitch::from_array(sums.map(|s| (s / n.max(1) as f64).sqrt())),
-        n,
-    )
+    let rms = |s: [f64; 3], n: usize| YawRollPitch::from_array(s.map(|s| (s / n.max(1) as f64).sqrt()));
+    Recovery {
+        error: rms(sums, n),
+        z: rms(z, n),
+        error_on_data: rms(on_data, m),
+        covered: n,
+    }
+}
+
+/// The arc of u the scenario's points span (they all lie on the descending pass).
+fn data_span(s: &Scenario) -> (f64, f64) {
+    s.points.iter().fold((360.0, 0.0), |(lo, hi), (_, p)| {
+        let u = s.sim.arg_lat_deg(p.point.t);
+        (f64::min(lo, u), f64::max(hi, u))
+    })
 }
 
 #[test]
@@ -132,28 +160,36 @@ fn exact_points_recover_the_planted_error() {
         &sim_camera,
         LightModel::default(),
         &AbsoluteConfig::default(),
+        default_max_sigma_arcsec(&sim_camera),
     )
     .unwrap();
-    let (error, grid) = error_vs_planted(&fit.correction);
+    let r = recovery(&fit.correction, data_span(&s));
     println!(
-        "exact points: {} points, coverage {:?}, error vs planted yaw/roll/pitch {:.4}/{:.4}/{:.4}″ over {grid} grid points, outliers {}",
+        "exact points: {} points over u {:?}, λ = {:?}, coverage {:?}; error vs planted \
+         yaw/roll/pitch {:.4}/{:.4}/{:.4}″ on the points' arc, {:.4}/{:.4}/{:.4}″ over all \
+         {} covered grid points; outliers {}",
         s.points.len(),
+        data_span(&s),
+        fit.penalty,
         fit.correction.coverage,
-        error.yaw,
-        error.roll,
-        error.pitch,
+        r.error_on_data.yaw,
+        r.error_on_data.roll,
+        r.error_on_data.pitch,
+        r.error.yaw,
+        r.error.roll,
+        r.error.pitch,
+        r.covered,
         fit.outlier.iter().filter(|o| **o).count()
     );
-    // One day's images leave a few gaps wider than 3° (measured: 91° of u in 4 arcs).
-    assert!(
-        grid > 150,
-        "the descending band's arcs cover > 75° of u: {grid}"
-    );
-    // What is left is the spline's approximation of the planted sinusoids and the
-    // first-order model (measured 0.0001/0.0005″ roll/pitch; yaw, seen only through the
-    // swath's ±2.4°, 0.028″).
-    assert!(error.roll < 0.001 && error.pitch < 0.001, "{error:?}");
-    assert!(error.yaw < 0.06, "{error:?}");
+    // One day's images span the descending band's ~150° of u, and the σ of exact points
+    // stays small a little beyond: everything they span is served.
+    assert!(r.covered as f64 >= 2.0 * (data_span(&s).1 - data_span(&s).0));
+    // What is left on the points' arc is the spline's approximation of the planted
+    // sinusoids and the first-order model (measured 0.0001/0.0005″ roll/pitch; yaw, seen
+    // only through the swath's ±2.4°, 0.028″).
+    let e = r.error_on_data;
+    assert!(e.roll < 0.001 && e.pitch < 0.001, "{e:?}");
+    assert!(e.yaw < 0.06, "{e:?}");
 }
 
 #[test]
@@ -167,9 +203,15 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
         &sim_camera,
         LightModel::default(),
         &AbsoluteConfig::default(),
+        default_max_sigma_arcsec(&sim_camera),
     )
     .unwrap();
-    let (error, grid) = error_vs_planted(&fit.correction);
+    let r = recovery(&fit.correction, data_span(&s));
+    let error = r.error;
+    println!(
+        "λ = {:?}, CV {:?}, coverage {:?}; σ-scaled error (z) yaw/roll/pitch {:.2}/{:.2}/{:.2}",
+        fit.penalty, fit.cv, fit.correction.coverage, r.z.yaw, r.z.roll, r.z.pitch
+    );
     let gross = s.points.iter().filter(|(_, p)| p.gross).count();
     let flagged_gross = s
         .points
@@ -186,13 +228,14 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
     let good = s.points.len() - gross;
     println!(
         "{} images, {} points ({gross} gross): flagged {flagged_gross} gross, {flagged_good} good; \
-         error vs planted yaw/roll/pitch {:.3}/{:.3}/{:.3}″ over {grid} grid points; \
+         error vs planted yaw/roll/pitch {:.3}/{:.3}/{:.3}″ over {} grid points; \
          τ = {:.2} m, ŝ = {:.3}, passes {}; residual m_xy {:.3} px",
         s.images.len(),
         s.points.len(),
         error.yaw,
         error.roll,
         error.pitch,
+        r.covered,
         fit.image_offset_sigma_m,
         fit.robust_scale,
         fit.passes,
@@ -206,10 +249,16 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
         (flagged_good as f64) < 0.01 * good as f64,
         "{flagged_good}/{good}"
     );
-    // The floor is the reference imagery's 5 m offsets (1.5″) averaged over the ~25 images
-    // a knot's arc holds (measured 0.138/0.171″ roll/pitch, yaw 0.72″: 0.03 px).
-    assert!(error.roll < 0.3 && error.pitch < 0.3, "{error:?}");
+    // The floor is the reference imagery's 5 m offsets (1.5″) averaged over the images a
+    // knot's arc holds; over the whole covered arc, edges included (measured 0.254/0.235″
+    // roll/pitch, yaw 0.72″: 0.03 px at the swath's edge).
+    assert!(error.roll < 0.5 && error.pitch < 0.5, "{error:?}");
     assert!(error.yaw < 1.5, "{error:?}");
+    // The fit's σ is honest: the error in units of σ has an RMS near 1 (measured 0.43,
+    // 1.23, 0.74 yaw/roll/pitch), so the coverage it draws means what it says.
+    for z in r.z.to_array() {
+        assert!((0.3..2.0).contains(&z), "{:?}", r.z);
+    }
     // The EM estimate of the 5 m offsets (measured 4.93 m).
     assert!(
         (4.0..6.0).contains(&fit.image_offset_sigma_m),
@@ -265,42 +314,67 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
     assert!(after < 0.2 * before, "{before} → {after}");
 }
 
-#[test]
-fn coverage_splits_at_gaps_wraps_through_zero_and_drops_thin_arcs() {
-    let run = |from: f64, to: f64, n: usize| -> Vec<f64> {
-        (0..n)
-            .map(|i| from + (to - from) * i as f64 / (n - 1) as f64)
-            .collect()
-    };
-    let mut u = run(100.0, 140.0, 50);
-    u.extend(run(150.0, 160.0, 30));
-    u.extend(run(200.0, 201.0, 5)); // too thin
-    let arcs = coverage_arcs(u, 3.0, 20);
-    assert_eq!(
-        arcs,
-        vec![
-            Arc {
-                from_deg: 100.0,
-                to_deg: 140.0
-            },
-            Arc {
-                from_deg: 150.0,
-                to_deg: 160.0
+/// A correction whose σ is 0.1″ on every axis except over `from..to` of u, where it is
+/// `inside` (roll and pitch) and 10× that in yaw.
+fn with_sigma(knots: usize, from: f64, to: f64, inside: f64) -> AbsoluteCorrection {
+    let covariance_band = (0..knots)
+        .map(|j| {
+            let u = j as f64 * 360.0 / knots as f64;
+            let sigma = if (from..=to).contains(&u) { inside } else { 0.1 };
+            // Independent knots: σ(u)² = Σ b²·σ², a little below σ² between knots.
+            PerAngle {
+                roll: [sigma * sigma, 0.0, 0.0, 0.0],
+                pitch: [sigma * sigma, 0.0, 0.0, 0.0],
+                yaw: [100.0 * sigma * sigma, 0.0, 0.0, 0.0],
             }
-        ]
-    );
-    let mut u = run(350.0, 359.5, 30);
-    u.extend(run(0.5, 10.0, 30));
-    let arcs = coverage_arcs(u, 3.0, 20);
+        })
+        .collect();
+    AbsoluteCorrection {
+        coefficients: vec![YawRollPitch::default(); knots],
+        coverage: Vec::new(),
+        covariance_band,
+    }
+}
+
+#[test]
+fn coverage_is_where_the_fits_own_sigma_is_within_the_limit() {
+    let rule = CoverageRule {
+        max_sigma_arcsec: 0.5,
+        yaw_lever: 0.043,
+        min_points: 20,
+    };
+    let everywhere: Vec<f64> = (0..3600).map(|i| i as f64 * 0.1).collect();
+    // σ of 2″ over knots 120°–180°: the arc between is not covered, the rest is, through 0°.
+    let correction = with_sigma(36, 120.0, 180.0, 2.0);
+    // At a knot the weights are 1/6, 4/6, 1/6: σ² = (1 + 16 + 1)/36 · 2².
+    let sigma = correction.sigma_at(150.0).unwrap();
+    assert!((sigma.roll - 2.0 * 0.5f64.sqrt()).abs() < 1e-12, "{sigma:?}");
+    assert!((sigma.yaw - 20.0 * 0.5f64.sqrt()).abs() < 1e-12, "{sigma:?}");
+    let arcs = rule.arcs(&correction, everywhere.clone());
+    assert_eq!(arcs.len(), 1, "{arcs:?}");
+    let arc = arcs[0];
+    assert!(arc.contains(0.0) && arc.contains(100.0) && arc.contains(250.0), "{arc:?}");
+    assert!(!arc.contains(150.0), "{arc:?}");
+    // Yaw counts by its lever: 10 × 0.1″ of yaw is 0.043″ at the swath's edge, within.
+    assert!(rule.within(correction.sigma_at(300.0).unwrap()));
+    // Everywhere within: the whole circle.
+    let all = rule.arcs(&with_sigma(36, 0.0, 0.0, 0.1), everywhere);
     assert_eq!(
-        arcs,
+        all,
         vec![Arc {
-            from_deg: 350.0,
-            to_deg: 10.0
+            from_deg: 0.0,
+            to_deg: 360.0
         }]
     );
-    assert!(arcs[0].contains(355.0) && arcs[0].contains(5.0) && arcs[0].contains(-2.0));
-    assert!(!arcs[0].contains(180.0) && !arcs[0].contains(11.0));
+    // An arc holding fewer inlier points than min_points is dropped.
+    let few: Vec<f64> = (0..10).map(|i| 200.0 + i as f64).collect();
+    assert!(rule.arcs(&correction, few).is_empty());
+    // A version fitted before the covariance was kept has no σ.
+    let old = AbsoluteCorrection {
+        covariance_band: Vec::new(),
+        ..correction
+    };
+    assert_eq!(old.sigma_at(10.0), None);
 }
 
 #[test]
@@ -318,6 +392,7 @@ fn nothing_is_applied_outside_the_coverage() {
             from_deg: 120.0,
             to_deg: 240.0,
         }],
+        covariance_band: Vec::new(),
     };
     correction.validate().unwrap();
     // Equal control values give that constant: (c + 4c + c)/6.
@@ -359,6 +434,7 @@ fn bad_settings_and_too_few_points_are_refused() {
         &camera(&sim),
         LightModel::default(),
         &AbsoluteConfig::default(),
+        0.5,
     );
     assert!(matches!(refused, Err(Error::InsufficientData(_))));
 }

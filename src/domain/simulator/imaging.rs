@@ -29,9 +29,15 @@ const GAP_MARGIN_S: f64 = 120.0;
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ImagingPlan {
+    /// Images a pass over `lat_band_deg`, one in each of as many equal sub-bands, at a
+    /// latitude jittered per pass (ignored when `chip_lat_deg` is given).
     pub images_per_pass: usize,
     /// The band of (geocentric) latitude the image centres spread over, degrees.
     pub lat_band_deg: (f64, f64),
+    /// A fixed library of reference chips: when not empty, every pass images exactly these
+    /// latitudes (degrees), so control points come from the same arcs of u every day and
+    /// none from between them.
+    pub chip_lat_deg: Vec<f64>,
     pub image_duration_s: f64,
     pub points_per_image: usize,
     /// Detector samples (points fall on `0..samples`).
@@ -53,6 +59,7 @@ impl Default for ImagingPlan {
         Self {
             images_per_pass: 6,
             lat_band_deg: (-50.0, 60.0),
+            chip_lat_deg: Vec::new(),
             image_duration_s: 10.0,
             points_per_image: 40,
             samples: 3000,
@@ -86,6 +93,17 @@ pub struct SimulatedControlPoint {
     pub gross: bool,
 }
 
+impl ImagingPlan {
+    /// A chip library like an operator's: nine chips 12° of latitude (10–12° of u) apart
+    /// from 48° S to 58° N, none between 12° S and 12° N (24° of u without a point).
+    pub fn chip_library() -> Self {
+        Self {
+            chip_lat_deg: vec![-48.0, -36.0, -24.0, -12.0, 12.0, 24.0, 36.0, 48.0, 58.0],
+            ..Self::default()
+        }
+    }
+}
+
 impl Simulator {
     /// The images whose start lies in `[start, end)`, in time order.
     pub fn images(&self, start: Instant, end: Instant, plan: &ImagingPlan) -> Vec<SimulatedImage> {
@@ -100,8 +118,14 @@ impl Simulator {
             let mut rng = keyed_rng(self.image_key, orbit_number as u64);
             let (lo, hi) = plan.lat_band_deg;
             let step = (hi - lo) / plan.images_per_pass.max(1) as f64;
-            for k in 0..plan.images_per_pass {
-                let lat = lo + step * (k as f64 + rng.random_range(0.0..1.0));
+            let latitudes: Vec<f64> = if plan.chip_lat_deg.is_empty() {
+                (0..plan.images_per_pass)
+                    .map(|k| lo + step * (k as f64 + rng.random_range(0.0..1.0)))
+                    .collect()
+            } else {
+                plan.chip_lat_deg.clone()
+            };
+            for (k, lat) in latitudes.into_iter().enumerate() {
                 // Descending half: u = 180° − asin(sin φ / sin i).
                 let u_deg = 180.0
                     - (lat.to_radians().sin() / sin_i)

@@ -264,6 +264,23 @@ pub struct SimulatedSpan {
     pub truth: Vec<EpochTruth>,
 }
 
+impl SimulatedSpan {
+    /// A sensor glitch: from `from` on, `sensor`'s samples turned by the rotation vector
+    /// `turn_arcsec` in its own frame (a mount that slipped, a star catalogue switch), the
+    /// truth unchanged. The service cannot tell such a step from the LFE, so no smooth model
+    /// of u explains the window: what the residual gate is for.
+    pub fn turn_sensor_from(&mut self, sensor: Sensor, from: Instant, turn_arcsec: Vector3<f64>) {
+        let turn = exp_rotation(&(turn_arcsec * ARCSEC));
+        for sample in self
+            .star_samples
+            .iter_mut()
+            .filter(|s| s.sensor == sensor && s.t >= from)
+        {
+            sample.q_j2000_from_sensor *= turn;
+        }
+    }
+}
+
 /// Slow sinusoidal attitude wander about the three body axes.
 #[derive(Debug, Clone, PartialEq)]
 struct Wander {

@@ -28,6 +28,7 @@ pub(super) fn write_result(json: &mut Vec<u8>, result: &CompensationResultDto) {
         blend,
         q_j2000_from_body_absolute,
         absolute_arcsec,
+        absolute_sigma_arcsec,
         absolute_version,
     } = result;
     write!(json, "{{\"t\":\"{t}\",\"pair\":\"{}\"", pair.as_str()).expect("a Vec takes writes");
@@ -70,6 +71,10 @@ pub(super) fn write_result(json: &mut Vec<u8>, result: &CompensationResultDto) {
     }
     if let Some(a) = absolute_arcsec {
         json.extend_from_slice(b",\"absolute_arcsec\":");
+        angles(json, a);
+    }
+    if let Some(a) = absolute_sigma_arcsec {
+        json.extend_from_slice(b",\"absolute_sigma_arcsec\":");
         angles(json, a);
     }
     json.extend_from_slice(b",\"absolute_version\":");
@@ -159,6 +164,7 @@ mod tests {
             blend: None,
             q_j2000_from_body_absolute: None,
             absolute_arcsec: None,
+            absolute_sigma_arcsec: None,
             absolute_version: None,
         };
         vec![
@@ -188,6 +194,11 @@ mod tests {
                     yaw: f64::NAN,
                     roll: f64::INFINITY,
                     pitch: -2.5e-310,
+                }),
+                absolute_sigma_arcsec: Some(YawRollPitch {
+                    yaw: 3.25,
+                    roll: 0.125,
+                    pitch: 1e-17,
                 }),
                 absolute_version: Some(absolute),
                 ..base

@@ -1,7 +1,8 @@
 //! The absolute-version part of the storage contract: stored with its job's calibration in
 //! one transaction, listed newest first, read back exactly with its detail.
 
-use alfe::domain::absolute::{AbsoluteCorrection, Arc};
+use alfe::domain::absolute::{AbsoluteCorrection, Arc, PenaltyScore};
+use alfe::domain::model::PerAngle;
 use alfe::domain::geolocation::AccuracyStats;
 use alfe::domain::{Pair, YawRollPitch};
 use alfe::storage::prelude::*;
@@ -33,6 +34,21 @@ fn absolute(epoch: &str, scale: f64) -> NewAbsolute {
                 n: 6_990,
             },
             image_offset_sigma_m: 5.1,
+            penalty: Some(PerAngle {
+                yaw: 1e4,
+                roll: 10.0,
+                pitch: 1.0,
+            }),
+            cv: vec![
+                PenaltyScore {
+                    penalty: PerAngle::from_array([1.0; 3]),
+                    held_out_px: 0.4375,
+                },
+                PenaltyScore {
+                    penalty: PerAngle::from_array([10.0; 3]),
+                    held_out_px: 0.4125,
+                },
+            ],
         },
         correction: AbsoluteCorrection {
             coefficients: (0..24)
@@ -52,6 +68,14 @@ fn absolute(epoch: &str, scale: f64) -> NewAbsolute {
                     to_deg: 5.0,
                 },
             ],
+            // Read back to the bit: σ(u) comes from it.
+            covariance_band: (0..24)
+                .map(|j| PerAngle {
+                    yaw: [2.0 + j as f64, 0.5, -0.25, 1e-9],
+                    roll: [0.1 * scale, 0.01, 0.0, -0.001],
+                    pitch: [1.0 / 3.0, 0.2, 0.1, 0.05],
+                })
+                .collect(),
         },
         detail: AbsoluteDetail {
             points: vec![PointResidual {
