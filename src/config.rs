@@ -521,7 +521,10 @@ impl Config {
             ));
         }
         if a.max_sigma_arcsec.is_some_and(|v| !positive(v)) {
-            return Err(invalid("absolute.max_sigma_arcsec", "must be a positive number"));
+            return Err(invalid(
+                "absolute.max_sigma_arcsec",
+                "must be a positive number",
+            ));
         }
         a.fit.validate().map_err(|e| invalid("absolute.fit", e))?;
         if self.storage.retain_days == Some(0) {

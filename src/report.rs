@@ -79,7 +79,12 @@ pub fn simulate_to_dir(
         start.tai_nanos() / 1_000_000_000
     );
     let files = files::write_batches(out, &tag, &span.star_samples, &span.orbit_samples)?;
-    let points = simulated_control_points(&simulator, start, start.plus_seconds(hours * 3600.0))?;
+    let points = simulated_control_points(
+        &simulator,
+        start,
+        start.plus_seconds(hours * 3600.0),
+        &ImagingPlan::default(),
+    )?;
     let point_files = files::write_control_point_batches(
         out,
         &tag,
@@ -103,20 +108,20 @@ pub fn simulate_to_dir(
     ))
 }
 
-/// The control points of the simulator's images starting in `[start, end)`, with the
-/// default imaging plan (`ImagingPlan`: 6 images a descending pass, 40 points each).
+/// The control points of the simulator's images starting in `[start, end)` under `plan`
+/// (`ImagingPlan::default()`: 6 images a descending pass, 40 points each).
 pub fn simulated_control_points(
     simulator: &Simulator,
     start: Instant,
     end: Instant,
+    plan: &ImagingPlan,
 ) -> anyhow::Result<Vec<SimulatedControlPoint>> {
-    let plan = ImagingPlan::default();
     let optics = crate::checkpoints::optics_of(simulator);
     let mut points = Vec::new();
-    for image in simulator.images(start, end, &plan) {
+    for image in simulator.images(start, end, plan) {
         points.extend(
             simulator
-                .control_points(&image, &plan, &optics)
+                .control_points(&image, plan, &optics)
                 .with_context(|| format!("tracing the control points of {}", image.id.as_str()))?,
         );
     }

@@ -32,11 +32,12 @@
 //! `x_i = −c·θ(u_i) + α_g − a·n`, likewise y. The fit minimises
 //!
 //! ```text
-//! Σ_i w_i·(x_i² + y_i²)/σ_i²  +  Σ_g (α_g² + β_g²)/τ²  +  λ·(W/N)·Σ_axes Σ_j (c_{j−1} − 2c_j + c_{j+1})²
+//! Σ_i w_i·(x_i² + y_i²)/σ_i²  +  Σ_g (α_g² + β_g²)/τ²  +  (W/N)·Σ_axes λ_axis·Σ_j (c_{j−1} − 2c_j + c_{j+1})²
 //! ```
 //!
 //! (σ_i the point's `sigma_m` as an angle at its range, W the sum of the data weights): the
-//! penalty, as in the LFE spline, only keeps the knots no point reaches well-posed. The
+//! penalty makes the correction as smooth as the data supports (cross-validated, below)
+//! and bridges the knots no point reaches. The
 //! image effects are eliminated per image (a Schur complement: each image's 2×2 block is
 //! diagonal), so a solve costs O(points + images·N²) plus one (3N)² Cholesky. τ is
 //! estimated from the data by EM (`τ² = mean over images of α̂² + var α̂`), so the weight
@@ -64,8 +65,10 @@
 //! fold g mod F), each fold is predicted by the fit to the others, and a held-out point's
 //! residual keeps its image's offset (unknown to a fit that never saw the image), so the
 //! score is what a new image would see. The score is the robust-weighted RMS radius of
-//! the held-out residuals in pixels; the rule takes the largest λ (the smoothest curve)
-//! within [`CV_TOLERANCE`] of the best score, as the LFE spline takes the fewest knots. The
+//! the held-out residuals in pixels, and the rule takes the best ([`CV_TOLERANCE`] says why
+//! not a tolerance). The axes are seen differently (roll across track, pitch along it, yaw
+//! only through the swath's edges) and vary differently over the orbit, so one λ for all
+//! axes is chosen first, then each axis' own λ with the others held, twice over. The
 //! folds' normal equations are summed once, so each candidate costs F small solves.
 //!
 //! # Coverage from the fit's own uncertainty
@@ -179,9 +182,11 @@ impl AbsoluteConfig {
 }
 
 /// The CV rule's tolerance: the largest λ whose score is within this fraction of the best.
-/// The score is `√(s² + e²)` with s the scatter no correction removes (the imagery's
-/// offsets and the points' noise, ~0.4 px) and e the correction's error, so 0.1 % accepts
-/// an e of `s·√0.002` ≈ 4.5 % of s (≈ 0.02 px), below what the data can tell apart.
+/// Zero: the best score. Unlike a knot count, a larger λ is not only simpler but also more
+/// confident (a stronger prior, a smaller σ), so where the data can hardly tell candidates
+/// apart (yaw, seen only through the swath's edges) a tolerance picks the strongest prior
+/// and an over-confident σ: with 0.1 % the planted test chose yaw λ = 10⁴ and its error
+/// was 2.5 σ; with the best score, 0.43 σ.
 pub const CV_TOLERANCE: f64 = 0.0;
 
 /// The default `[absolute] max_sigma_arcsec`: a tenth of the camera's detector pixel as
@@ -610,7 +615,14 @@ impl Reweighting {
     ) -> Result<(), Error> {
         for pass in already..config.iterations.max(already + 1) {
             self.passes += 1;
-            let next = solve(rows, &self.weights(rows), images, self.tau, config.knots, lambda)?;
+            let next = solve(
+                rows,
+                &self.weights(rows),
+                images,
+                self.tau,
+                config.knots,
+                lambda,
+            )?;
             let change = (&next.x - &self.solution.x).amax();
             self.solution = next;
             let q: Vec<f64> = rows
@@ -720,7 +732,11 @@ impl<'a> CrossValidation<'a> {
     }
 
     /// Of `candidates`, the largest λ whose score is within [`CV_TOLERANCE`] of their best.
-    fn best_of(&mut self, candidates: Vec<PerAngle<f64>>, pick: fn(&PerAngle<f64>) -> f64) -> Result<PerAngle<f64>, Error> {
+    fn best_of(
+        &mut self,
+        candidates: Vec<PerAngle<f64>>,
+        pick: fn(&PerAngle<f64>) -> f64,
+    ) -> Result<PerAngle<f64>, Error> {
         let mut scored = Vec::with_capacity(candidates.len());
         for lambda in candidates {
             scored.push((lambda, self.score(lambda)?));
@@ -742,10 +758,8 @@ impl<'a> CrossValidation<'a> {
         let mut grid = config.penalty_candidates.clone();
         grid.sort_by(f64::total_cmp);
         grid.dedup();
-        let joint: Vec<PerAngle<f64>> = grid
-            .iter()
-            .map(|&l| PerAngle::from_array([l; 3]))
-            .collect();
+        let joint: Vec<PerAngle<f64>> =
+            grid.iter().map(|&l| PerAngle::from_array([l; 3])).collect();
         let mut chosen = self.best_of(joint, |l| l.roll)?;
         for _ in 0..2 {
             for axis in 0..3 {

@@ -190,8 +190,11 @@ impl Calibration {
                         .filter(|(_, f)| **f != held_out)
                         .map(|((&u, &v), _)| (u, v))
                         .unzip();
-                    let [model] =
-                        PiecewiseFourier::fit_jointly(&train_u, [&train_values[..]], &params.fourier)?;
+                    let [model] = PiecewiseFourier::fit_jointly(
+                        &train_u,
+                        [&train_values[..]],
+                        &params.fourier,
+                    )?;
                     sum += u
                         .iter()
                         .zip(&values)

@@ -565,25 +565,36 @@ mod tests {
         assert_eq!(backed.value, 9.8);
         assert!(
             backed.reason.contains("the window's data supports it")
-                && backed.reason.contains("0.200 arcsec with the new version against 7.500"),
+                && backed
+                    .reason
+                    .contains("0.200 arcsec with the new version against 7.500"),
             "{}",
             backed.reason
         );
         // The same change that its own window predicts worse with is rejected, naming the data.
         let unbacked = change_check("ss12", &evidence(9.8, 7.6, 7.5), None, &limits);
         assert!(!unbacked.passed);
-        assert!(unbacked.reason.contains("does not support it"), "{}", unbacked.reason);
+        assert!(
+            unbacked.reason.contains("does not support it"),
+            "{}",
+            unbacked.reason
+        );
         // Control points that geolocate worse with the new versions withhold the support.
         let points = compare_errors(&[(12.0, 10.0), (12.0, 10.0)]).unwrap();
         let contradicted = change_check("ss13", &evidence(9.8, 0.2, 7.5), Some(&points), &limits);
         assert!(!contradicted.passed);
         assert!(
-            contradicted.reason.contains("control points 12.00 m against 10.00 m (2 points)"),
+            contradicted
+                .reason
+                .contains("control points 12.00 m against 10.00 m (2 points)"),
             "{}",
             contradicted.reason
         );
         // A small change is only reported, whatever the scores.
         let small = change_check("ss13", &evidence(0.4, 0.3, 0.2), Some(&points), &limits);
-        assert!(small.passed && small.reason.contains("within the limit"), "{small:?}");
+        assert!(
+            small.passed && small.reason.contains("within the limit"),
+            "{small:?}"
+        );
     }
 }

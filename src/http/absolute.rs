@@ -12,8 +12,8 @@ use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::domain::Instant;
 use crate::domain::absolute::{AbsoluteCorrection, PenaltyScore};
-use crate::domain::model::PerAngle;
 use crate::domain::lifecycle::{Check, VersionStatus};
+use crate::domain::model::PerAngle;
 use crate::service::versions;
 use crate::storage::{AbsoluteDetail, AbsoluteId, AbsoluteVersion, InstallationId};
 

@@ -158,13 +158,14 @@ pub async fn calibrate_job(app: &App, job: &Job) -> Result<NewCalibration, Calib
         );
         let mut stored = new_calibration(&calibration, &params);
         stored.checks = fit_checks(&calibration, &stored, &limits);
-        let evidence = change_evidence(&calibration, &stored, &params, &active).map_err(
-            |source| CalibrationError::Core {
-                start: request.start,
-                end: request.end,
-                source,
-            },
-        )?;
+        let evidence =
+            change_evidence(&calibration, &stored, &params, &active).map_err(|source| {
+                CalibrationError::Core {
+                    start: request.start,
+                    end: request.end,
+                    source,
+                }
+            })?;
         Ok::<_, CalibrationError>((stored, evidence))
     })
     .await

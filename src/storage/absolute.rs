@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 use super::{AbsoluteId, InstallationId};
 use crate::domain::absolute::{AbsoluteCorrection, Arc, PenaltyScore};
 use crate::domain::geolocation::AccuracyStats;
-use crate::domain::model::PerAngle;
 use crate::domain::lifecycle::{Check, VersionStatus};
+use crate::domain::model::PerAngle;
 use crate::domain::{Instant, Pair};
 
 /// One fitted absolute correction, as stored.

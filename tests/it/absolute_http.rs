@@ -32,8 +32,9 @@ struct Scores {
     per_pair: HashMap<Pair, (usize, f64, f64)>,
     /// The reference mode's relative-only mean: the issue's yardstick.
     reference_relative: f64,
-    /// Hold-out images no absolute version covered (scored relative-only, not counted above).
-    uncovered: usize,
+    /// u of the hold-out image-mode pairs no absolute version covered (scored relative-only,
+    /// not counted above).
+    uncovered_u: Vec<f64>,
     gross: usize,
     gross_flagged: usize,
     good: usize,
@@ -94,9 +95,15 @@ enum CameraCalibration {
     DayOne,
 }
 
-/// Days `first..first + 2` calibrate (telemetry and control points), day `first + 2` is
-/// the hold-out (telemetry only).
-async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -> Scores {
+/// Days `first..first + 2` calibrate (telemetry and control points of `plan`), day
+/// `first + 2` is the hold-out (telemetry only, its images from the default, jittered plan:
+/// anywhere in the band, between chips too).
+async fn scenario(
+    first_day: f64,
+    camera: CameraCalibration,
+    backend: Backend,
+    plan: &ImagingPlan,
+) -> Scores {
     let config = SimulatorConfig::default();
     let epoch = config.reference_epoch;
     let simulator = Simulator::new(config).unwrap();
@@ -104,7 +111,7 @@ async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -
     let holdout = start.plus_seconds(2.0 * DAY_S);
     let end = holdout.plus_seconds(DAY_S);
     let span = simulator.run(start, 3.0 * DAY_S);
-    let control = simulated_control_points(&simulator, start, holdout).unwrap();
+    let control = simulated_control_points(&simulator, start, holdout, plan).unwrap();
 
     let database = Database::fresh(backend).await;
     let mut service_config = config_for(&simulator);
@@ -179,7 +186,10 @@ async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -
     assert!(page.contains("data-series=\"outliers\"") && page.contains("data-series=\"roll\""));
     if let Some(browser) = chromium() {
         let url = app.url(&format!("/absolute/{absolute_id}"));
-        let file = screenshot_dir().join(format!("absolute-day{first_day}.png"));
+        let file = screenshot_dir().join(format!(
+            "absolute-day{first_day}-{}chips.png",
+            plan.chip_lat_deg.len()
+        ));
         std::fs::create_dir_all(screenshot_dir()).unwrap();
         tokio::task::spawn_blocking(move || check_in_browser(&browser, &url, &file, 3))
             .await
@@ -308,7 +318,7 @@ async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -
     let plan = ImagingPlan::default();
     let optics = optics_of(&simulator);
     let mut sums: HashMap<Pair, (usize, f64, f64)> = HashMap::new();
-    let mut uncovered = 0;
+    let mut uncovered_u = Vec::new();
     for image in simulator.images(holdout, end.plus_seconds(-600.0), &plan) {
         let valid = simulator.valid_over(image.start, image.start.plus_seconds(image.duration_s));
         let check_points: Vec<Value> = (0..CHECK_POINTS_PER_IMAGE)
@@ -339,7 +349,7 @@ async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -
             .await;
             assert_eq!(status, StatusCode::OK, "{body}");
             let Some(absolute) = body["absolute"]["m_xy"].as_f64() else {
-                uncovered += 1;
+                uncovered_u.push(simulator.arg_lat_deg(image.start));
                 continue;
             };
             let entry = sums.entry(pair).or_default();
@@ -376,7 +386,7 @@ async fn scenario(first_day: f64, camera: CameraCalibration, backend: Backend) -
     Scores {
         reference_relative: per_pair[&Pair::Ss23].1,
         per_pair,
-        uncovered,
+        uncovered_u,
         gross,
         gross_flagged,
         good,
@@ -396,8 +406,13 @@ fn report(label: &str, scores: &Scores) {
         );
     }
     println!(
-        "{label}: outliers flagged: {}/{} gross, {}/{} good; {} image-mode pairs outside the coverage",
-        scores.gross_flagged, scores.gross, scores.good_flagged, scores.good, scores.uncovered
+        "{label}: outliers flagged: {}/{} gross, {}/{} good; {} image-mode pairs outside the coverage, at u {:.1?}",
+        scores.gross_flagged,
+        scores.gross,
+        scores.good_flagged,
+        scores.good,
+        scores.uncovered_u.len(),
+        scores.uncovered_u
     );
 }
 
@@ -414,10 +429,13 @@ fn check_modes_and_outliers(scores: &Scores) {
     );
 }
 
-async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend) {
-    let scores = scenario(0.0, CameraCalibration::Ground, backend).await;
+async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend, plan: &ImagingPlan) -> Scores {
+    let scores = scenario(0.0, CameraCalibration::Ground, backend, plan).await;
     report(
-        &format!("days 1-2 → day 3, ground camera, {backend:?}"),
+        &format!(
+            "days 1-2 → day 3, ground camera, {backend:?}, {}",
+            plan_name(plan)
+        ),
         &scores,
     );
     check_modes_and_outliers(&scores);
@@ -428,17 +446,67 @@ async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend) {
             scores.reference_relative
         );
     }
+    scores
+}
+
+fn plan_name(plan: &ImagingPlan) -> String {
+    if plan.chip_lat_deg.is_empty() {
+        format!("{} jittered images a pass", plan.images_per_pass)
+    } else {
+        format!("a library of {} chips", plan.chip_lat_deg.len())
+    }
+}
+
+/// u of the descending pass over geocentric latitude `lat_deg` (the simulator's images).
+fn descending_u(lat_deg: f64) -> f64 {
+    let sin_i = SimulatorConfig::default()
+        .inclination_deg
+        .to_radians()
+        .sin();
+    180.0 - (lat_deg.to_radians().sin() / sin_i).asin().to_degrees()
 }
 
 #[tokio::test(flavor = "multi_thread")]
 async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() {
-    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite).await;
+    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &ImagingPlan::default()).await;
 }
 
 /// The same job, its absolute version and its answers on PostgreSQL.
 #[tokio::test(flavor = "multi_thread")]
 async fn on_postgres_too() {
-    days_1_2_bring_day_3_onto_the_ground(Backend::Postgres).await;
+    days_1_2_bring_day_3_onto_the_ground(Backend::Postgres, &ImagingPlan::default()).await;
+}
+
+/// Control points from a fixed chip library (the same nine latitudes every pass, 10–12° of
+/// u apart, none between 12° S and 12° N): the hold-out day's images anywhere in the band
+/// are scored, and those between two neighbouring chips are corrected, not only those on
+/// a chip. The 24° hole between ±12° is not required to be covered.
+#[tokio::test(flavor = "multi_thread")]
+async fn a_chip_library_corrects_the_images_between_its_chips() {
+    let plan = ImagingPlan::chip_library();
+    let scores = days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &plan).await;
+    let hole = descending_u(12.0)..descending_u(-12.0);
+    let library = descending_u(58.0)..=descending_u(-48.0);
+    let between_chips: Vec<f64> = scores
+        .uncovered_u
+        .iter()
+        .copied()
+        .filter(|u| library.contains(u) && !hole.contains(u))
+        .collect();
+    assert!(
+        between_chips.is_empty(),
+        "uncovered between chips at u {between_chips:?}"
+    );
+}
+
+/// One image a pass, anywhere in the band: a sixth of the control points.
+#[tokio::test(flavor = "multi_thread")]
+async fn one_image_a_pass_still_corrects_every_mode() {
+    let plan = ImagingPlan {
+        images_per_pass: 1,
+        ..ImagingPlan::default()
+    };
+    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &plan).await;
 }
 
 /// Issue 13's second criterion, with a day-1 camera calibration. The issue expected the
@@ -450,7 +518,13 @@ async fn on_postgres_too() {
 /// 0.137–0.144 px), within about 1.5×, with the outlier criteria.
 #[tokio::test(flavor = "multi_thread")]
 async fn control_points_of_days_58_59_bring_day_60_onto_the_ground() {
-    let scores = scenario(57.0, CameraCalibration::DayOne, Backend::Sqlite).await;
+    let scores = scenario(
+        57.0,
+        CameraCalibration::DayOne,
+        Backend::Sqlite,
+        &ImagingPlan::default(),
+    )
+    .await;
     report("days 58-59 → day 60, day-1 camera", &scores);
     check_modes_and_outliers(&scores);
     for (pair, (_, relative, absolute)) in &scores.per_pair {

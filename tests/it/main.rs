@@ -15,6 +15,7 @@ mod container;
 mod control_points_http;
 mod core_acceptance;
 mod dashboard;
+mod evidence_gates;
 mod export_http;
 mod frames_erfa;
 mod geolocation_http;

@@ -3,7 +3,7 @@
 //! tracer (not `domain::geolocation`), noise, per-image offsets and gross mismatches as
 //! `ImagingPlan` has them.
 
-use nalgebra::Rotation3;
+use nalgebra::{DMatrix, DVector, Rotation3};
 
 use super::*;
 use crate::domain::Instant;
@@ -127,7 +127,8 @@ fn recovery(correction: &AbsoluteCorrection, data: (f64, f64)) -> Recovery {
             m += usize::from(inside);
         }
     }
-    let rms = |s: [f64; 3], n: usize| YawRollPitch::from_array(s.map(|s| (s / n.max(1) as f64).sqrt()));
+    let rms =
+        |s: [f64; 3], n: usize| YawRollPitch::from_array(s.map(|s| (s / n.max(1) as f64).sqrt()));
     Recovery {
         error: rms(sums, n),
         z: rms(z, n),
@@ -142,6 +143,247 @@ fn data_span(s: &Scenario) -> (f64, f64) {
         let u = s.sim.arg_lat_deg(p.point.t);
         (f64::min(lo, u), f64::max(hi, u))
     })
+}
+
+/// A hold-out day scored: mean over images of m_xy, px.
+struct Holdout {
+    images: usize,
+    before: f64,
+    after: f64,
+    /// Points where `correction` gave nothing (not scored).
+    uncovered: usize,
+}
+
+/// The day after the scenario's, its images of `plan` (their true pixels) geolocated with
+/// the served attitude and with `correction` on top, against the ray tracer's truth.
+fn holdout(
+    s: &Scenario,
+    plan: &ImagingPlan,
+    correction: impl Fn(f64) -> Option<YawRollPitch>,
+) -> Holdout {
+    let sim_camera = camera(&s.sim);
+    let last = s.points.last().expect("points").1.point.t;
+    let start = s.sim.config().reference_epoch.plus_seconds(
+        (last.seconds_since(s.sim.config().reference_epoch) / 86_400.0).ceil() * 86_400.0,
+    );
+    let images = s.sim.images(start, start.plus_seconds(86_400.0), plan);
+    let (mut before, mut after) = (Vec::new(), Vec::new());
+    let mut uncovered = 0;
+    for image in &images {
+        let (mut b, mut a) = (Vec::new(), Vec::new());
+        for p in s.sim.control_points(image, plan, &OPTICS).unwrap() {
+            let line = served_line(&s.sim, p.point.t);
+            let u = s.sim.arg_lat_deg(p.point.t);
+            let Some(angles) = correction(u) else {
+                uncovered += 1;
+                continue;
+            };
+            let corrected = line.r_j2000_from_body * angles.to_rotation();
+            let track = line.r_wgs84_from_j2000 * line.velocity_j2000_mps;
+            let score = |line: &LineGeometry| {
+                let g = geolocate(
+                    line,
+                    &sim_camera,
+                    p.point.sample,
+                    p.truth.height_m,
+                    LightModel::default(),
+                )
+                .unwrap();
+                point_error_px(&g, &p.truth, &track, GSD_M)
+            };
+            b.push(score(&line));
+            a.push(score(&LineGeometry {
+                r_j2000_from_body: corrected,
+                ..line
+            }));
+        }
+        if !a.is_empty() {
+            before.push(accuracy_stats(&b).m_xy);
+            after.push(accuracy_stats(&a).m_xy);
+        }
+    }
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    Holdout {
+        images: images.len(),
+        before: mean(&before),
+        after: mean(&after),
+        uncovered,
+    }
+}
+
+/// The plain fit the issue compared with: per axis a Legendre polynomial of `degree` in u
+/// over the points' arc, no image effects, Huber-reweighted (k = 2 robust sigmas) ten times.
+fn plain_polynomial(rows: &[Row], degree: usize) -> impl Fn(f64) -> Option<YawRollPitch> {
+    let (lo, hi) = rows.iter().fold((360.0, 0.0), |(lo, hi), r| {
+        (f64::min(lo, r.u_deg), f64::max(hi, r.u_deg))
+    });
+    let terms = degree + 1;
+    let legendre = move |u: f64| -> Vec<f64> {
+        let x = 2.0 * (u - lo) / (hi - lo) - 1.0;
+        let mut p = vec![1.0, x];
+        for n in 1..degree {
+            let n = n as f64;
+            let next = ((2.0 * n + 1.0) * x * p[p.len() - 1] - n * p[p.len() - 2]) / (n + 1.0);
+            p.push(next);
+        }
+        p.truncate(terms);
+        p
+    };
+    let unknowns = 3 * terms;
+    let design = |row: &Row| {
+        let p = legendre(row.u_deg);
+        let mut ax = vec![0.0; unknowns];
+        let mut ay = vec![0.0; unknowns];
+        for k in 0..3 {
+            for d in 0..terms {
+                ax[k * terms + d] = row.jx[k] * p[d];
+                ay[k * terms + d] = row.jy[k] * p[d];
+            }
+        }
+        (ax, ay)
+    };
+    let mut robust = vec![1.0; rows.len()];
+    let mut a = DVector::<f64>::zeros(unknowns);
+    for _ in 0..10 {
+        let mut h = DMatrix::<f64>::zeros(unknowns, unknowns);
+        let mut b = DVector::<f64>::zeros(unknowns);
+        for (row, r) in rows.iter().zip(&robust) {
+            let w = r / (row.sigma * row.sigma);
+            let (ax, ay) = design(row);
+            for p in 0..unknowns {
+                b[p] += w * (ax[p] * row.zx + ay[p] * row.zy);
+                for q in 0..unknowns {
+                    h[(p, q)] += w * (ax[p] * ax[q] + ay[p] * ay[q]);
+                }
+            }
+        }
+        a = h.cholesky().expect("positive definite").solve(&b);
+        let q: Vec<f64> = rows
+            .iter()
+            .map(|row| {
+                let (ax, ay) = design(row);
+                let x: f64 = ax.iter().zip(a.iter()).map(|(c, v)| c * v).sum::<f64>() - row.zx;
+                let y: f64 = ay.iter().zip(a.iter()).map(|(c, v)| c * v).sum::<f64>() - row.zy;
+                x.hypot(y) / row.sigma
+            })
+            .collect();
+        let scale = robust_scale(&q);
+        for (w, q) in robust.iter_mut().zip(q) {
+            *w = if q > 2.0 * scale {
+                2.0 * scale / q
+            } else {
+                1.0
+            };
+        }
+    }
+    move |u: f64| {
+        (lo..=hi).contains(&u).then(|| {
+            let p = legendre(u);
+            let theta = |k: usize| (0..terms).map(|d| a[k * terms + d] * p[d]).sum::<f64>();
+            YawRollPitch {
+                roll: theta(0),
+                pitch: theta(1),
+                yaw: theta(2),
+            }
+        })
+    }
+}
+
+/// Issue 29's table of levers: what each part of the fit does against the planted error on
+/// a hold-out day, beside the plain polynomial, for three imaging plans. A measurement, not
+/// a check: `cargo test --lib levers -- --ignored --nocapture`.
+#[test]
+#[ignore = "prints a table for docs/absolute.md"]
+fn levers_against_a_plain_polynomial() {
+    let plans = [
+        ("jittered, 6 a pass", ImagingPlan::default()),
+        ("chip library", ImagingPlan::chip_library()),
+        (
+            "jittered, 1 a pass",
+            ImagingPlan {
+                images_per_pass: 1,
+                ..ImagingPlan::default()
+            },
+        ),
+    ];
+    println!(
+        "| plan | fit | λ (yaw, roll, pitch) | hold-out m_xy after/before | points not covered |"
+    );
+    println!("|---|---|---|---|---|");
+    for (name, plan) in &plans {
+        let s = scenario(2.0, plan);
+        let sim_camera = camera(&s.sim);
+        let observations = observations(&s);
+        let rows: Vec<Row> = observations
+            .iter()
+            .map(|o| Row::new(o, &sim_camera, LightModel::default(), 24).unwrap())
+            .collect();
+        let poly = plain_polynomial(&rows, 3);
+        let h = holdout(&s, plan, &poly);
+        println!(
+            "| {name} | plain cubic Legendre, no image effects | — | {:.3} ({:.3} → {:.3} px) | {} |",
+            h.after / h.before,
+            h.before,
+            h.after,
+            h.uncovered
+        );
+        let variants: Vec<(String, AbsoluteConfig)> = vec![
+            (
+                "λ = 10⁻³ fixed (the former default)".into(),
+                AbsoluteConfig {
+                    penalty_candidates: Vec::new(),
+                    ..AbsoluteConfig::default()
+                },
+            ),
+            (
+                "λ = 1 fixed".into(),
+                AbsoluteConfig {
+                    penalty: 1.0,
+                    penalty_candidates: Vec::new(),
+                    ..AbsoluteConfig::default()
+                },
+            ),
+            ("λ by CV (default)".into(), AbsoluteConfig::default()),
+            (
+                "λ by CV, 12 knots".into(),
+                AbsoluteConfig {
+                    knots: 12,
+                    ..AbsoluteConfig::default()
+                },
+            ),
+            (
+                "λ by CV, 48 knots".into(),
+                AbsoluteConfig {
+                    knots: 48,
+                    ..AbsoluteConfig::default()
+                },
+            ),
+        ];
+        for (label, config) in variants {
+            let fit = fit(
+                &observations,
+                s.images.len(),
+                &sim_camera,
+                LightModel::default(),
+                &config,
+                default_max_sigma_arcsec(&sim_camera),
+            )
+            .unwrap();
+            let h = holdout(&s, plan, |u| fit.correction.at(u));
+            let everywhere = holdout(&s, plan, |u| Some(fit.correction.fitted_at(u)));
+            println!(
+                "| {name} | {label} | {:.3}, {:.3}, {:.3} | {:.3} ({:.3} → {:.3} px); {:.3} served everywhere | {} |",
+                fit.penalty.yaw,
+                fit.penalty.roll,
+                fit.penalty.pitch,
+                h.after / h.before,
+                h.before,
+                h.after,
+                everywhere.after / everywhere.before,
+                h.uncovered
+            );
+        }
+    }
 }
 
 #[test]
@@ -268,49 +510,16 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
 
     // Hold-out: day-3 images, their true pixels geolocated with the served attitude and
     // with the correction on top, against the ray tracer's truth.
-    let start = s.sim.config().reference_epoch.plus_seconds(2.0 * 86_400.0);
-    let holdout = s.sim.images(start, start.plus_seconds(86_400.0), &plan);
-    let (mut before, mut after) = (Vec::new(), Vec::new());
-    let mut uncovered = 0;
-    for image in &holdout {
-        let (mut b, mut a) = (Vec::new(), Vec::new());
-        for p in s.sim.control_points(image, &plan, &OPTICS).unwrap() {
-            let line = served_line(&s.sim, p.point.t);
-            let u = s.sim.arg_lat_deg(p.point.t);
-            let Some(corrected) = fit.correction.apply(&line.r_j2000_from_body, u) else {
-                uncovered += 1;
-                continue;
-            };
-            let track = line.r_wgs84_from_j2000 * line.velocity_j2000_mps;
-            let score = |line: &LineGeometry| {
-                let g = geolocate(
-                    line,
-                    &sim_camera,
-                    p.point.sample,
-                    p.truth.height_m,
-                    LightModel::default(),
-                )
-                .unwrap();
-                point_error_px(&g, &p.truth, &track, GSD_M)
-            };
-            b.push(score(&line));
-            a.push(score(&LineGeometry {
-                r_j2000_from_body: corrected,
-                ..line
-            }));
-        }
-        if !a.is_empty() {
-            before.push(accuracy_stats(&b).m_xy);
-            after.push(accuracy_stats(&a).m_xy);
-        }
-    }
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-    let (before, after) = (mean(&before), mean(&after));
+    let h = holdout(&s, &plan, |u| fit.correction.at(u));
     println!(
-        "hold-out day: {} images, mean m_xy {before:.3} → {after:.3} px ({:.3}×), {uncovered} points outside the coverage",
-        holdout.len(),
-        after / before
+        "hold-out day: {} images, mean m_xy {:.3} → {:.3} px ({:.3}×), {} points outside the coverage",
+        h.images,
+        h.before,
+        h.after,
+        h.after / h.before,
+        h.uncovered
     );
+    let (before, after) = (h.before, h.after);
     assert!(after < 0.2 * before, "{before} → {after}");
 }
 
@@ -320,7 +529,11 @@ fn with_sigma(knots: usize, from: f64, to: f64, inside: f64) -> AbsoluteCorrecti
     let covariance_band = (0..knots)
         .map(|j| {
             let u = j as f64 * 360.0 / knots as f64;
-            let sigma = if (from..=to).contains(&u) { inside } else { 0.1 };
+            let sigma = if (from..=to).contains(&u) {
+                inside
+            } else {
+                0.1
+            };
             // Independent knots: σ(u)² = Σ b²·σ², a little below σ² between knots.
             PerAngle {
                 roll: [sigma * sigma, 0.0, 0.0, 0.0],
@@ -348,12 +561,21 @@ fn coverage_is_where_the_fits_own_sigma_is_within_the_limit() {
     let correction = with_sigma(36, 120.0, 180.0, 2.0);
     // At a knot the weights are 1/6, 4/6, 1/6: σ² = (1 + 16 + 1)/36 · 2².
     let sigma = correction.sigma_at(150.0).unwrap();
-    assert!((sigma.roll - 2.0 * 0.5f64.sqrt()).abs() < 1e-12, "{sigma:?}");
-    assert!((sigma.yaw - 20.0 * 0.5f64.sqrt()).abs() < 1e-12, "{sigma:?}");
+    assert!(
+        (sigma.roll - 2.0 * 0.5f64.sqrt()).abs() < 1e-12,
+        "{sigma:?}"
+    );
+    assert!(
+        (sigma.yaw - 20.0 * 0.5f64.sqrt()).abs() < 1e-12,
+        "{sigma:?}"
+    );
     let arcs = rule.arcs(&correction, everywhere.clone());
     assert_eq!(arcs.len(), 1, "{arcs:?}");
     let arc = arcs[0];
-    assert!(arc.contains(0.0) && arc.contains(100.0) && arc.contains(250.0), "{arc:?}");
+    assert!(
+        arc.contains(0.0) && arc.contains(100.0) && arc.contains(250.0),
+        "{arc:?}"
+    );
     assert!(!arc.contains(150.0), "{arc:?}");
     // Yaw counts by its lever: 10 × 0.1″ of yaw is 0.043″ at the swath's edge, within.
     assert!(rule.within(correction.sigma_at(300.0).unwrap()));

@@ -474,7 +474,11 @@ pub(crate) fn eval_coefficients(coefficients: &[YawRollPitch], u_deg: f64) -> Ya
 }
 
 /// Fold of every sample, the scheme and the number of folds used.
-pub(crate) fn assign_folds(u_deg: &[f64], orbit: &[u32], folds: usize) -> (Vec<usize>, FoldScheme, usize) {
+pub(crate) fn assign_folds(
+    u_deg: &[f64],
+    orbit: &[u32],
+    folds: usize,
+) -> (Vec<usize>, FoldScheme, usize) {
     let mut distinct = orbit.to_vec();
     distinct.sort_unstable();
     distinct.dedup();

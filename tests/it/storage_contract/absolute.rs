@@ -2,8 +2,8 @@
 //! one transaction, listed newest first, read back exactly with its detail.
 
 use alfe::domain::absolute::{AbsoluteCorrection, Arc, PenaltyScore};
-use alfe::domain::model::PerAngle;
 use alfe::domain::geolocation::AccuracyStats;
+use alfe::domain::model::PerAngle;
 use alfe::domain::{Pair, YawRollPitch};
 use alfe::storage::prelude::*;
 use alfe::storage::{
