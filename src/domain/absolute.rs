@@ -78,10 +78,20 @@
 //! with the penalty as a smoothness prior (Wahba 1983), `σ_k(u)² = bᵀ·C_k·b` over the four
 //! acting knots' block of axis k. Far from points that σ grows; between points on both
 //! sides it stays small as long as the smoothness the data chose can bridge the gap. The
-//! correction is served where every axis' σ, as a line-of-sight angle, is within the
-//! service's limit: roll and pitch as they are, yaw times the sine of the camera's
+//! λ the cross-validation chose is the best guess of the smoothness, not a certainty: where
+//! its score is flat (one image a pass) it may pick a strong prior that would make σ small
+//! far from any point. So σ is taken under the weakest smoothness the held-out data cannot
+//! tell from the chosen one: per axis the smallest λ of the grid whose score differs from
+//! the chosen one's by less than one standard error (from the scatter of the per-image
+//! differences, the one-standard-error rule turned towards caution). The correction is
+//! served where every axis' σ, as a line-of-sight angle, is within the service's limit: roll and pitch as they are, yaw times the sine of the camera's
 //! half field of view (yaw turns a pixel at the swath's edge by that share of itself; at
-//! the centre, not at all). Arcs must also hold `min_arc_points` inlier points.
+//! the centre, not at all). A covered u must also lie within one knot interval of an
+//! inlier point: farther, every control value acting there rests on the smoothness prior
+//! alone, at distances the cross-validation (whose held-out images sit among the others)
+//! never tested, so σ would be a statement about the prior, not the data; the ascending
+//! pass is never served from descending-pass points, however smooth their fit. Arcs must
+//! also hold `min_arc_points` inlier points.
 
 use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
 
@@ -347,6 +357,9 @@ pub struct AbsoluteFit {
     pub passes: usize,
     /// λ per axis as chosen (or as configured, with no candidates).
     pub penalty: PerAngle<f64>,
+    /// λ per axis whose posterior σ the correction carries: the smallest the held-out data
+    /// cannot tell from [`Self::penalty`] (within one standard error).
+    pub sigma_penalty: PerAngle<f64>,
     /// Every λ the cross-validation scored, in the order it did (empty when nothing was
     /// chosen): first one λ for all axes, then each axis in turn.
     pub cv: Vec<PenaltyScore>,
@@ -487,13 +500,26 @@ pub fn fit(
     };
     let initial = PerAngle::from_array([config.penalty; 3]);
     state.run(&rows, images, config, initial, 0)?;
-    let (penalty, cv) = match CrossValidation::new(&rows, images, &state, config) {
-        Some(mut cv) => (cv.choose(config)?, cv.scores),
-        None => (initial, Vec::new()),
-    };
+    let (penalty, uncertainty_penalty, cv) =
+        match CrossValidation::new(&rows, images, &state, config) {
+            Some(mut cv) => {
+                let chosen = cv.choose(config)?;
+                let weakest = cv.weakest_supported(chosen, config)?;
+                (chosen, weakest, cv.scores)
+            }
+            None => (initial, initial, Vec::new()),
+        };
     if penalty != initial {
         // The weights have settled: a few passes with the chosen λ finish the fit.
         state.run(&rows, images, config, penalty, PASSES_BEFORE_REJECTION + 1)?;
+    }
+    if uncertainty_penalty != penalty {
+        // The correction is the chosen fit's; its σ is that of the weakest smoothness the
+        // held-out data does not rule out, so a prior the data cannot confirm does not
+        // shrink σ where no point is.
+        let weights = state.weights(&rows);
+        let (normal, _) = accumulate(&rows, &weights, images, state.tau, config.knots);
+        state.solution.covariance = normal.factor(uncertainty_penalty, config.knots)?.inverse();
     }
     let solution = &state.solution;
     let q: Vec<f64> = rows
@@ -526,6 +552,7 @@ pub fn fit(
         max_sigma_arcsec,
         yaw_lever: camera.half_field_sine(),
         min_points: config.min_arc_points,
+        reach_deg: 360.0 / config.knots as f64,
     };
     correction.coverage = rule.arcs(&correction, inlier_u);
     if correction.coverage.is_empty() {
@@ -578,6 +605,7 @@ pub fn fit(
         robust_scale: state.scale,
         passes: state.passes,
         penalty,
+        sigma_penalty: uncertainty_penalty,
         cv,
     })
 }
@@ -654,9 +682,12 @@ impl Reweighting {
 struct CrossValidation<'a> {
     rows: &'a [Row],
     robust: &'a [f64],
+    images: usize,
     normals: Vec<Normal>,
     knots: usize,
     scores: Vec<PenaltyScore>,
+    /// Per score: each image's robust-weighted sum of squared held-out radii, px².
+    per_image: Vec<Vec<f64>>,
 }
 
 impl<'a> CrossValidation<'a> {
@@ -685,9 +716,11 @@ impl<'a> CrossValidation<'a> {
         Some(Self {
             rows,
             robust: &state.robust,
+            images,
             normals,
             knots: config.knots,
             scores: Vec::new(),
+            per_image: Vec::new(),
         })
     }
 
@@ -699,6 +732,7 @@ impl<'a> CrossValidation<'a> {
         }
         let folds = self.normals.len();
         let (mut sum, mut weight) = (0.0, 0.0);
+        let mut per_image = vec![0.0; self.images];
         for held_out in 0..folds {
             let mut training = Normal::zeros(3 * self.knots);
             for (f, normal) in self.normals.iter().enumerate() {
@@ -709,13 +743,15 @@ impl<'a> CrossValidation<'a> {
             if training.total_weight == 0.0 {
                 continue;
             }
-            let x = training.solve(lambda, self.knots)?.0;
+            let x = training.factor(lambda, self.knots)?.solve(&training.b);
             for (row, &r) in self.rows.iter().zip(self.robust) {
                 if row.image % folds != held_out || r == 0.0 {
                     continue;
                 }
                 let (ex, ey) = row.residual(&row.theta(&x));
-                sum += r * (ex * ex + ey * ey) / (row.ifov * row.ifov);
+                let squared = r * (ex * ex + ey * ey) / (row.ifov * row.ifov);
+                sum += squared;
+                per_image[row.image] += squared;
                 weight += r;
             }
         }
@@ -728,7 +764,54 @@ impl<'a> CrossValidation<'a> {
             penalty: lambda,
             held_out_px,
         });
+        self.per_image.push(per_image);
         Ok(held_out_px)
+    }
+
+    /// Whether the held-out data cannot tell `lambda` from `best` apart: their scores'
+    /// difference (summed over images) is within one standard error of that sum, from the
+    /// scatter of the per-image differences (both must have been scored).
+    fn indistinguishable(&self, lambda: PerAngle<f64>, best: PerAngle<f64>) -> bool {
+        let index = |l: PerAngle<f64>| self.scores.iter().position(|s| s.penalty == l);
+        let (Some(a), Some(b)) = (index(lambda), index(best)) else {
+            return false;
+        };
+        let d: Vec<f64> = self.per_image[a]
+            .iter()
+            .zip(&self.per_image[b])
+            .map(|(x, y)| x - y)
+            .collect();
+        let n = d.len() as f64;
+        let mean = d.iter().sum::<f64>() / n;
+        let variance = d.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+        d.iter().sum::<f64>() <= (n * variance).sqrt()
+    }
+
+    /// Per axis, the smallest λ of the grid (the others held at `chosen`) that the held-out
+    /// data cannot tell from `chosen`: the weakest smoothness it does not rule out, whose
+    /// posterior σ the coverage uses (module docs).
+    fn weakest_supported(
+        &mut self,
+        chosen: PerAngle<f64>,
+        config: &AbsoluteConfig,
+    ) -> Result<PerAngle<f64>, Error> {
+        let mut grid = config.penalty_candidates.clone();
+        grid.sort_by(f64::total_cmp);
+        grid.dedup();
+        let mut weakest = chosen.to_array();
+        for axis in 0..3 {
+            for &l in grid.iter().filter(|&&l| l < chosen.to_array()[axis]) {
+                let mut lambda = chosen.to_array();
+                lambda[axis] = l;
+                let lambda = PerAngle::from_array(lambda);
+                self.score(lambda)?;
+                if self.indistinguishable(lambda, chosen) {
+                    weakest[axis] = l;
+                    break;
+                }
+            }
+        }
+        Ok(PerAngle::from_array(weakest))
     }
 
     /// Of `candidates`, the largest λ whose score is within [`CV_TOLERANCE`] of their best.
@@ -789,6 +872,8 @@ struct CoverageRule {
     /// A yaw of 1″ turns the line of sight at the swath's edge by this much.
     yaw_lever: f64,
     min_points: usize,
+    /// Farthest from an inlier point a covered u may be, degrees: one knot interval.
+    reach_deg: f64,
 }
 
 /// The grid σ(u) is checked on, degrees.
@@ -799,13 +884,28 @@ impl CoverageRule {
         sigma.roll.max(sigma.pitch).max(sigma.yaw * self.yaw_lever) <= self.max_sigma_arcsec
     }
 
-    /// The arcs of a `COVERAGE_STEP_DEG` grid where σ is within the limit, holding at
-    /// least `min_points` of `inlier_u`.
+    /// The arcs of a `COVERAGE_STEP_DEG` grid where σ is within the limit and an inlier
+    /// point is within reach, holding at least `min_points` of `inlier_u`.
     fn arcs(&self, correction: &AbsoluteCorrection, mut inlier_u: Vec<f64>) -> Vec<Arc> {
+        inlier_u.sort_unstable_by(f64::total_cmp);
         let steps = (360.0 / COVERAGE_STEP_DEG).round() as usize;
         let at = |i: usize| i as f64 * COVERAGE_STEP_DEG;
+        let near = |u: f64| {
+            let Some(&last) = inlier_u.last() else {
+                return false;
+            };
+            let next = inlier_u.partition_point(|&v| v < u);
+            // The neighbours on either side, around the circle.
+            let above = inlier_u.get(next).map_or(inlier_u[0] + 360.0, |&v| v);
+            let below = if next == 0 {
+                last - 360.0
+            } else {
+                inlier_u[next - 1]
+            };
+            (above - u).min(u - below) <= self.reach_deg
+        };
         let ok: Vec<bool> = (0..steps)
-            .map(|i| correction.sigma_at(at(i)).is_some_and(|s| self.within(s)))
+            .map(|i| near(at(i)) && correction.sigma_at(at(i)).is_some_and(|s| self.within(s)))
             .collect();
         if ok.iter().all(|&b| b) {
             return vec![Arc {
@@ -832,7 +932,6 @@ impl CoverageRule {
                 _ => {}
             }
         }
-        inlier_u.sort_unstable_by(f64::total_cmp);
         arcs.retain(|arc| {
             let held = inlier_u.iter().filter(|&&u| arc.contains(u)).count();
             held >= self.min_points
@@ -1023,13 +1122,14 @@ impl Normal {
         self.total_weight += other.total_weight;
     }
 
-    /// The control values with the curvature penalty, per axis weighted as λ knot
-    /// intervals' worth of data, and their covariance `H⁻¹`.
-    fn solve(
+    /// The Cholesky factor of H with the curvature penalty, per axis weighted as λ knot
+    /// intervals' worth of data: `solve(b)` gives the control values, `inverse()` their
+    /// covariance.
+    fn factor(
         &self,
         lambda: PerAngle<f64>,
         knots: usize,
-    ) -> Result<(DVector<f64>, DMatrix<f64>), Error> {
+    ) -> Result<nalgebra::Cholesky<f64, nalgebra::Dyn>, Error> {
         let mut h = self.h.clone();
         // Column k of a knot is roll, pitch, yaw.
         let scale = self.total_weight / knots as f64;
@@ -1045,10 +1145,9 @@ impl Normal {
                 }
             }
         }
-        let cholesky = h.cholesky().ok_or(Error::Degenerate(
+        h.cholesky().ok_or(Error::Degenerate(
             "the absolute fit's normal matrix is not positive definite",
-        ))?;
-        Ok((cholesky.solve(&self.b), cholesky.inverse()))
+        ))
     }
 }
 
@@ -1149,7 +1248,8 @@ fn solve(
             "every control point was left out".into(),
         ));
     }
-    let (x, covariance) = normal.solve(lambda, knots)?;
+    let factor = normal.factor(lambda, knots)?;
+    let (x, covariance) = (factor.solve(&normal.b), factor.inverse());
     let mut solution = Solution {
         alpha: vec![0.0; images],
         beta: vec![0.0; images],

@@ -60,6 +60,11 @@ pub struct AbsoluteVersionSummary {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Object>)]
     pub penalty: Option<PerAngle<f64>>,
+    /// The λ per axis whose posterior σ the correction carries: the smallest the held-out
+    /// points cannot tell from `penalty` (within one standard error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub sigma_penalty: Option<PerAngle<f64>>,
     /// The cross-validation's scores: each λ tried with the held-out points' RMS residual
     /// radius, pixels.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -116,6 +121,7 @@ impl From<&AbsoluteVersion> for AbsoluteVersionSummary {
             },
             image_offset_sigma_m: s.image_offset_sigma_m,
             penalty: s.penalty,
+            sigma_penalty: s.sigma_penalty,
             cv: s.cv.clone(),
             installation_version: v.installation_id,
             created_at: v.created_at,

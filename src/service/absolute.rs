@@ -364,6 +364,7 @@ fn new_absolute(
             residual_px: fit.residual,
             image_offset_sigma_m: fit.image_offset_sigma_m,
             penalty: Some(fit.penalty),
+            sigma_penalty: Some(fit.sigma_penalty),
             cv: fit.cv.clone(),
         },
         correction: fit.correction.clone(),

@@ -44,6 +44,9 @@ pub struct AbsoluteSummary {
     /// (absent in versions fitted before alfe chose it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub penalty: Option<PerAngle<f64>>,
+    /// The λ whose posterior σ the correction carries (see `domain::absolute`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sigma_penalty: Option<PerAngle<f64>>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub cv: Vec<PenaltyScore>,
 }

@@ -134,7 +134,14 @@ fn worst(rms: &[f64; 3]) -> f64 {
 }
 
 async fn gates_judge_by_evidence(backend: Backend) {
-    let simulator = Simulator::new(SimulatorConfig::default()).unwrap();
+    // The thermal error at the paper's sizes (×3, as the Table 2 scenes have it): over the
+    // 56 days the season then moves the LFE past the 5″ limit, as it did on the issue's
+    // other satellite (9.8″); the default profile moves it 2.6″, which no gate questions.
+    let simulator = Simulator::new(SimulatorConfig {
+        thermal_scale: 3.0,
+        ..SimulatorConfig::default()
+    })
+    .unwrap();
     let database = Database::fresh(backend).await;
     let config = config_for(&simulator);
     // The gates as shipped (config_for takes them from the shipped profile); no control

@@ -555,6 +555,7 @@ fn coverage_is_where_the_fits_own_sigma_is_within_the_limit() {
         max_sigma_arcsec: 0.5,
         yaw_lever: 0.043,
         min_points: 20,
+        reach_deg: 15.0,
     };
     let everywhere: Vec<f64> = (0..3600).map(|i| i as f64 * 0.1).collect();
     // σ of 2″ over knots 120°–180°: the arc between is not covered, the rest is, through 0°.
@@ -587,6 +588,18 @@ fn coverage_is_where_the_fits_own_sigma_is_within_the_limit() {
             from_deg: 0.0,
             to_deg: 360.0
         }]
+    );
+    // Farther than one knot interval from every point nothing is served, whatever σ says.
+    let band: Vec<f64> = (0..1000).map(|i| 100.0 + i as f64 * 0.1).collect();
+    let reached = rule.arcs(&with_sigma(36, 0.0, 0.0, 0.1), band);
+    assert_eq!(reached.len(), 1, "{reached:?}");
+    assert!(
+        reached[0].contains(85.0) && reached[0].contains(214.9),
+        "{reached:?}"
+    );
+    assert!(
+        !reached[0].contains(84.8) && !reached[0].contains(215.1),
+        "{reached:?}"
     );
     // An arc holding fewer inlier points than min_points is dropped.
     let few: Vec<f64> = (0..10).map(|i| 200.0 + i as f64).collect();

@@ -39,6 +39,11 @@ fn absolute(epoch: &str, scale: f64) -> NewAbsolute {
                 roll: 10.0,
                 pitch: 1.0,
             }),
+            sigma_penalty: Some(PerAngle {
+                yaw: 0.01,
+                roll: 1.0,
+                pitch: 0.1,
+            }),
             cv: vec![
                 PenaltyScore {
                     penalty: PerAngle::from_array([1.0; 3]),
