@@ -8,7 +8,8 @@
 #   1. accuracy.txt     `cargo test --test it -- core_acceptance geolocation_http absolute_http
 #                        --nocapture --test-threads 1` (the accuracy tables: each measured value
 #                        is printed beside its threshold; accuracy does not depend on the
-#                        profile);
+#                        profile); absolute-levers.txt, the absolute fit's lever table
+#                        (`cargo test --lib levers -- --ignored`);
 #   2. criterion-*.txt  `cargo bench` of benches/core.rs, model.rs, geolocation.rs, frames.rs,
 #                        absolute.rs (each figure beside its in-run baseline), and core.rs's
 #                        calibration group again under `taskset -c 0` (one core);
@@ -18,8 +19,9 @@
 #   4. scale-run/       scripts/scale_run.py (DAYS days into PostgreSQL over HTTP);
 #   5. faults.txt       `cargo test --test faults -- --nocapture` (RELIABILITY 1–5; the test
 #                        profile's alfe binary, as the test command runs it);
-#   6. lifecycle.txt    `cargo test --test it -- job_start lifecycle_http --nocapture
-#                        --test-threads 1` (job start latency and the gates' measured values);
+#   6. lifecycle.txt    `cargo test --test it -- job_start lifecycle_http evidence_gates
+#                        --nocapture --test-threads 1` (job start latency and the gates'
+#                        measured values, the glitch and the 56-day gap);
 #   7. schemathesis-*/  scripts/schemathesis.sh on each backend;
 #   8. readme-speed.md  scripts/readme_speed.py: README's speed table from the outputs above
 #                        (`scripts/readme_speed.py target/figures README.md` puts it there).
@@ -78,6 +80,10 @@ accuracy() {
   cargo test --locked --test it -- core_acceptance geolocation_http absolute_http \
     --nocapture --test-threads 1 >"$OUT/accuracy.txt" 2>&1 ||
     { tail -n 40 "$OUT/accuracy.txt" >&2; return 1; }
+  # docs/absolute.md's table of the absolute fit's levers against a plain polynomial.
+  cargo test --locked --lib -- absolute::tests::levers --ignored --nocapture \
+    >"$OUT/absolute-levers.txt" 2>&1 ||
+    { tail -n 40 "$OUT/absolute-levers.txt" >&2; return 1; }
 }
 
 criterion() {
@@ -113,7 +119,7 @@ faults() {
 }
 
 lifecycle() {
-  cargo test --locked --test it -- job_start lifecycle_http --nocapture --test-threads 1 \
+  cargo test --locked --test it -- job_start lifecycle_http evidence_gates --nocapture --test-threads 1 \
     >"$OUT/lifecycle.txt" 2>&1 ||
     { tail -n 40 "$OUT/lifecycle.txt" >&2; return 1; }
 }

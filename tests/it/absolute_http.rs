@@ -429,7 +429,13 @@ fn check_modes_and_outliers(scores: &Scores) {
     );
 }
 
-async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend, plan: &ImagingPlan) -> Scores {
+/// Days 1–2's control points of `plan` bring every mode of day 3 to at most `max_ratio` of
+/// the reference mode's relative-only mean.
+async fn days_1_2_bring_day_3_onto_the_ground(
+    backend: Backend,
+    plan: &ImagingPlan,
+    max_ratio: f64,
+) -> Scores {
     let scores = scenario(0.0, CameraCalibration::Ground, backend, plan).await;
     report(
         &format!(
@@ -441,8 +447,8 @@ async fn days_1_2_bring_day_3_onto_the_ground(backend: Backend, plan: &ImagingPl
     check_modes_and_outliers(&scores);
     for (pair, (_, _, absolute)) in &scores.per_pair {
         assert!(
-            *absolute <= 0.4 * scores.reference_relative,
-            "{pair}: {absolute} px against 0.4 × {} px",
+            *absolute <= max_ratio * scores.reference_relative,
+            "{pair}: {absolute} px against {max_ratio} × {} px",
             scores.reference_relative
         );
     }
@@ -468,13 +474,13 @@ fn descending_u(lat_deg: f64) -> f64 {
 
 #[tokio::test(flavor = "multi_thread")]
 async fn control_points_of_days_1_2_bring_day_3_of_every_mode_onto_the_ground() {
-    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &ImagingPlan::default()).await;
+    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &ImagingPlan::default(), 0.4).await;
 }
 
 /// The same job, its absolute version and its answers on PostgreSQL.
 #[tokio::test(flavor = "multi_thread")]
 async fn on_postgres_too() {
-    days_1_2_bring_day_3_onto_the_ground(Backend::Postgres, &ImagingPlan::default()).await;
+    days_1_2_bring_day_3_onto_the_ground(Backend::Postgres, &ImagingPlan::default(), 0.4).await;
 }
 
 /// Control points from a fixed chip library (the same nine latitudes every pass, 10–12° of
@@ -484,7 +490,7 @@ async fn on_postgres_too() {
 #[tokio::test(flavor = "multi_thread")]
 async fn a_chip_library_corrects_the_images_between_its_chips() {
     let plan = ImagingPlan::chip_library();
-    let scores = days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &plan).await;
+    let scores = days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &plan, 0.4).await;
     let hole = descending_u(12.0)..descending_u(-12.0);
     let library = descending_u(58.0)..=descending_u(-48.0);
     let between_chips: Vec<f64> = scores
@@ -499,14 +505,17 @@ async fn a_chip_library_corrects_the_images_between_its_chips() {
     );
 }
 
-/// One image a pass, anywhere in the band: a sixth of the control points.
+/// One image a pass, anywhere in the band: a sixth of the control points and of the images
+/// whose offsets the correction averages. The floor (the imagery's offsets over the images a
+/// knot's arc sees) rises by about √6, so the 0.4× of six a pass is out of reach; what is
+/// asserted is the measured gain, 0.43–0.53× of the reference mode, within its spread.
 #[tokio::test(flavor = "multi_thread")]
 async fn one_image_a_pass_still_corrects_every_mode() {
     let plan = ImagingPlan {
         images_per_pass: 1,
         ..ImagingPlan::default()
     };
-    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &plan).await;
+    days_1_2_bring_day_3_onto_the_ground(Backend::Sqlite, &plan, 0.6).await;
 }
 
 /// Issue 13's second criterion, with a day-1 camera calibration. The issue expected the

@@ -492,12 +492,13 @@ fn noisy_points_with_offsets_and_mismatches_recover_the_error_and_flag_the_misma
         "{flagged_good}/{good}"
     );
     // The floor is the reference imagery's 5 m offsets (1.5″) averaged over the images a
-    // knot's arc holds; over the whole covered arc, edges included (measured 0.254/0.235″
-    // roll/pitch, yaw 0.72″: 0.03 px at the swath's edge).
+    // knot's arc holds; over the whole covered arc, edges included (measured 0.245/0.223″
+    // roll/pitch, yaw 0.70″: 0.03 px at the swath's edge).
     assert!(error.roll < 0.5 && error.pitch < 0.5, "{error:?}");
     assert!(error.yaw < 1.5, "{error:?}");
-    // The fit's σ is honest: the error in units of σ has an RMS near 1 (measured 0.43,
-    // 1.23, 0.74 yaw/roll/pitch), so the coverage it draws means what it says.
+    // The fit's σ is honest: the error in units of σ has an RMS near 1 (measured 0.32,
+    // 0.92, 0.73 yaw/roll/pitch; yaw's σ is the cautious one), so the coverage it draws
+    // means what it says.
     for z in r.z.to_array() {
         assert!((0.3..2.0).contains(&z), "{:?}", r.z);
     }
