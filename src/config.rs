@@ -701,6 +701,19 @@ harmonics = 8
     }
 
     #[test]
+    fn a_retired_key_still_loads_with_a_warning() {
+        // The previous release's coverage rule: accepted, ignored, named at start.
+        let old = format!("{CONTRACT_EXAMPLE}\n[absolute.fit]\ncoverage_gap_deg = 3.0\n");
+        let config = Config::from_toml(&old).unwrap();
+        let warnings = config.warnings();
+        assert_eq!(warnings.len(), 1, "{warnings:?}");
+        assert!(warnings[0].contains("coverage_gap_deg = 3 is no longer used"), "{warnings:?}");
+        assert!(Config::from_toml(CONTRACT_EXAMPLE).unwrap().warnings().is_empty());
+        let bad = format!("{CONTRACT_EXAMPLE}\n[absolute]\nmax_sigma_arcsec = -1.0\n");
+        assert!(Config::from_toml(&bad).is_err());
+    }
+
+    #[test]
     fn debug_output_hides_tokens_and_database_passwords() {
         let mut config = Config::shipped();
         config.auth.admin_token = "admin-s3cret".into();

@@ -159,6 +159,14 @@ async fn lifecycle(backend: Backend) {
     ] {
         assert_eq!(check(&listed, name)["passed"], true, "{listed}");
     }
+    // The job is `succeeded` once stored; the catalog swaps its snapshot just after (the
+    // worker's notice, or the next refresh), so wait for it before taking the answer.
+    for _ in 0..50 {
+        if serving_model(&app, json!({})).await == first {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
     let (status, before) = compensate(&app, json!({})).await;
     assert_eq!(status, StatusCode::OK, "{before}");
     assert_eq!(serving_model(&app, json!({})).await, first);
