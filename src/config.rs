@@ -707,8 +707,16 @@ harmonics = 8
         let config = Config::from_toml(&old).unwrap();
         let warnings = config.warnings();
         assert_eq!(warnings.len(), 1, "{warnings:?}");
-        assert!(warnings[0].contains("coverage_gap_deg = 3 is no longer used"), "{warnings:?}");
-        assert!(Config::from_toml(CONTRACT_EXAMPLE).unwrap().warnings().is_empty());
+        assert!(
+            warnings[0].contains("coverage_gap_deg = 3 is no longer used"),
+            "{warnings:?}"
+        );
+        assert!(
+            Config::from_toml(CONTRACT_EXAMPLE)
+                .unwrap()
+                .warnings()
+                .is_empty()
+        );
         let bad = format!("{CONTRACT_EXAMPLE}\n[absolute]\nmax_sigma_arcsec = -1.0\n");
         assert!(Config::from_toml(&bad).is_err());
     }
