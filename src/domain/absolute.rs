@@ -47,8 +47,8 @@
 //!
 //! Iteratively reweighted: with `q_i` the point's residual (inside its image, i.e. with
 //! the image's offset removed) over its σ, and ŝ the robust scale (the median of q over
-//! `√(2 ln 2)`, the median of a 2-D Gaussian's radius; never below 0.1), Huber weights `min(1, k·ŝ/q)`
-//! (k = 2), and from the third pass on, points with `q > 4·ŝ` are left out (weight 0) and
+//! `√(2 ln 2)`, the median of a 2-D Gaussian's radius; never below 0.1), Huber weights
+//! `min(1, k·ŝ/q)` (k = 2), and from the third pass on, points with `q > 4·ŝ` are left out (weight 0) and
 //! flagged as outliers. A 2-D Gaussian radius passes 4σ with probability e⁻⁸ ≈ 3·10⁻⁴.
 //!
 //! The weights are `w_i = r_i/(ŝ·σ_i)²` with `r_i` the robust weight: the points' noise is
@@ -84,9 +84,9 @@
 //! tell from the chosen one: per axis the smallest λ of the grid whose score differs from
 //! the chosen one's by less than one standard error (from the scatter of the per-image
 //! differences, the one-standard-error rule turned towards caution). The correction is
-//! served where every axis' σ, as a line-of-sight angle, is within the service's limit: roll and pitch as they are, yaw times the sine of the camera's
-//! half field of view (yaw turns a pixel at the swath's edge by that share of itself; at
-//! the centre, not at all). A covered u must also lie within one knot interval of an
+//! served where every axis' σ, as a line-of-sight angle, is within the service's limit:
+//! roll and pitch as they are, yaw times the sine of the camera's half field of view (yaw
+//! turns a pixel at the swath's edge by that share of itself; at the centre, not at all). A covered u must also lie within one knot interval of an
 //! inlier point: farther, every control value acting there rests on the smoothness prior
 //! alone, at distances the cross-validation (whose held-out images sit among the others)
 //! never tested, so σ would be a statement about the prior, not the data; the ascending
