@@ -110,8 +110,8 @@ fn body(listed: &[AbsoluteVersion], shown: Option<&(AbsoluteVersion, AbsoluteDet
 }
 
 /// Roll, pitch and yaw of the correction over its covered arcs (broken outside them), each
-/// with its ±1σ band from the fit's covariance, drawn over the whole circle: where the band
-/// is wide the correction is not served.
+/// with its ±1σ band from the fit's covariance. Outside the coverage σ grows to many times the
+/// correction, so the band is drawn where the correction is: what a compensation serves there.
 fn correction_chart(version: &AbsoluteVersion) -> LineChart {
     let mut chart = LineChart::new(
         format!("absolute version {}: R_ABS(u) with ±1σ", version.id),
@@ -131,16 +131,17 @@ fn correction_chart(version: &AbsoluteVersion) -> LineChart {
             })
             .collect()
     };
-    // The upper edge, a break, then the lower edge: one dashed series a band. The edges
-    // follow the curve where it is served and the unserved fit elsewhere.
+    // The upper edge, a break, then the lower edge: one dashed series a band.
     let band = |angle: usize| -> Vec<(f64, f64)> {
         let edge = |sign: f64| {
             grid().map(move |u| {
-                let value = correction.fitted_at(u).to_array()[angle];
-                let sigma = correction
-                    .sigma_at(u)
-                    .map_or(f64::NAN, |s| s.to_array()[angle]);
-                (u, value + sign * sigma)
+                let edge = correction
+                    .at(u)
+                    .zip(correction.sigma_at(u))
+                    .map_or(f64::NAN, |(a, s)| {
+                        a.to_array()[angle] + sign * s.to_array()[angle]
+                    });
+                (u, edge)
             })
         };
         edge(1.0)

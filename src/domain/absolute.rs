@@ -313,7 +313,7 @@ impl AbsoluteCorrection {
         self.covers(u_deg).then(|| self.fitted_at(u_deg))
     }
 
-    /// The fitted curve at u, covered or not: what a chart draws beside its σ; never served.
+    /// The fitted curve at u, covered or not; never served (a study of the fit scores it).
     pub fn fitted_at(&self, u_deg: f64) -> YawRollPitch {
         eval_coefficients(&self.coefficients, u_deg)
     }
