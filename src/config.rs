@@ -230,11 +230,66 @@ impl fmt::Debug for DatabaseConfig {
     }
 }
 
+/// What a token may do (CONTRACT `[auth]`): scopes nest, read ⊂ ingest ⊂ admin.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scope {
+    /// Every `/v1` route that reads or compensates, and the dashboard.
+    Read,
+    /// Read, and `POST` of telemetry, orbit and control points.
+    Ingest,
+    /// Everything, `/v1/admin/*` included.
+    Admin,
+}
+
+impl Scope {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Scope::Read => "read",
+            Scope::Ingest => "ingest",
+            Scope::Admin => "admin",
+        }
+    }
+}
+
+/// A named token of `[[auth.tokens]]`: the file holds the SHA-256 of the token, never the
+/// token (`alfe token hash` prints it).
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NamedToken {
+    pub name: String,
+    pub scope: Scope,
+    /// Lowercase hex of the token's SHA-256 (64 digits).
+    pub sha256: String,
+}
+
+impl fmt::Debug for NamedToken {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("NamedToken")
+            .field("name", &self.name)
+            .field("scope", &self.scope)
+            .finish_non_exhaustive()
+    }
+}
+
 #[derive(Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct AuthConfig {
     pub admin_token: String,
+    pub ingest_token: String,
     pub read_token: String,
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub tokens: Vec<NamedToken>,
+}
+
+impl AuthConfig {
+    /// Reads and ingest are open (a local development default) while no read or ingest
+    /// token is configured at all; admin routes always need an admin token.
+    pub fn reads_open(&self) -> bool {
+        self.read_token.is_empty()
+            && self.ingest_token.is_empty()
+            && self.tokens.iter().all(|t| t.scope == Scope::Admin)
+    }
 }
 
 impl fmt::Debug for AuthConfig {
@@ -248,7 +303,9 @@ impl fmt::Debug for AuthConfig {
         };
         f.debug_struct("AuthConfig")
             .field("admin_token", &shown(&self.admin_token))
+            .field("ingest_token", &shown(&self.ingest_token))
             .field("read_token", &shown(&self.read_token))
+            .field("tokens", &self.tokens)
             .finish()
     }
 }
@@ -405,7 +462,8 @@ impl Config {
     }
 
     /// Apply CONTRACT's environment overrides (`ALFE_DATABASE_URL`, `ALFE_LISTEN`,
-    /// `ALFE_ADMIN_TOKEN`, `ALFE_READ_TOKEN`) through `get`, then validate again.
+    /// `ALFE_ADMIN_TOKEN`, `ALFE_INGEST_TOKEN`, `ALFE_READ_TOKEN`) through `get`, then
+    /// validate again.
     pub fn with_overrides(
         mut self,
         get: impl Fn(&str) -> Option<String>,
@@ -418,6 +476,9 @@ impl Config {
         }
         if let Some(v) = get("ALFE_ADMIN_TOKEN") {
             self.auth.admin_token = v;
+        }
+        if let Some(v) = get("ALFE_INGEST_TOKEN") {
+            self.auth.ingest_token = v;
         }
         if let Some(v) = get("ALFE_READ_TOKEN") {
             self.auth.read_token = v;
@@ -519,6 +580,21 @@ impl Config {
                 "absolute",
                 "window_days must be in (0, 31] and min_points positive",
             ));
+        }
+        let mut names = std::collections::HashSet::new();
+        for token in &self.auth.tokens {
+            let hex = token.sha256.len() == 64
+                && token
+                    .sha256
+                    .bytes()
+                    .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
+            if token.name.trim().is_empty() || !names.insert(token.name.as_str()) || !hex {
+                return Err(invalid(
+                    "auth.tokens",
+                    "each token needs a unique, non-empty name and sha256 as 64 lowercase hex \
+                     digits (alfe token hash prints it)",
+                ));
+            }
         }
         if a.max_sigma_arcsec.is_some_and(|v| !positive(v)) {
             return Err(invalid(

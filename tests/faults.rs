@@ -1661,11 +1661,13 @@ async fn no_token_or_password_reaches_the_logs() {
         }
     };
     let admin_token = unique_name("admintok");
+    let ingest_token = unique_name("ingesttok");
     let read_token = unique_name("readtok");
     let wrong_token = unique_name("wrongtok");
     let query_secret = unique_name("querytok");
     let mut config = service_config(&url, 60.0);
     config.auth.admin_token = admin_token.clone();
+    config.auth.ingest_token = ingest_token.clone();
     config.auth.read_token = read_token.clone();
     let dir = TempDir::new("alfe_faults_logs");
     let service = Service::start_logging(&config, &dir.0, "logs", "trace").await;
@@ -1702,6 +1704,13 @@ async fn no_token_or_password_reaches_the_logs() {
             Method::POST,
             "/v1/telemetry/star-sensors",
             &read_token,
+            Some(batch.clone()),
+        )
+        .await,
+        send(
+            Method::POST,
+            "/v1/telemetry/star-sensors",
+            &ingest_token,
             Some(batch),
         )
         .await,
@@ -1728,8 +1737,9 @@ async fn no_token_or_password_reaches_the_logs() {
             S::OK,
             S::UNAUTHORIZED,
             S::OK,
+            S::FORBIDDEN,
             S::OK,
-            S::UNAUTHORIZED,
+            S::FORBIDDEN,
             S::ACCEPTED,
             S::UNAUTHORIZED
         ]
@@ -1744,12 +1754,15 @@ async fn no_token_or_password_reaches_the_logs() {
         "/v1/admin/recalibrations",
         "request",
         "sqlx",
+        // The token's name, never the token, in the request's span.
+        "caller=",
     ] {
         assert!(log.contains(expected), "the trace log lacks {expected:?}");
     }
     for secret in [
         &db_password,
         &admin_token,
+        &ingest_token,
         &read_token,
         &wrong_token,
         &query_secret,

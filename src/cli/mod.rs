@@ -40,7 +40,7 @@ Examples:
   alfe export --pair ss12 --start 2022-01-02T00:00:00Z --end 2022-01-02T01:00:00Z \\
       --step 1 --format aem --out ss12.aem
 
-Environment: ALFE_DATABASE_URL, ALFE_LISTEN, ALFE_ADMIN_TOKEN, ALFE_READ_TOKEN override the
+Environment: ALFE_DATABASE_URL, ALFE_LISTEN, ALFE_ADMIN_TOKEN, ALFE_INGEST_TOKEN, ALFE_READ_TOKEN override the
 configuration file; ALFE_URL and ALFE_TOKEN are the defaults of the clients' --url/--token;
 RUST_LOG sets the log level (logs go to stderr).";
 
@@ -270,6 +270,20 @@ pub enum Command {
         #[arg(long, default_value_t = 3.0)]
         timeout: f64,
     },
+    /// Tokens for `[[auth.tokens]]`.
+    #[command(subcommand)]
+    Token(TokenCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TokenCommand {
+    /// Print the SHA-256 (hex) of a token read from standard input, for `sha256 = ".."` in
+    /// `[[auth.tokens]]`: the configuration then holds no secret.
+    #[command(
+        after_help = "Example:\n  printf %s \"$NEW_TOKEN\" | alfe token hash\n  \
+        then in alfe.toml:\n  [[auth.tokens]]\n  name = \"line-a\"\n  scope = \"read\"\n  sha256 = \"<what it printed>\""
+    )]
+    Hash,
 }
 
 #[derive(Debug, Subcommand)]
@@ -490,6 +504,15 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
             let url =
                 url.unwrap_or_else(|| local_url(std::env::var("ALFE_LISTEN").ok().as_deref()));
             runtime()?.block_on(healthcheck(&url, timeout))?;
+        }
+        Command::Token(TokenCommand::Hash) => {
+            let mut token = String::new();
+            std::io::Read::read_to_string(&mut std::io::stdin(), &mut token)
+                .context("reading the token from standard input")?;
+            // A trailing newline (from `echo`) is not part of the token.
+            let token = token.trim_end_matches(['\n', '\r']);
+            anyhow::ensure!(!token.is_empty(), "no token on standard input");
+            println!("{}", crate::http::auth::token_sha256(token));
         }
     }
     Ok(())

@@ -68,26 +68,16 @@ pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
         .merge(export::router())
         .merge(geolocation::router())
         .merge(models::router())
-        .route_layer(middleware::from_fn_with_state(
-            app.clone(),
-            auth::require_read,
-        ));
+        .route_layer(middleware::from_fn_with_state(app.clone(), auth::authorize));
     let v1_ingest = telemetry::router()
         .route_layer(middleware::from_fn_with_state(
             app.clone(),
             export::oem_ingest,
         ))
-        .route_layer(middleware::from_fn_with_state(
-            app.clone(),
-            auth::require_read,
-        ));
-    let v1_admin =
-        admin::router()
-            .merge(lifecycle::router())
-            .route_layer(middleware::from_fn_with_state(
-                app.clone(),
-                auth::require_admin,
-            ));
+        .route_layer(middleware::from_fn_with_state(app.clone(), auth::authorize));
+    let v1_admin = admin::router()
+        .merge(lifecycle::router())
+        .route_layer(middleware::from_fn_with_state(app.clone(), auth::authorize));
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .merge(ops::router())
         .merge(v1_read)
@@ -101,10 +91,7 @@ pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
 pub fn app(app: App, pages: Router) -> Router {
     let (router, openapi) = routes(&app);
     let openapi = Arc::new(openapi);
-    let pages = pages.route_layer(middleware::from_fn_with_state(
-        app.clone(),
-        auth::require_read,
-    ));
+    let pages = pages.route_layer(middleware::from_fn_with_state(app.clone(), auth::authorize));
     router
         .with_state(app.clone())
         .merge(pages)
@@ -126,7 +113,8 @@ pub fn app(app: App, pages: Router) -> Router {
                     .get("x-request-id")
                     .and_then(|v| v.to_str().ok())
                     .unwrap_or("-");
-                tracing::info_span!("request", method = %request.method(), uri = %request.uri().path(), request_id)
+                // `caller`: the token's name, once `auth::authorize` knows it (never the token).
+                tracing::info_span!("request", method = %request.method(), uri = %request.uri().path(), request_id, caller = tracing::field::Empty)
             }),
         )
         .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))

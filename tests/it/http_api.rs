@@ -328,7 +328,7 @@ async fn tokens_guard_admin_and_optionally_read_routes() {
     config.jobs.worker = false; // jobs stay queued, so idempotency is observable
     with_app(Backend::Sqlite, config, async |app| {
         let request = json!({"start": "2022-01-01T00:00:00Z", "end": "2022-01-02T00:00:00Z"});
-        for token in [None, Some("wrong"), Some("reader")] {
+        for token in [None, Some("wrong")] {
             let (status, body) = send(
                 app,
                 reqwest::Method::POST,
@@ -340,6 +340,17 @@ async fn tokens_guard_admin_and_optionally_read_routes() {
             assert_eq!(status, StatusCode::UNAUTHORIZED, "{token:?}");
             assert_error_shape(&body, "unauthorized");
         }
+        // A known token whose scope is too small is 403, not 401.
+        let (status, body) = send(
+            app,
+            reqwest::Method::POST,
+            "/v1/admin/recalibrations",
+            Some(&request),
+            Some("reader"),
+        )
+        .await;
+        assert_eq!(status, StatusCode::FORBIDDEN, "{body}");
+        assert_error_shape(&body, "forbidden");
         let (status, job) = send(
             app,
             reqwest::Method::POST,
@@ -529,4 +540,102 @@ async fn eop_files_load_through_the_admin_route() {
         assert_error_shape(&response.json().await.unwrap(), "invalid_input");
     })
     .await;
+}
+
+/// The scope CONTRACT gives a route: `/v1/admin/*` admin, `POST` of star samples, orbit
+/// samples and control points ingest, every other `/v1` route read.
+fn contract_scope(method: &str, path: &str) -> usize {
+    let ingest = [
+        "/v1/telemetry/star-sensors",
+        "/v1/telemetry/orbit",
+        "/v1/control-points",
+    ];
+    if path.starts_with("/v1/admin/") {
+        2
+    } else if method == "post" && ingest.contains(&path) {
+        1
+    } else {
+        0
+    }
+}
+
+/// Every route of `/openapi.json` under `/v1`, with every kind of caller: a route added
+/// without its scope fails here. Allowed means anything but 401 and 403 (an empty body may
+/// well be a 4xx of its own).
+async fn every_route_has_its_scope(backend: Backend) {
+    const HASHED: &str = "line-a-secret";
+    let mut config = Config::shipped();
+    config.auth.admin_token = ADMIN_TOKEN.into();
+    config.auth.ingest_token = "ingester".into();
+    config.auth.read_token = "reader".into();
+    config.auth.tokens = vec![alfe::config::NamedToken {
+        name: "line-a".into(),
+        scope: alfe::config::Scope::Read,
+        sha256: alfe::http::auth::token_sha256(HASHED),
+    }];
+    config.jobs.worker = false;
+    with_app(backend, config, async |app| {
+        let (status, spec) = send(app, reqwest::Method::GET, "/openapi.json", None, None).await;
+        assert_eq!(status, StatusCode::OK);
+        let callers = [
+            (Some("reader"), 0),
+            (Some(HASHED), 0),
+            (Some("ingester"), 1),
+            (Some(ADMIN_TOKEN), 2),
+        ];
+        let mut checked = 0;
+        for (path, operations) in spec["paths"].as_object().unwrap() {
+            if !path.starts_with("/v1/") {
+                continue;
+            }
+            let concrete = path
+                .split('/')
+                .map(|part| if part.starts_with('{') { "1" } else { part })
+                .collect::<Vec<_>>()
+                .join("/");
+            for method in operations.as_object().unwrap().keys() {
+                let needed = contract_scope(method, path);
+                let verb: reqwest::Method = method.to_uppercase().parse().unwrap();
+                let body = (verb == reqwest::Method::POST).then(|| json!({}));
+                let (status, answer) =
+                    send(app, verb.clone(), &concrete, body.as_ref(), None).await;
+                assert_eq!(
+                    status,
+                    StatusCode::UNAUTHORIZED,
+                    "{method} {path}: {answer}"
+                );
+                for (token, scope) in callers {
+                    let (status, answer) =
+                        send(app, verb.clone(), &concrete, body.as_ref(), token).await;
+                    if scope >= needed {
+                        assert!(
+                            status != StatusCode::UNAUTHORIZED && status != StatusCode::FORBIDDEN,
+                            "{method} {path} with scope {scope}: {status} {answer}"
+                        );
+                    } else {
+                        assert_eq!(
+                            status,
+                            StatusCode::FORBIDDEN,
+                            "{method} {path} with scope {scope}: {answer}"
+                        );
+                        assert_error_shape(&answer, "forbidden");
+                    }
+                }
+                checked += 1;
+            }
+        }
+        println!("{backend:?}: {checked} operations checked against 5 callers");
+        assert!(checked > 25, "{checked} operations");
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn every_route_has_its_scope_on_sqlite() {
+    every_route_has_its_scope(Backend::Sqlite).await;
+}
+
+#[tokio::test]
+async fn every_route_has_its_scope_on_postgres() {
+    every_route_has_its_scope(Backend::Postgres).await;
 }
