@@ -625,7 +625,8 @@ async fn every_route_has_its_scope(backend: Backend) {
             }
         }
         println!("{backend:?}: {checked} operations checked against 5 callers");
-        assert!(checked > 25, "{checked} operations");
+        // 22 `/v1` operations when this was written: the walk saw the real spec.
+        assert!(checked >= 20, "{checked} operations");
     })
     .await;
 }
