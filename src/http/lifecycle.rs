@@ -1,6 +1,8 @@
 //! `/v1/admin/models/{id}/activate | retire`, the same for `/v1/admin/absolute-versions/{id}`,
 //! and the action log `/v1/admin/version-events` (CONTRACT "Reproducible answers").
 
+use super::auth::Caller;
+use axum::Extension;
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::{Path, State};
@@ -97,6 +99,12 @@ fn reason(body: &Bytes) -> ApiResult<Option<String>> {
     Ok(dto.and_then(|dto| dto.reason))
 }
 
+/// ` by NAME`: the token that made an operator's move, by its name (never the token), for the
+/// action log.
+fn by(caller: Option<Extension<Caller>>) -> String {
+    caller.map_or_else(String::new, |Extension(c)| format!(" by {}", c.name))
+}
+
 async fn change(
     app: &App,
     target: Target,
@@ -145,9 +153,10 @@ fn absolute_target(id: &str) -> ApiResult<Target> {
 async fn activate_model(
     State(app): State<App>,
     Path(id): Path<String>,
+    caller: Option<Extension<Caller>>,
     body: Bytes,
 ) -> ApiResult<Json<StatusChangedDto>> {
-    let route = format!("POST /v1/admin/models/{id}/activate");
+    let route = format!("POST /v1/admin/models/{id}/activate{}", by(caller));
     change(
         &app,
         model_target(&id)?,
@@ -179,9 +188,10 @@ async fn activate_model(
 async fn retire_model(
     State(app): State<App>,
     Path(id): Path<String>,
+    caller: Option<Extension<Caller>>,
     body: Bytes,
 ) -> ApiResult<Json<StatusChangedDto>> {
-    let route = format!("POST /v1/admin/models/{id}/retire");
+    let route = format!("POST /v1/admin/models/{id}/retire{}", by(caller));
     change(
         &app,
         model_target(&id)?,
@@ -213,9 +223,13 @@ async fn retire_model(
 async fn activate_absolute(
     State(app): State<App>,
     Path(id): Path<String>,
+    caller: Option<Extension<Caller>>,
     body: Bytes,
 ) -> ApiResult<Json<StatusChangedDto>> {
-    let route = format!("POST /v1/admin/absolute-versions/{id}/activate");
+    let route = format!(
+        "POST /v1/admin/absolute-versions/{id}/activate{}",
+        by(caller)
+    );
     change(
         &app,
         absolute_target(&id)?,
@@ -247,9 +261,10 @@ async fn activate_absolute(
 async fn retire_absolute(
     State(app): State<App>,
     Path(id): Path<String>,
+    caller: Option<Extension<Caller>>,
     body: Bytes,
 ) -> ApiResult<Json<StatusChangedDto>> {
-    let route = format!("POST /v1/admin/absolute-versions/{id}/retire");
+    let route = format!("POST /v1/admin/absolute-versions/{id}/retire{}", by(caller));
     change(
         &app,
         absolute_target(&id)?,

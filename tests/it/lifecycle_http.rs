@@ -273,9 +273,10 @@ async fn lifecycle(backend: Backend) {
         .collect();
     assert_eq!(of_rejected.len(), 3, "{events}");
     assert_eq!(of_rejected[0].0, "retired");
+    // The move names the token that made it (the admin token's name), never the token.
     assert_eq!(
         of_rejected[0].1,
-        format!("POST /v1/admin/models/{rejected}/retire")
+        format!("POST /v1/admin/models/{rejected}/retire by admin")
     );
     assert_eq!(of_rejected[0].2, "superseded");
     assert_eq!(of_rejected[1].2, "checked by hand");
