@@ -519,7 +519,7 @@ pub fn fit(
         // shrink σ where no point is.
         let weights = state.weights(&rows);
         let (normal, _) = accumulate(&rows, &weights, images, state.tau, config.knots);
-        state.solution.covariance = normal.factor(uncertainty_penalty, config.knots)?.inverse();
+        state.solution.factor = Some(normal.factor(uncertainty_penalty, config.knots)?);
     }
     let solution = &state.solution;
     let q: Vec<f64> = rows
@@ -795,9 +795,7 @@ impl<'a> CrossValidation<'a> {
         chosen: PerAngle<f64>,
         config: &AbsoluteConfig,
     ) -> Result<PerAngle<f64>, Error> {
-        let mut grid = config.penalty_candidates.clone();
-        grid.sort_by(f64::total_cmp);
-        grid.dedup();
+        let grid = penalty_grid(config);
         let mut weakest = chosen.to_array();
         for axis in 0..3 {
             for &l in grid.iter().filter(|&&l| l < chosen.to_array()[axis]) {
@@ -838,9 +836,7 @@ impl<'a> CrossValidation<'a> {
     /// the swath's edges) and vary differently over the orbit, so each gets the smoothness
     /// its own data supports, and with it an honest σ.
     fn choose(&mut self, config: &AbsoluteConfig) -> Result<PerAngle<f64>, Error> {
-        let mut grid = config.penalty_candidates.clone();
-        grid.sort_by(f64::total_cmp);
-        grid.dedup();
+        let grid = penalty_grid(config);
         let joint: Vec<PerAngle<f64>> =
             grid.iter().map(|&l| PerAngle::from_array([l; 3])).collect();
         let mut chosen = self.best_of(joint, |l| l.roll)?;
@@ -864,6 +860,14 @@ impl<'a> CrossValidation<'a> {
         }
         Ok(chosen)
     }
+}
+
+/// The candidate λ values, increasing, each once.
+fn penalty_grid(config: &AbsoluteConfig) -> Vec<f64> {
+    let mut grid = config.penalty_candidates.clone();
+    grid.sort_by(f64::total_cmp);
+    grid.dedup();
+    grid
 }
 
 /// Where a correction is served: its σ within the limit, as a line-of-sight angle.
@@ -952,18 +956,19 @@ struct Solution {
     beta_var: Vec<f64>,
     /// Whether the image held any weighted point.
     seen: Vec<bool>,
-    /// `H⁻¹`, the control values' covariance (arcsec²), image effects marginalised.
-    covariance: DMatrix<f64>,
+    /// The Cholesky factor of H: its inverse is the control values' covariance (arcsec²),
+    /// image effects marginalised, taken once, for the final solve only.
+    factor: Option<nalgebra::Cholesky<f64, nalgebra::Dyn>>,
 }
 
 impl Solution {
     /// Per knot and axis, the covariance with the next three knots (see
     /// [`AbsoluteCorrection::covariance_band`]).
     fn covariance_band(&self, knots: usize) -> Vec<PerAngle<[f64; 4]>> {
-        let c = &self.covariance;
-        if c.nrows() != 3 * knots {
+        let Some(factor) = &self.factor else {
             return Vec::new();
-        }
+        };
+        let c = factor.inverse();
         // x[3j + k]: k = roll, pitch, yaw.
         let band = |j: usize, k: usize| -> [f64; 4] {
             std::array::from_fn(|d| c[(3 * j + k, 3 * ((j + d) % knots) + k)])
@@ -1249,14 +1254,14 @@ fn solve(
         ));
     }
     let factor = normal.factor(lambda, knots)?;
-    let (x, covariance) = (factor.solve(&normal.b), factor.inverse());
+    let x = factor.solve(&normal.b);
     let mut solution = Solution {
         alpha: vec![0.0; images],
         beta: vec![0.0; images],
         alpha_var: vec![tau * tau; images],
         beta_var: vec![tau * tau; images],
         seen: parts.seen.clone(),
-        covariance,
+        factor: Some(factor),
         x,
     };
     let unknowns = parts.unknowns;
