@@ -36,7 +36,7 @@ pub fn router() -> OpenApiRouter<App> {
     request_body = ControlPointBatchDto,
     responses(
         (status = 200, description = "Stored, or replayed", body = IngestResponse),
-        (status = 409, description = "batch_conflict: the batch_id is stored with other content; nothing stored", body = ErrorBody),
+        (status = 409, description = "batch_conflict: the batch_id is stored with other content; sample_conflict: samples whose key is stored (or earlier in the batch) with other values, each index in details; nothing stored", body = ErrorBody),
         (status = 400, description = "Malformed JSON", body = ErrorBody),
         (status = 401, description = "Missing or wrong token", body = ErrorBody),
         (status = 413, description = "Too many points or too large a body", body = ErrorBody),

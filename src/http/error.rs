@@ -8,7 +8,8 @@ use axum::response::{IntoResponse, Response};
 use serde_json::Value;
 
 use crate::domain;
-use crate::storage::StoreError;
+use crate::storage::{SampleConflict, StoreError};
+use crate::wire::SampleError;
 
 /// The JSON body of every error response.
 #[derive(Debug, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
@@ -174,9 +175,31 @@ impl From<StoreError> for ApiError {
                 "reason": "already stored with other content",
                 "batch_id": batch_id,
             })]),
+            StoreError::SampleConflict(conflicts) => Self::new(
+                StatusCode::CONFLICT,
+                "sample_conflict",
+                format!(
+                    "{} samples have the key of a stored sample (or of an earlier one in this \
+                     batch) with other values; nothing of this batch was stored",
+                    conflicts.len()
+                ),
+            )
+            .with_details(conflicts.iter().map(conflict_detail).collect::<Vec<_>>()),
             StoreError::Corrupt(m) => Self::internal(format!("stored data is corrupt: {m}")),
             StoreError::Other(m) => Self::internal(format!("database error: {m}")),
         }
+    }
+}
+
+/// CONTRACT's `details` item of a 409 `sample_conflict`.
+fn conflict_detail(conflict: &SampleConflict) -> SampleError {
+    SampleError {
+        index: conflict.index,
+        field: conflict.field.to_owned(),
+        reason: match conflict.earlier {
+            None => "its key is stored with another value".to_owned(),
+            Some(first) => format!("sample {first} of this batch has its key with another value"),
+        },
     }
 }
 

@@ -78,12 +78,14 @@ pub fn routes(app: &App) -> (Router<App>, utoipa::openapi::OpenApi) {
     let v1_admin = admin::router()
         .merge(lifecycle::router())
         .route_layer(middleware::from_fn_with_state(app.clone(), auth::authorize));
-    OpenApiRouter::with_openapi(ApiDoc::openapi())
+    let (router, mut openapi) = OpenApiRouter::with_openapi(ApiDoc::openapi())
         .merge(ops::router())
         .merge(v1_read)
         .merge(v1_ingest)
         .merge(v1_admin)
-        .split_for_parts()
+        .split_for_parts();
+    auth::document_scopes(&mut openapi);
+    (router, openapi)
 }
 
 /// The whole application: the API's routes, `/openapi.json`, and `pages` (the dashboard's,

@@ -111,7 +111,7 @@ pub(super) fn answer(batch_id: String, outcome: IngestOutcome) -> Json<IngestRes
     request_body = StarBatchDto,
     responses(
         (status = 200, description = "Stored, or replayed", body = IngestResponse),
-        (status = 409, description = "batch_conflict: the batch_id is stored with other content; nothing stored", body = ErrorBody),
+        (status = 409, description = "batch_conflict: the batch_id is stored with other content; sample_conflict: samples whose key is stored (or earlier in the batch) with other values, each index in details; nothing stored", body = ErrorBody),
         (status = 400, description = "Malformed JSON", body = ErrorBody),
         (status = 401, description = "Missing or wrong token", body = ErrorBody),
         (status = 413, description = "Too many samples or too large a body", body = ErrorBody),
@@ -149,7 +149,7 @@ async fn ingest_star_sensors(
     )),
     responses(
         (status = 200, description = "Stored, or replayed", body = IngestResponse),
-        (status = 409, description = "batch_conflict: the batch_id is stored with other content; nothing stored", body = ErrorBody),
+        (status = 409, description = "batch_conflict: the batch_id is stored with other content; sample_conflict: samples whose key is stored (or earlier in the batch) with other values, each index in details; nothing stored", body = ErrorBody),
         (status = 400, description = "Malformed JSON", body = ErrorBody),
         (status = 401, description = "Missing or wrong token", body = ErrorBody),
         (status = 413, description = "Too many samples or too large a body", body = ErrorBody),

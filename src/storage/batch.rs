@@ -6,6 +6,15 @@
 //! of each batch's content and answers a different content under a stored id with
 //! [`StoreError::BatchConflict`](super::StoreError::BatchConflict) (HTTP 409), storing
 //! nothing.
+//!
+//! CONTRACT, per sample: a key stored with the same values is a duplicate (the same pass
+//! downlinked twice); with other values it is a conflict ([`StoreError::SampleConflict`],
+//! HTTP 409), and the batch stores nothing. [`conflicts`] makes that comparison once the
+//! backend knows some keys were there already.
+
+use std::collections::HashMap;
+use std::collections::hash_map::Entry;
+use std::hash::Hash;
 
 use sha2::{Digest as _, Sha256};
 
@@ -154,6 +163,123 @@ pub(super) fn check_replay<S>(
             Err(StoreError::BatchConflict(batch.id.to_owned()))
         }
         _ => Ok(()),
+    }
+}
+
+/// A sample's key in the store, and the values stored under it.
+pub trait Keyed {
+    type Key<'a>: Eq + Hash
+    where
+        Self: 'a;
+    fn key(&self) -> Self::Key<'_>;
+    /// The first field whose value differs from `other`'s (a sample of the same key), if
+    /// any. Numbers compare with `==`: equal to the bit, except that `-0.0` and `0.0` are
+    /// one number, as in the digest; NaN never passes validation.
+    fn differing_field(&self, other: &Self) -> Option<&'static str>;
+}
+
+impl Keyed for StarSample {
+    type Key<'a> = (crate::domain::Sensor, crate::domain::Instant);
+    fn key(&self) -> Self::Key<'_> {
+        (self.sensor, self.t)
+    }
+    fn differing_field(&self, other: &Self) -> Option<&'static str> {
+        if self.q_j2000_from_sensor.quaternion().coords
+            != other.q_j2000_from_sensor.quaternion().coords
+        {
+            Some("q_j2000_from_sensor")
+        } else if self.valid != other.valid {
+            Some("valid")
+        } else {
+            None
+        }
+    }
+}
+
+impl Keyed for OrbitSample {
+    type Key<'a> = crate::domain::Instant;
+    fn key(&self) -> Self::Key<'_> {
+        self.t
+    }
+    fn differing_field(&self, other: &Self) -> Option<&'static str> {
+        if self.position_m != other.position_m {
+            Some("position_m")
+        } else if self.velocity_mps != other.velocity_mps {
+            Some("velocity_mps")
+        } else {
+            None
+        }
+    }
+}
+
+impl Keyed for ControlPoint {
+    /// `(image_id, t, sample)`, the sample by its bits with `-0.0` as `0.0`.
+    type Key<'a> = (&'a str, crate::domain::Instant, u64);
+    fn key(&self) -> Self::Key<'_> {
+        (
+            self.image_id.as_str(),
+            self.t,
+            (self.sample + 0.0).to_bits(),
+        )
+    }
+    fn differing_field(&self, other: &Self) -> Option<&'static str> {
+        [
+            ("pair", self.pair == other.pair),
+            ("lat_deg", self.ground.lat_deg == other.ground.lat_deg),
+            ("lon_deg", self.ground.lon_deg == other.ground.lon_deg),
+            ("height_m", self.ground.height_m == other.ground.height_m),
+            ("sigma_m", self.sigma_m == other.sigma_m),
+        ]
+        .into_iter()
+        .find_map(|(field, same)| (!same).then_some(field))
+    }
+}
+
+/// One sample of a batch whose key is held with other values.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SampleConflict {
+    /// Its index in the batch as sent.
+    pub index: usize,
+    /// The first field that differs.
+    pub field: &'static str,
+    /// Who holds the key: the store (`None`), or an earlier sample of the same batch.
+    pub earlier: Option<usize>,
+}
+
+/// Every sample of `batch` whose key is in `stored` (rows other batches wrote) or earlier in
+/// the batch with other values, in batch order. Backends call it only when the ingest found
+/// duplicates, so a batch of new samples never pays for the comparison.
+pub(super) fn conflicts<'a, S: Keyed>(batch: &'a [S], stored: &'a [S]) -> Vec<SampleConflict> {
+    let mut holders: HashMap<S::Key<'a>, (Option<usize>, &'a S)> =
+        stored.iter().map(|s| (s.key(), (None, s))).collect();
+    let mut found = Vec::new();
+    for (index, sample) in batch.iter().enumerate() {
+        match holders.entry(sample.key()) {
+            Entry::Occupied(held) => {
+                let (earlier, holder) = *held.get();
+                if let Some(field) = sample.differing_field(holder) {
+                    found.push(SampleConflict {
+                        index,
+                        field,
+                        earlier,
+                    });
+                }
+            }
+            Entry::Vacant(free) => {
+                free.insert((Some(index), sample));
+            }
+        }
+    }
+    found
+}
+
+/// `Err(SampleConflict)` when [`conflicts`] finds any.
+pub(super) fn refuse_conflicts<S: Keyed>(batch: &[S], stored: &[S]) -> Result<(), StoreError> {
+    let found = conflicts(batch, stored);
+    if found.is_empty() {
+        Ok(())
+    } else {
+        Err(StoreError::SampleConflict(found))
     }
 }
 

@@ -33,7 +33,7 @@ mod sqlite_bulk;
 pub use absolute::{
     AbsoluteDetail, AbsoluteSummary, AbsoluteVersion, ImageSummary, NewAbsolute, PointResidual,
 };
-pub use batch::{Batch, BatchContent, BatchDigest};
+pub use batch::{Batch, BatchContent, BatchDigest, Keyed, SampleConflict};
 pub use cached::CachedStore;
 pub use ids::{AbsoluteId, InstallationId, InvalidId, JobId, ModelId};
 pub use postgres::PgStore;
@@ -51,6 +51,10 @@ pub enum StoreError {
     /// batch re-sent; a reused id is refused and nothing is stored).
     #[error("batch {0:?} is already stored with other content")]
     BatchConflict(String),
+    /// Samples whose key is stored (or earlier in the batch) with other values (CONTRACT:
+    /// the batch stores nothing).
+    #[error("{} samples conflict with the values held under their keys", .0.len())]
+    SampleConflict(Vec<SampleConflict>),
     #[error("stored data is corrupt: {0}")]
     Corrupt(String),
     #[error("database error: {0}")]
@@ -62,7 +66,8 @@ pub enum StoreError {
 pub struct IngestOutcome {
     /// Samples newly stored.
     pub accepted: u64,
-    /// Samples whose key (`(sensor, t)` or `t`) was already stored, or repeated in the batch.
+    /// Samples whose key (`(sensor, t)` or `t`) was already stored, or repeated in the
+    /// batch, with the same values.
     pub duplicates: u64,
     /// The batch id was already stored: nothing was written.
     pub replayed: bool,
@@ -311,7 +316,9 @@ pub trait TelemetryStore: Send + Sync + std::fmt::Debug + 'static {
     /// Store a star-sensor batch all-or-nothing. A batch id already stored with the same
     /// digest writes nothing and answers `replayed: true, accepted: 0`; with another
     /// digest it writes nothing and fails with [`StoreError::BatchConflict`]. A sample
-    /// whose `(sensor, t)` is stored (or repeated in the batch) counts as a duplicate.
+    /// whose `(sensor, t)` is stored (or repeated in the batch) with the same values counts
+    /// as a duplicate; with other values the batch writes nothing and fails with
+    /// [`StoreError::SampleConflict`], listing every such sample.
     async fn ingest_star_batch(
         &self,
         batch: Batch<'_, StarSample>,
@@ -370,7 +377,8 @@ pub trait ControlPointStore: Send + Sync + std::fmt::Debug + 'static {
     /// Store a batch of control points all-or-nothing, with the batch-id rules of
     /// [`TelemetryStore::ingest_star_batch`] (replay, [`StoreError::BatchConflict`]); batch
     /// ids are their own namespace. A point whose `(image_id, t, sample)` is stored (or
-    /// repeated in the batch: the first one is kept) counts as a duplicate.
+    /// repeated in the batch: the first one is kept) counts as a duplicate, or as a
+    /// [`StoreError::SampleConflict`] when its pair, position or σ differ.
     async fn ingest_control_point_batch(
         &self,
         batch: Batch<'_, ControlPoint>,

@@ -27,7 +27,7 @@ use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgQueryResult};
 use sqlx::{Connection, PgConnection, PgPool, Postgres, Transaction};
 
 use super::Retention;
-use super::batch::{REPLAYED, check_replay};
+use super::batch::{REPLAYED, check_replay, refuse_conflicts};
 use super::pg_blocks::{self, NewBlocks};
 use super::pg_copy;
 use super::shared::{
@@ -217,8 +217,12 @@ impl PgStore {
             Some(stored) => stored,
             None => insert_star_rows_on_conflict(&mut tx, seq, plan).await?,
         };
-        blocks.insert(&mut tx, seq).await?;
         let accepted = coverage.total_samples();
+        if accepted < count as u64 {
+            let held = stored_star_rows(&mut tx, seq, plan).await?;
+            refuse_conflicts(batch.samples, &held)?;
+        }
+        blocks.insert(&mut tx, seq).await?;
         if !coverage.is_empty() {
             let (mut days, mut sensors, mut counts, mut valid) =
                 (Vec::new(), Vec::new(), Vec::new(), Vec::new());
@@ -649,6 +653,77 @@ async fn insert_new_orbit_rows(
     Ok(copied.then_some(count))
 }
 
+/// The rows other batches stored under the keys of `plan`, which [`refuse_conflicts`]
+/// compares with the batch. Only run when the ingest found duplicates: one index probe per
+/// key, bounded by the batch, however dense the stored range.
+async fn stored_star_rows(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    plan: &StarPlan<'_>,
+) -> Result<Vec<StarSample>, StoreError> {
+    let (mut sensors, mut times) = (Vec::new(), Vec::new());
+    for run in &plan.runs {
+        for sample in &run.samples {
+            sensors.push(sensor_code(run.sensor));
+            times.push(sample.t.tai_nanos());
+        }
+    }
+    let rows: Vec<StarColumns> = sqlx::query_as(
+        "SELECT s.sensor, s.t, s.qw, s.qx, s.qy, s.qz, s.valid \
+         FROM UNNEST($1::smallint[], $2::bigint[]) AS k(sensor, t) \
+         JOIN star_samples s ON s.sensor = k.sensor AND s.t = k.t \
+         WHERE s.batch <> $3",
+    )
+    .bind(&sensors)
+    .bind(&times)
+    .bind(batch)
+    .fetch_all(&mut **tx)
+    .await
+    .map_err(map_err)?;
+    rows.into_iter().map(star_from_columns).collect()
+}
+
+/// The orbit twin of [`stored_star_rows`].
+async fn stored_orbit_rows(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    rows: &[&OrbitSample],
+) -> Result<Vec<OrbitSample>, StoreError> {
+    let times: Vec<i64> = rows.iter().map(|s| s.t.tai_nanos()).collect();
+    let stored: Vec<OrbitColumns> = sqlx::query_as(
+        "SELECT o.t, o.x, o.y, o.z, o.vx, o.vy, o.vz \
+         FROM UNNEST($1::bigint[]) AS k(t) JOIN orbit_samples o ON o.t = k.t \
+         WHERE o.batch <> $2",
+    )
+    .bind(&times)
+    .bind(batch)
+    .fetch_all(&mut **tx)
+    .await
+    .map_err(map_err)?;
+    Ok(stored.into_iter().map(shared::orbit_sample).collect())
+}
+
+/// The points other batches stored for the images of a batch (an image's few hundred points,
+/// by the key's leading column), for [`refuse_conflicts`].
+async fn stored_control_points(
+    tx: &mut Transaction<'static, Postgres>,
+    batch: i32,
+    image_ids: &[&str],
+) -> Result<Vec<ControlPoint>, StoreError> {
+    let mut images = image_ids.to_vec();
+    images.dedup();
+    let rows: Vec<shared::ControlPointColumns> = sqlx::query_as(
+        "SELECT image_id, pair, t, sample, lat_deg, lon_deg, height_m, sigma_m \
+         FROM control_points WHERE image_id = ANY($1) AND batch <> $2",
+    )
+    .bind(&images)
+    .bind(batch)
+    .fetch_all(&mut **tx)
+    .await
+    .map_err(map_err)?;
+    rows.into_iter().map(shared::control_point).collect()
+}
+
 /// `star_samples_pYYYYMMDD`, the partition of the UTC day starting at `day_start`.
 fn partition_name(day_start: i64) -> String {
     let (year, month, day, ..) = Instant::from_tai_nanos(day_start).to_utc();
@@ -857,6 +932,10 @@ impl TelemetryStore for PgStore {
                 .await
                 .map_err(map_err)?,
         };
+        if accepted < samples.len() as u64 {
+            let held = stored_orbit_rows(&mut tx, seq, &rows).await?;
+            refuse_conflicts(samples, &held)?;
+        }
         let outcome = IngestOutcome {
             accepted,
             duplicates: samples.len() as u64 - accepted,
@@ -1030,6 +1109,10 @@ impl ControlPointStore for PgStore {
         .await
         .map_err(map_err)?
         .rows_affected();
+        if accepted < batch.samples.len() as u64 {
+            let held = stored_control_points(&mut tx, seq, &columns.image_id).await?;
+            refuse_conflicts(batch.samples, &held)?;
+        }
         let outcome = IngestOutcome {
             accepted,
             duplicates: batch.samples.len() as u64 - accepted,

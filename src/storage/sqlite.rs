@@ -28,7 +28,7 @@ use sqlx::sqlite::{
 use sqlx::{Sqlite, SqlitePool, Transaction};
 
 use super::Retention;
-use super::batch::{REPLAYED, check_replay};
+use super::batch::{REPLAYED, check_replay, refuse_conflicts};
 use super::shared::{
     self, CoverageDelta, ModelRow, chunk_sizes, gap_nanos, plan_control_point_batch, plan_coverage,
     plan_orbit_batch, plan_star_batch, sensor_code, star_sample,
@@ -208,6 +208,45 @@ impl SqliteStore {
             .await
             .map_err(map_err)?;
         Ok(())
+    }
+
+    /// The rows other batches stored under the keys of `plan`, which [`refuse_conflicts`]
+    /// compares with the batch. Only run when the ingest found duplicates: per sensor, one
+    /// key lookup per sample (`CROSS JOIN` keeps `json_each`, whose integers SQLite reads exactly, the outer loop), bounded by the
+    /// batch however dense the stored range.
+    async fn stored_star_rows(
+        tx: &mut Transaction<'static, Sqlite>,
+        batch: i64,
+        plan: &shared::StarPlan<'_>,
+    ) -> Result<Vec<StarSample>, StoreError> {
+        let mut held = Vec::new();
+        for sensor in Sensor::ALL {
+            let times: Vec<i64> = plan
+                .runs
+                .iter()
+                .filter(|run| run.sensor == sensor)
+                .flat_map(|run| run.samples.iter().map(|s| s.t.tai_nanos()))
+                .collect();
+            if times.is_empty() {
+                continue;
+            }
+            let rows: Vec<StarColumns> = sqlx::query_as(
+                "SELECT s.sensor, s.t, s.qw, s.qx, s.qy, s.qz, s.valid \
+                 FROM json_each($1) AS k \
+                 CROSS JOIN star_samples s ON s.sensor = $2 AND s.t = k.value \
+                 WHERE s.batch <> $3",
+            )
+            .bind(shared::to_json(&times, "star times")?)
+            .bind(sensor_code(sensor))
+            .bind(batch)
+            .fetch_all(&mut **tx)
+            .await
+            .map_err(map_err)?;
+            for row in rows {
+                held.push(star_from_columns(row)?);
+            }
+        }
+        Ok(held)
     }
 
     /// Insert star rows of one sensor and validity; how many were new.
@@ -448,6 +487,10 @@ impl TelemetryStore for SqliteStore {
                 coverage.add(run.day.0, run.sensor, new, if valid { new } else { 0 });
             }
         }
+        if accepted < samples.len() as u64 {
+            let held = Self::stored_star_rows(&mut tx, seq, &plan).await?;
+            refuse_conflicts(samples, &held)?;
+        }
         for (day, sensor, new, valid) in coverage.rows() {
             sqlx::query(
                 "INSERT INTO star_coverage (day, sensor, samples, valid) VALUES ($1, $2, $3, $4) \
@@ -505,6 +548,21 @@ impl TelemetryStore for SqliteStore {
                 .await
                 .map_err(map_err)?
                 .rows_affected();
+        }
+        if accepted < samples.len() as u64 {
+            let times: Vec<i64> = rows.iter().map(|s| s.t.tai_nanos()).collect();
+            let held: Vec<OrbitColumns> = sqlx::query_as(
+                "SELECT o.t, o.x, o.y, o.z, o.vx, o.vy, o.vz \
+                 FROM json_each($1) AS k CROSS JOIN orbit_samples o ON o.t = k.value \
+                 WHERE o.batch <> $2",
+            )
+            .bind(shared::to_json(&times, "orbit times")?)
+            .bind(seq)
+            .fetch_all(&mut *tx)
+            .await
+            .map_err(map_err)?;
+            let held: Vec<OrbitSample> = held.into_iter().map(shared::orbit_sample).collect();
+            refuse_conflicts(samples, &held)?;
         }
         let outcome = IngestOutcome {
             accepted,
@@ -689,6 +747,26 @@ impl ControlPointStore for SqliteStore {
                 .await
                 .map_err(map_err)?
                 .rows_affected();
+        }
+        if accepted < batch.samples.len() as u64 {
+            let mut images: Vec<&str> = rows.iter().map(|r| r.point.image_id.as_str()).collect();
+            images.dedup();
+            let held: Vec<shared::ControlPointColumns> = sqlx::query_as(
+                "SELECT c.image_id, c.pair, c.t, c.sample, c.lat_deg, c.lon_deg, c.height_m, \
+                        c.sigma_m \
+                 FROM json_each($1) AS k CROSS JOIN control_points c ON c.image_id = k.value \
+                 WHERE c.batch <> $2",
+            )
+            .bind(shared::to_json(&images, "image ids")?)
+            .bind(seq)
+            .fetch_all(&mut *tx)
+            .await
+            .map_err(map_err)?;
+            let held = held
+                .into_iter()
+                .map(shared::control_point)
+                .collect::<Result<Vec<_>, _>>()?;
+            refuse_conflicts(batch.samples, &held)?;
         }
         let outcome = IngestOutcome {
             accepted,

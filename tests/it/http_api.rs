@@ -147,6 +147,105 @@ async fn invalid_batch_stores_nothing_and_replay_is_idempotent_on_postgres() {
     invalid_batch_stores_nothing_and_replay_is_idempotent(Backend::Postgres).await;
 }
 
+fn orbit(k: usize) -> Value {
+    let phase = k as f64 * 1.1e-3;
+    json!({
+        "t": format!("2022-01-01T00:{:02}:{:02}Z", k / 60, k % 60),
+        "position_m": [7.078e6 * phase.cos(), 7.078e6 * phase.sin(), 1.0e3 * phase],
+        "velocity_mps": [-7.5e3 * phase.sin(), 7.5e3 * phase.cos(), 0.5]
+    })
+}
+
+fn control_point(k: usize) -> Value {
+    json!({
+        "image_id": format!("img-{}", k / 4), "pair": "ss12",
+        "t": format!("2022-01-01T00:00:{:02}.5Z", k), "sample": 10.0 * k as f64,
+        "lat_deg": 39.9, "lon_deg": 116.4, "height_m": 45.0
+    })
+}
+
+/// `(index, field)` of every detail of a 409 `sample_conflict`.
+fn conflicts(body: &Value) -> Vec<(u64, String)> {
+    assert_error_shape(body, "sample_conflict");
+    body["error"]["details"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| {
+            assert!(d["reason"].as_str().is_some_and(|r| !r.is_empty()), "{d}");
+            (
+                d["index"].as_u64().unwrap(),
+                d["field"].as_str().unwrap().to_owned(),
+            )
+        })
+        .collect()
+}
+
+/// A stored key sent again with other values (a quaternion turned by 180°, another state, a
+/// moved point) or twice in one batch with other values is refused whole, with every index;
+/// the same values stay duplicates, and the refused batch's id stays free.
+async fn conflicting_samples_are_refused_whole(backend: Backend) {
+    with_app(backend, Config::shipped(), async |app| {
+        let hour = ("2022-01-01T00:00:00Z".parse().unwrap(), "2022-01-01T01:00:00Z".parse().unwrap());
+        let store = app.state.store();
+        let post = async |route: &str, body: &Value| {
+            send(app, reqwest::Method::POST, route, Some(body), None).await
+        };
+
+        let star_route = "/v1/telemetry/star-sensors";
+        let first = json!({"batch_id": "s-1", "samples": (0..20).map(|k| sample("ss2", k)).collect::<Vec<_>>()});
+        assert_eq!(post(star_route, &first).await.0, StatusCode::OK);
+        let mut samples: Vec<Value> = (15..25).map(|k| sample("ss2", k)).collect();
+        samples[1]["q_j2000_from_sensor"] = json!({"w": -1.0, "x": 0.0, "y": 0.0, "z": 0.0});
+        samples[3]["valid"] = json!(false);
+        let mut again = sample("ss2", 22);
+        again["q_j2000_from_sensor"] = json!({"w": 0.0, "x": 1.0, "y": 0.0, "z": 0.0});
+        samples.push(again);
+        let (status, body) = post(star_route, &json!({"batch_id": "s-2", "samples": samples})).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{body}");
+        assert_eq!(
+            conflicts(&body),
+            [(1, "q_j2000_from_sensor".into()), (3, "valid".into()), (10, "q_j2000_from_sensor".into())]
+        );
+        assert_eq!(store.star_samples(hour.0, hour.1).await.unwrap().len(), 20);
+        let fixed = json!({"batch_id": "s-2", "samples": (15..25).map(|k| sample("ss2", k)).collect::<Vec<_>>()});
+        let (status, body) = post(star_route, &fixed).await;
+        assert_eq!((status, &body), (StatusCode::OK, &json!({"batch_id": "s-2", "accepted": 5, "duplicates": 5, "replayed": false})));
+
+        let orbit_route = "/v1/telemetry/orbit";
+        let first = json!({"batch_id": "o-1", "frame": "J2000", "samples": (0..10).map(orbit).collect::<Vec<_>>()});
+        assert_eq!(post(orbit_route, &first).await.0, StatusCode::OK);
+        let mut samples: Vec<Value> = (8..12).map(orbit).collect();
+        samples[0]["position_m"][2] = json!(0.125);
+        let (status, body) = post(orbit_route, &json!({"batch_id": "o-2", "frame": "J2000", "samples": samples})).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{body}");
+        assert_eq!(conflicts(&body), [(0, "position_m".into())]);
+        assert_eq!(store.orbit_samples(hour.0, hour.1).await.unwrap().len(), 10);
+
+        let point_route = "/v1/control-points";
+        let first = json!({"batch_id": "p-1", "points": (0..8).map(control_point).collect::<Vec<_>>()});
+        assert_eq!(post(point_route, &first).await.0, StatusCode::OK);
+        let mut points: Vec<Value> = (6..10).map(control_point).collect();
+        points[1]["lat_deg"] = json!(39.900001);
+        points[2]["pair"] = json!("ss13");
+        let (status, body) = post(point_route, &json!({"batch_id": "p-2", "points": points})).await;
+        assert_eq!(status, StatusCode::CONFLICT, "{body}");
+        assert_eq!(conflicts(&body), [(1, "lat_deg".into())]);
+        assert_eq!(store.control_points(hour.0, hour.1).await.unwrap().len(), 8);
+    })
+    .await;
+}
+
+#[tokio::test]
+async fn conflicting_samples_are_refused_whole_on_sqlite() {
+    conflicting_samples_are_refused_whole(Backend::Sqlite).await;
+}
+
+#[tokio::test]
+async fn conflicting_samples_are_refused_whole_on_postgres() {
+    conflicting_samples_are_refused_whole(Backend::Postgres).await;
+}
+
 #[tokio::test]
 async fn malformed_and_oversized_requests_get_contract_errors() {
     let mut config = Config::shipped();
@@ -593,8 +692,13 @@ async fn every_route_has_its_scope(backend: Backend) {
                 .map(|part| if part.starts_with('{') { "1" } else { part })
                 .collect::<Vec<_>>()
                 .join("/");
-            for method in operations.as_object().unwrap().keys() {
+            for (method, operation) in operations.as_object().unwrap() {
                 let needed = contract_scope(method, path);
+                assert_eq!(
+                    operation["responses"].get("403").is_some(),
+                    needed > 0,
+                    "{method} {path}: 403 documented where a scope above read is needed"
+                );
                 let verb: reqwest::Method = method.to_uppercase().parse().unwrap();
                 let body = (verb == reqwest::Method::POST).then(|| json!({}));
                 let (status, answer) =

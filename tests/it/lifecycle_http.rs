@@ -71,8 +71,17 @@ fn fixture() -> &'static Fixture {
     })
 }
 
+/// An operator's own admin token, configured by its SHA-256 only (`[[auth.tokens]]`).
+const OPERATOR_TOKEN: &str = "ops-alice-6f1d";
+
 fn config() -> Config {
-    config_for(&fixture().simulator)
+    let mut config = config_for(&fixture().simulator);
+    config.auth.tokens.push(alfe::config::NamedToken {
+        name: "ops-alice".into(),
+        scope: alfe::config::Scope::Admin,
+        sha256: alfe::http::auth::token_sha256(OPERATOR_TOKEN),
+    });
+    config
 }
 
 /// The body of a compensation, as bytes: pinned answers are compared byte for byte.
@@ -202,10 +211,11 @@ async fn lifecycle(backend: Backend) {
     );
 
     // An operator overrides the gate: the rejected version serves (its epoch is nearer).
-    let (status, moved) = admin(
+    let (status, moved) = post_json(
         &app,
         &format!("/v1/admin/models/{rejected}/activate"),
-        "checked by hand",
+        &json!({"reason": "checked by hand"}),
+        Some(OPERATOR_TOKEN),
     )
     .await;
     assert_eq!(status, StatusCode::OK, "{moved}");
@@ -273,13 +283,21 @@ async fn lifecycle(backend: Backend) {
         .collect();
     assert_eq!(of_rejected.len(), 3, "{events}");
     assert_eq!(of_rejected[0].0, "retired");
-    // The move names the token that made it (the admin token's name), never the token.
+    // A move names the token that made it (the admin token's name, an operator's named
+    // token's), never the token.
     assert_eq!(
         of_rejected[0].1,
         format!("POST /v1/admin/models/{rejected}/retire by admin")
     );
     assert_eq!(of_rejected[0].2, "superseded");
-    assert_eq!(of_rejected[1].2, "checked by hand");
+    assert_eq!(
+        of_rejected[1],
+        (
+            "active",
+            format!("POST /v1/admin/models/{rejected}/activate by ops-alice").as_str(),
+            "checked by hand"
+        )
+    );
     assert!(of_rejected[2].1.starts_with("job "), "{events}");
     assert!(of_rejected[2].2.contains("failed"), "{events}");
 

@@ -22,8 +22,9 @@ use alfe::domain::lifecycle::VersionStatus;
 use alfe::domain::{Instant, OrbitSample, Pair, PerSensor, Sensor, StarSample};
 use alfe::storage::prelude::*;
 use alfe::storage::{
-    Batch, CachedStore, InstallationId, JobId, JobRequest, JobStatus, ModelId, ModelVersion,
-    NewCalibration, NewInstallation, NewModel, PgStore, SavedCalibration, SqliteStore, StoreError,
+    Batch, CachedStore, IngestOutcome, InstallationId, JobId, JobRequest, JobStatus, ModelId,
+    ModelVersion, NewCalibration, NewInstallation, NewModel, PgStore, SavedCalibration,
+    SqliteStore, StoreError,
 };
 
 mod absolute;
@@ -217,6 +218,7 @@ contract!(
     check_ping,
     check_ingest_round_trip,
     check_duplicates_counted,
+    check_conflicting_samples_refused,
     check_replay_writes_nothing,
     check_empty_batch,
     check_batch_is_all_or_nothing,
@@ -239,7 +241,8 @@ contract!(
     check_absolute_versions_are_stored_with_their_job,
     check_absolute_flag_tells_jobs_apart,
     check_control_point_replay_and_conflict,
-    check_control_point_duplicates;
+    check_control_point_duplicates,
+    check_control_point_conflicts;
     direct:
     check_star_samples_around,
     check_orbit_samples_around,
@@ -447,14 +450,14 @@ async fn check_duplicates_counted(store: &dyn Store) {
         10
     );
 
-    // 5 already stored, 5 new, one new key sent twice (the first copy wins), one stored key
-    // repeated: 5 new, 7 duplicates.
+    // 5 already stored, 5 new, one new key sent twice, one stored key repeated, each with
+    // the same values: 5 new, 7 duplicates.
     let mut second: Vec<StarSample> = first[5..].to_vec();
     let fresh: Vec<StarSample> = (10..15)
         .map(|i| star(Sensor::Ss1, start.plus_seconds(i as f64), true, i))
         .collect();
     second.extend(&fresh);
-    second.push(star(Sensor::Ss1, fresh[0].t, false, 999));
+    second.push(fresh[0]);
     second.push(first[0]);
     let outcome = store
         .ingest_star_batch(Batch::new("d-2", &second))
@@ -469,10 +472,7 @@ async fn check_duplicates_counted(store: &dyn Store) {
         .await
         .unwrap();
     assert_eq!(stored.len(), 15);
-    assert_eq!(
-        stored[10], fresh[0],
-        "the first copy of a repeated key is stored"
-    );
+    assert_eq!(stored[10], fresh[0]);
 
     // The same time on another sensor is a different key.
     let other = [star(Sensor::Ss2, start, true, 1)];
@@ -503,6 +503,106 @@ async fn check_duplicates_counted(store: &dyn Store) {
             .await
             .unwrap(),
         orbit
+    );
+}
+
+/// The indices and fields of a [`StoreError::SampleConflict`], or a panic.
+fn conflicts(
+    error: Result<IngestOutcome, StoreError>,
+) -> Vec<(usize, &'static str, Option<usize>)> {
+    match error {
+        Err(StoreError::SampleConflict(found)) => found
+            .into_iter()
+            .map(|c| (c.index, c.field, c.earlier))
+            .collect(),
+        other => panic!("expected a sample conflict, got {other:?}"),
+    }
+}
+
+async fn check_conflicting_samples_refused(store: &dyn Store) {
+    let start = utc("2022-03-05T00:00:00Z");
+    let first = star_samples(start, 10, 1.0);
+    store
+        .ingest_star_batch(Batch::new("c-1", &first))
+        .await
+        .unwrap();
+    let window = (start, start.plus_seconds(100.0));
+    let coverage = store.coverage(window.0, window.1).await.unwrap();
+
+    // New samples, a stored one turned by 180° (-q: the same rotation, another quaternion),
+    // a stored one with its validity flipped, a stored one re-sent as it is, and a new key
+    // sent twice with other values: three conflicts, nothing stored.
+    let fresh = star_samples(start.plus_seconds(50.0), 4, 1.0);
+    let mut turned = first[4];
+    turned.q_j2000_from_sensor =
+        UnitQuaternion::new_unchecked(-*turned.q_j2000_from_sensor.quaternion());
+    let mut flipped = first[8];
+    flipped.valid = !flipped.valid;
+    let mut repeat = fresh[2];
+    repeat.q_j2000_from_sensor = quaternion(999);
+    let mut second = fresh.clone();
+    second.extend([turned, first[9], flipped, repeat]);
+    let error = store.ingest_star_batch(Batch::new("c-2", &second)).await;
+    assert_eq!(
+        conflicts(error),
+        [
+            (12, "q_j2000_from_sensor", None),
+            (14, "valid", None),
+            (15, "q_j2000_from_sensor", Some(2)),
+        ]
+    );
+    assert_eq!(
+        store.star_samples(window.0, window.1).await.unwrap(),
+        sorted_star(first.clone())
+    );
+    assert_eq!(store.coverage(window.0, window.1).await.unwrap(), coverage);
+    // The refused batch left no id behind: its corrected version is stored, not replayed.
+    second.truncate(fresh.len());
+    second.push(first[9]);
+    let outcome = store
+        .ingest_star_batch(Batch::new("c-2", &second))
+        .await
+        .unwrap();
+    assert_eq!(
+        (outcome.accepted, outcome.duplicates, outcome.replayed),
+        (12, 1, false)
+    );
+    // A signed zero is the same number: a duplicate, as it is the same digest.
+    let zero = start.plus_seconds(90.0);
+    let axis =
+        |x: f64| UnitQuaternion::new_unchecked(Quaternion::new(0.0, x, 0.0, 1.0).normalize());
+    let mut signed = star(Sensor::Ss3, zero, true, 0);
+    signed.q_j2000_from_sensor = axis(0.0);
+    store
+        .ingest_star_batch(Batch::new("c-3", &[signed]))
+        .await
+        .unwrap();
+    signed.q_j2000_from_sensor = axis(-0.0);
+    let outcome = store
+        .ingest_star_batch(Batch::new("c-4", &[signed]))
+        .await
+        .unwrap();
+    assert_eq!((outcome.accepted, outcome.duplicates), (0, 1));
+
+    let orbit = orbit_samples(start, 10, 1.0);
+    store
+        .ingest_orbit_batch(Batch::new("oc-1", &orbit[..6]))
+        .await
+        .unwrap();
+    let mut moved = orbit[3];
+    moved.position_m.z += 1e-9;
+    let mut faster = orbit[5];
+    faster.velocity_mps.x = -faster.velocity_mps.x;
+    let error = store
+        .ingest_orbit_batch(Batch::new("oc-2", &[orbit[6], moved, orbit[4], faster]))
+        .await;
+    assert_eq!(
+        conflicts(error),
+        [(1, "position_m", None), (3, "velocity_mps", None)]
+    );
+    assert_eq!(
+        store.orbit_samples(window.0, window.1).await.unwrap(),
+        orbit[..6]
     );
 }
 

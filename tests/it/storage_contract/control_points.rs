@@ -191,18 +191,15 @@ pub(super) async fn check_control_point_duplicates(store: &dyn Store) {
         .ingest_control_point_batch(Batch::new("d-1", &first))
         .await
         .unwrap();
-    // Stored keys (image_id, t, sample) are duplicates whatever else differs; the same
-    // key repeated in a batch counts once stored, once duplicate (the first is kept); the
-    // same t and sample in another image, or another sample, are new points.
-    let mut moved = point("img-a", "2022-01-03T12:00:00Z", 100.0, Pair::Ss12);
-    moved.ground.lat_deg = -10.0;
-    let mut repeat_first = point("img-b", "2022-01-03T12:00:00Z", 100.0, Pair::Ss23);
-    repeat_first.sigma_m = 3.0;
-    let repeat_second = point("img-b", "2022-01-03T12:00:00Z", 100.0, Pair::Ss23);
+    // A stored key (image_id, t, sample) with the same values is a duplicate; the same
+    // key repeated in a batch counts once stored, once duplicate; the same t and sample in
+    // another image, or another sample, are new points.
+    let mut repeat = point("img-b", "2022-01-03T12:00:00Z", 100.0, Pair::Ss23);
+    repeat.sigma_m = 3.0;
     let second = vec![
-        moved,
-        repeat_first,
-        repeat_second,
+        first[0].clone(),
+        repeat.clone(),
+        repeat,
         point("img-a", "2022-01-03T12:00:00Z", 100.5, Pair::Ss23),
         point("img-a", "2022-01-03T12:00:00Z", -0.0, Pair::Ss23),
         point("img-a", "2022-01-03T12:00:00Z", 0.0, Pair::Ss23),
@@ -233,7 +230,6 @@ pub(super) async fn check_control_point_duplicates(store: &dyn Store) {
             ("img-b", 100.0, Pair::Ss23, 3.0),
         ]
     );
-    assert!(stored.iter().all(|p| p.ground.lat_deg > 0.0));
     let summary = store
         .control_point_summary(
             Instant::from_tai_nanos(i64::MIN),
@@ -242,4 +238,57 @@ pub(super) async fn check_control_point_duplicates(store: &dyn Store) {
         .await
         .unwrap();
     assert_eq!(summary, [day(Pair::Ss23, "2022-01-03", 5, 2)]);
+}
+
+pub(super) async fn check_control_point_conflicts(store: &dyn Store) {
+    let first = two_days();
+    store
+        .ingest_control_point_batch(Batch::new("x-1", &first))
+        .await
+        .unwrap();
+    // The same key with another position, pair or σ (stored, or earlier in the batch) is a
+    // conflict: nothing of the batch is stored, and its id is free for the corrected batch.
+    let mut moved = first[1].clone();
+    moved.ground.lon_deg += 1e-12;
+    let mut other_pair = first[3].clone();
+    other_pair.pair = Pair::Ss13;
+    let new = point("img-d", "2022-01-03T12:00:00Z", 1.0, Pair::Ss12);
+    let mut new_again = new.clone();
+    new_again.sigma_m = 2.0;
+    let second = vec![new.clone(), moved, first[2].clone(), other_pair, new_again];
+    let error = store
+        .ingest_control_point_batch(Batch::new("x-2", &second))
+        .await;
+    let found: Vec<_> = match error {
+        Err(StoreError::SampleConflict(found)) => found
+            .into_iter()
+            .map(|c| (c.index, c.field, c.earlier))
+            .collect(),
+        other => panic!("expected a sample conflict, got {other:?}"),
+    };
+    assert_eq!(
+        found,
+        [
+            (1, "lon_deg", None),
+            (3, "pair", None),
+            (4, "sigma_m", Some(0))
+        ]
+    );
+    let window = (utc("2022-01-01T00:00:00Z"), utc("2022-01-06T00:00:00Z"));
+    assert_eq!(
+        store
+            .control_points(window.0, window.1)
+            .await
+            .unwrap()
+            .len(),
+        first.len()
+    );
+    let outcome = store
+        .ingest_control_point_batch(Batch::new("x-2", &[new, first[2].clone()]))
+        .await
+        .unwrap();
+    assert_eq!(
+        (outcome.accepted, outcome.duplicates, outcome.replayed),
+        (1, 1, false)
+    );
 }
