@@ -63,7 +63,8 @@ pub struct ServiceArgs {
     /// Base URL of the service.
     #[arg(long, env = "ALFE_URL", default_value = "http://127.0.0.1:8080")]
     pub url: String,
-    /// Bearer token (the read token, or the admin token); none when empty.
+    /// Bearer token, of the scope the command needs: read to read, ingest to send telemetry,
+    /// admin for `/v1/admin`; none when empty.
     #[arg(long, env = "ALFE_TOKEN", hide_env_values = true, default_value = "")]
     pub token: String,
 }
@@ -160,7 +161,7 @@ pub enum Command {
             errors and 503s are retried with exponential backoff; a refusal (4xx) stops the \
             ingest and names the file.",
         after_help = "Examples:\n  alfe ingest /tmp/gf5b\n  \
-            alfe ingest --url http://alfe:8080 --token \"$READ_TOKEN\" --concurrency 8 /data/day-*/\n  \
+            alfe ingest --url http://alfe:8080 --token \"$INGEST_TOKEN\" --concurrency 8 /data/day-*/\n  \
             alfe ingest pass-0412.oem"
     )]
     Ingest {

@@ -5,7 +5,7 @@
 //! transaction therefore also writes every accepted sample into a block: up to
 //! [`BLOCK_SAMPLES`] of one sensor, one UTC day and one batch, in t order, as one `bytea` of
 //! 41-byte records. A day is then ~250 values the server copies out as they lie.
-//! `star_samples` stays the table of record (its `(sensor, t)` key decides duplicates), so a
+//! `star_samples` stays the table of record (its `(t, sensor)` key decides duplicates), so a
 //! block holds exactly the samples its batch stored, and blocks never share a key.
 
 use sqlx::{PgPool, Postgres, Transaction};
@@ -141,17 +141,14 @@ pub(super) async fn star_samples(
             .await
             .map_err(|e| StoreError::Other(format!("decoding a window read failed: {e}")))?
     };
-    // `sensor = ANY(..)` lets the planner use the (sensor, t) key (see `PgStore::star_samples`).
+    // A range of the key's leading column, t (migration 0009).
     let rows = async {
-        sqlx::query_scalar::<_, i64>(
-            "SELECT count(*) FROM star_samples \
-             WHERE sensor = ANY('{1,2,3}'::smallint[]) AND t >= $1 AND t <= $2",
-        )
-        .bind(start)
-        .bind(end)
-        .fetch_one(&mut *count_tx)
-        .await
-        .map_err(map_err)
+        sqlx::query_scalar::<_, i64>("SELECT count(*) FROM star_samples WHERE t >= $1 AND t <= $2")
+            .bind(start)
+            .bind(end)
+            .fetch_one(&mut *count_tx)
+            .await
+            .map_err(map_err)
     };
     let (samples, rows) = tokio::try_join!(blocks, rows)?;
     blocks_tx.commit().await.map_err(map_err)?;

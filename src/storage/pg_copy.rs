@@ -31,8 +31,7 @@ pub(super) async fn star_samples(
     // COPY takes no parameters; the bounds are integers formatted by us.
     let statement = format!(
         "COPY (SELECT sensor, t, qw, qx, qy, qz, valid FROM star_samples \
-         WHERE sensor = ANY('{{1,2,3}}'::smallint[]) AND t >= {} AND t <= {}) \
-         TO STDOUT (FORMAT binary)",
+         WHERE t >= {} AND t <= {}) TO STDOUT (FORMAT binary)",
         start.tai_nanos(),
         end.tai_nanos()
     );

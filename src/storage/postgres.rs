@@ -409,9 +409,10 @@ async fn insert_new_star_rows(
             set.insert(t);
         }
     }
-    let mut rows = CopyBuffer::new(plan.runs.iter().map(|r| r.samples.len()).sum(), 93);
     let mut coverage = CoverageDelta::default();
     let mut blocks = NewBlocks::default();
+    let mut all_new: Vec<&StarSample> =
+        Vec::with_capacity(plan.runs.iter().map(|r| r.samples.len()).sum());
     for ((run, stored), cap) in plan.runs.iter().zip(&stored_by_run).zip(&caps) {
         if stored.len() as i64 >= *cap {
             return Ok(None);
@@ -422,14 +423,19 @@ async fn insert_new_star_rows(
             .copied()
             .filter(|s| !stored.contains(&s.t.tai_nanos()))
             .collect();
-        for sample in &new {
-            rows.star_row(sample, batch);
-        }
         coverage.add_samples(run, &new);
         blocks.push_run(run, &new);
+        all_new.extend(new);
     }
-    if rows.is_empty() {
+    if all_new.is_empty() {
         return Ok(Some((coverage, blocks)));
+    }
+    // In the key's order, (t, sensor): new keys are appended to the index's rightmost leaf
+    // (migration 0009).
+    all_new.sort_unstable_by_key(|s| (s.t, s.sensor));
+    let mut rows = CopyBuffer::new(all_new.len(), 93);
+    for sample in all_new {
+        rows.star_row(sample, batch);
     }
     let copied = copy_new_rows(
         tx,
@@ -536,46 +542,49 @@ impl CopyBuffer {
     }
 }
 
-/// The slow path, correct under any concurrency: one `INSERT … ON CONFLICT DO NOTHING` per
-/// run, whose `RETURNING` keys are the samples stored. Rows go in `(sensor, t)` order, so two
-/// overlapping batches wait on each other's keys in the same order and cannot deadlock.
+/// The slow path, correct under any concurrency: one `INSERT … ON CONFLICT DO NOTHING` of the
+/// whole batch, whose `RETURNING` keys are the samples stored. Rows go in the key's order,
+/// `(t, sensor)`, so two overlapping batches wait on each other's keys in the same order and
+/// cannot deadlock (the fast path's `COPY` writes in that order too).
 async fn insert_star_rows_on_conflict(
     tx: &mut Transaction<'static, Postgres>,
     batch: i32,
     plan: &StarPlan<'_>,
 ) -> Result<(CoverageDelta, NewBlocks), sqlx::Error> {
+    let mut rows = StarArrays::default();
+    for sample in plan.runs.iter().flat_map(|run| run.samples.iter()) {
+        rows.push(sample);
+    }
+    let [qw, qx, qy, qz] = &rows.q;
+    let inserted: Vec<(i16, i64)> = sqlx::query_as(
+        "INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
+         SELECT t, qw, qx, qy, qz, $8, sensor, valid \
+         FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], \
+                     $5::float8[], $6::smallint[], $7::bool[]) \
+           AS u(t, qw, qx, qy, qz, sensor, valid) \
+         ORDER BY t, sensor \
+         ON CONFLICT DO NOTHING \
+         RETURNING sensor, t",
+    )
+    .bind(&rows.t)
+    .bind(qw)
+    .bind(qx)
+    .bind(qy)
+    .bind(qz)
+    .bind(&rows.sensor)
+    .bind(&rows.valid)
+    .bind(batch)
+    .fetch_all(&mut **tx)
+    .await?;
+    let inserted: HashSet<(i16, i64)> = inserted.into_iter().collect();
     let mut coverage = CoverageDelta::default();
     let mut blocks = NewBlocks::default();
     for run in &plan.runs {
-        let mut rows = StarArrays::default();
-        for sample in &run.samples {
-            rows.push(sample);
-        }
-        let [qw, qx, qy, qz] = &rows.q;
-        let inserted: Vec<i64> = sqlx::query_scalar(
-            "INSERT INTO star_samples (t, qw, qx, qy, qz, batch, sensor, valid) \
-             SELECT t, qw, qx, qy, qz, $7, $8, valid \
-             FROM UNNEST($1::bigint[], $2::float8[], $3::float8[], $4::float8[], \
-                         $5::float8[], $6::bool[]) AS u(t, qw, qx, qy, qz, valid) \
-             ON CONFLICT DO NOTHING \
-             RETURNING t",
-        )
-        .bind(&rows.t)
-        .bind(qw)
-        .bind(qx)
-        .bind(qy)
-        .bind(qz)
-        .bind(&rows.valid)
-        .bind(batch)
-        .bind(sensor_code(run.sensor))
-        .fetch_all(&mut **tx)
-        .await?;
-        let inserted: HashSet<i64> = inserted.into_iter().collect();
         let stored: Vec<&StarSample> = run
             .samples
             .iter()
             .copied()
-            .filter(|s| inserted.contains(&s.t.tai_nanos()))
+            .filter(|s| inserted.contains(&(sensor_code(run.sensor), s.t.tai_nanos())))
             .collect();
         coverage.add_samples(run, &stored);
         blocks.push_run(run, &stored);
@@ -951,10 +960,10 @@ impl TelemetryStore for PgStore {
         start: Instant,
         end: Instant,
     ) -> Result<Vec<StarSample>, StoreError> {
-        // The key is (sensor, t) and there is no index on t alone: without the (always true)
-        // `sensor = ANY(..)` the planner cannot use the key for a range of t, and every read,
-        // even the 4 s one a single compensation needs, was a sequential scan of the whole day
-        // partition (55 ms on this machine; 0.15 ms with it; a whole day is read as fast).
+        // Short windows go by the key, (t, sensor) since migration 0009 (before it, (sensor, t)
+        // needed an always-true `sensor = ANY(..)` to be used for a range of t: without it a
+        // single compensation's 4 s read was a scan of the whole day partition, 55 ms against
+        // 0.15 ms), long ones by the packed blocks.
         if end.tai_nanos().saturating_sub(start.tai_nanos()) < self.block_read_min_nanos {
             return pg_copy::star_samples(&self.pool, start, end).await;
         }

@@ -105,7 +105,8 @@ pub(super) struct StarRun<'a> {
 /// A star batch made ready to insert.
 #[derive(Debug)]
 pub(super) struct StarPlan<'a> {
-    /// In `(sensor, t)` order, so concurrent batches lock keys in one global order.
+    /// In `(sensor, t)` order: SQLite's key order, in which its concurrent batches lock keys
+    /// in one global order (PostgreSQL writes in its own key's order, `(t, sensor)`).
     pub runs: Vec<StarRun<'a>>,
     /// The distinct UTC days the batch touches, ascending.
     pub days: Vec<(i64, i64)>,
