@@ -17,6 +17,8 @@
 #                        project's client, wrk at 1/16/64 connections against a trivial axum
 #                        handler, geolocation; both backends);
 #   4. scale-run/       scripts/scale_run.py (DAYS days into PostgreSQL over HTTP);
+#      ingest-run/      scripts/ingest_run.py (one sequential client's ingest beside psql's
+#                        `\copy`, and single compensations idle and under ingest; both backends);
 #   5. faults.txt       `cargo test --test faults -- --nocapture` (RELIABILITY 1–5; the test
 #                        profile's alfe binary, as the test command runs it);
 #   6. lifecycle.txt    `cargo test --test it -- job_start lifecycle_http evidence_gates
@@ -26,7 +28,7 @@
 #   8. readme-speed.md  scripts/readme_speed.py: README's speed table from the outputs above
 #                        (`scripts/readme_speed.py target/figures README.md` puts it there).
 # Steps can be left out with SKIP="scale faults …" (names: accuracy criterion http scale
-# faults lifecycle schemathesis readme); a left-out step is named in RUN.md, so no table can claim it.
+# ingest faults lifecycle schemathesis readme); a left-out step is named in RUN.md, so no table can claim it.
 # Nothing else of ours should run meanwhile: the machine has 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -113,6 +115,11 @@ scale() {
     { tail -n 40 "$OUT/scale-run.txt" >&2; return 1; }
 }
 
+ingest() {
+  OUT=$OUT/ingest-run SKIP_BUILD=1 python3 scripts/ingest_run.py >"$OUT/ingest-run.txt" 2>&1 ||
+    { tail -n 40 "$OUT/ingest-run.txt" >&2; return 1; }
+}
+
 faults() {
   cargo test --locked --test faults -- --nocapture >"$OUT/faults.txt" 2>&1 ||
     { tail -n 40 "$OUT/faults.txt" >&2; return 1; }
@@ -143,6 +150,7 @@ step accuracy accuracy.txt accuracy
 step criterion "criterion-*.txt" criterion
 step http bench-http/summary.md http
 step scale scale-run/summary.md scale
+step ingest ingest-run/summary.md ingest
 step faults faults.txt faults
 step lifecycle lifecycle.txt lifecycle
 step schemathesis "schemathesis-*.txt" schemathesis

@@ -93,6 +93,16 @@ def table(figures):
         f"({ingest['sqlite'] / copy['rows_per_s']:.2f}× and {ingest['postgres'] / copy['rows_per_s']:.2f}× psql `\\copy`)",
         f"≥ 100k: {verdict(ingest['sqlite'] >= 100e3)}, ≥ 200k: {verdict(ingest['postgres'] >= 200e3)}")
 
+    run = os.path.join(figures, "ingest-run", "results.json")
+    if os.path.exists(run):
+        runs = {b["backend"]: b for b in load(run)["backends"]}
+        cli = {b: runs[b]["sequential_cli"]["samples_per_s"] for b in backends}
+        baseline = runs["postgres"]["copy_baseline"]["rows_per_s"]
+        row("ingest from one sequential client (`alfe ingest --concurrency 1`, 10 000-sample batches)",
+            f"SQLite {k(cli['sqlite'])}, PostgreSQL {k(cli['postgres'])} samples/s "
+            f"(psql `\\copy` of the same rows {k(baseline)})",
+            f"issue 30: ≥ 250k: SQLite {verdict(cli['sqlite'] >= 250e3)}, PostgreSQL {verdict(cli['postgres'] >= 250e3)}")
+
     gcp = {b: load(os.path.join(http, b, "ingest_gcp.json"))["samples_per_s"] for b in backends}
     row("control-point ingest over HTTP",
         f"SQLite {k(gcp['sqlite'])}, PostgreSQL {k(gcp['postgres'])} points/s",

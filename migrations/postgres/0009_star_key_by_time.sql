@@ -8,6 +8,7 @@
 -- once) use the new key directly.
 --
 -- Upgrading rebuilds the key of every stored day partition, in this migration's transaction
--- (~1 s a day of 1 M samples here); no stored value changes.
+-- (1.3 s for two days of 1 M samples each, by hand here: about 2 minutes for the 181-day
+-- plan); no stored value changes.
 ALTER TABLE star_samples DROP CONSTRAINT star_samples_pkey;
 ALTER TABLE star_samples ADD PRIMARY KEY (t, sensor);

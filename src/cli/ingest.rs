@@ -205,11 +205,10 @@ struct Sent {
     answer: IngestResponse,
 }
 
-async fn send_one(client: &Client, file: &BatchFile) -> anyhow::Result<Sent> {
-    let owned = file.clone();
-    let (kind, samples, body) = tokio::task::spawn_blocking(move || load(&owned))
-        .await
-        .context("the file reader failed")??;
+async fn send_one(
+    client: &Client,
+    (kind, samples, body): (BatchKind, u64, bytes::Bytes),
+) -> anyhow::Result<Sent> {
     let answer = client
         .send(
             Method::POST,
@@ -242,7 +241,9 @@ fn progress_bar(total_bytes: u64, enabled: bool) -> ProgressBar {
 
 /// Send every file, `options.concurrency` at a time. The first refusal stops the ingest
 /// (batches in flight finish) and is returned naming its file; what was stored stays, and
-/// a re-run replays it harmlessly.
+/// a re-run replays it harmlessly. Files are read (and probed) ahead, up to
+/// `options.concurrency` of them, on a thread of their own: even one batch at a time, the
+/// next one is ready when the answer comes.
 pub async fn ingest(
     client: &Client,
     files: &[BatchFile],
@@ -256,15 +257,29 @@ pub async fn ingest(
         files: files.len(),
         ..IngestSummary::default()
     };
-    let mut pending = files.iter().cloned();
+    let (ready, mut loaded) = tokio::sync::mpsc::channel(options.concurrency.max(1));
+    let to_read = files.to_vec();
+    let reader = tokio::task::spawn_blocking(move || {
+        for file in to_read {
+            let batch = load(&file);
+            if ready.blocking_send((file, batch)).is_err() {
+                break;
+            }
+        }
+    });
     let mut running = tokio::task::JoinSet::new();
     let mut failure: Option<anyhow::Error> = None;
     loop {
         while failure.is_none() && running.len() < options.concurrency.max(1) {
-            let Some(file) = pending.next() else { break };
+            let Some((file, batch)) = loaded.recv().await else {
+                break;
+            };
             let client = Arc::clone(&client);
             running.spawn(async move {
-                let result = send_one(&client, &file).await;
+                let result = match batch {
+                    Ok(batch) => send_one(&client, batch).await,
+                    Err(e) => Err(e),
+                };
                 (file, result)
             });
         }
@@ -295,6 +310,9 @@ pub async fn ingest(
             Err(e) => tracing::warn!(file = %file.path.display(), "also failed: {e:#}"),
         }
     }
+    // Stops the reader, if a failure left files unread.
+    drop(loaded);
+    reader.await.context("the file reader failed")?;
     bar.finish_and_clear();
     summary.elapsed = started.elapsed();
     match failure {

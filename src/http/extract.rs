@@ -87,15 +87,47 @@ where
     if body.len() < PARALLEL_PARSE_BYTES {
         return None;
     }
-    let mut pos = skip_ws(body, 0);
-    for token in [b"{".as_slice(), b"\"", key.as_bytes(), b"\"", b":", b"["] {
+    let first = after_tokens(body, 0, &[b"{", b"\"", key.as_bytes(), b"\"", b":", b"["])?;
+    parallel_elements(body, first)
+}
+
+/// The batch id and items of `{"batch_id": "…", "<key>": [e, e, ...]}` (these two members,
+/// in this order, as `alfe simulate` and `alfe ingest` send them), the items parsed on two
+/// threads as [`parallel_array_items`] does; `None` for any other shape, left to the
+/// caller's ordinary parse.
+pub(super) fn parallel_batch<T>(body: &[u8], key: &str) -> Option<(String, Vec<T>)>
+where
+    T: DeserializeOwned + Send,
+{
+    if body.len() < PARALLEL_PARSE_BYTES {
+        return None;
+    }
+    let pos = skip_ws(body, after_tokens(body, 0, &[b"{", b"\"batch_id\"", b":"])?);
+    let mut stream = serde_json::Deserializer::from_slice(body.get(pos..)?).into_iter::<String>();
+    let batch_id = stream.next()?.ok()?;
+    let pos = pos + stream.byte_offset();
+    let first = after_tokens(body, pos, &[b",", b"\"", key.as_bytes(), b"\"", b":", b"["])?;
+    Some((batch_id, parallel_elements(body, first)?))
+}
+
+/// The offset after `tokens`, each preceded by optional whitespace, from `pos`.
+fn after_tokens(body: &[u8], mut pos: usize, tokens: &[&[u8]]) -> Option<usize> {
+    for token in tokens {
         pos = skip_ws(body, pos);
         pos = pos.checked_add(token.len())?;
-        if body.get(pos - token.len()..pos)? != token {
+        if body.get(pos - token.len()..pos)? != *token {
             return None;
         }
     }
-    let first = pos;
+    Some(pos)
+}
+
+/// The elements of the array whose first element starts at `first`, which must be the
+/// object's last member, on two threads.
+fn parallel_elements<T>(body: &[u8], first: usize) -> Option<Vec<T>>
+where
+    T: DeserializeOwned + Send,
+{
     let guess = memchr_sub(body, body.len() / 2, b"},{").map(|i| i + 2);
     std::thread::scope(|scope| {
         let second = guess.map(|g| scope.spawn(move || parse_elements::<T>(body, g, None)));
@@ -206,6 +238,24 @@ mod tests {
         assert!(bytes.len() > PARALLEL_PARSE_BYTES);
         let items: Vec<Item> = parallel_array_items(&bytes, "items").unwrap();
         assert_eq!(items, sequential(&bytes));
+    }
+
+    #[test]
+    fn a_batch_id_before_the_items_is_read_too() {
+        let names: Vec<String> = (0..60_000).map(|k| format!("item {k}")).collect();
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        let items = body(&refs);
+        let mut bytes = b" {\"batch_id\" : \"b-\\u00e9\",".to_vec();
+        bytes.extend_from_slice(&items[items.iter().position(|&b| b == b'"').unwrap()..]);
+        let (batch_id, parsed): (String, Vec<Item>) = parallel_batch(&bytes, "items").unwrap();
+        assert_eq!((batch_id.as_str(), parsed), ("b-é", sequential(&items)));
+        // Another order, or another member, is left to the ordinary parse.
+        let mut other = items[..items.len() - 3].to_vec();
+        other.extend_from_slice(b", \"batch_id\": \"b\"}");
+        assert!(parallel_batch::<Item>(&other, "items").is_none());
+        let mut extra = bytes.clone();
+        extra.splice(1..1, b"\"x\": 1, ".iter().copied());
+        assert!(parallel_batch::<Item>(&extra, "items").is_none());
     }
 
     #[test]

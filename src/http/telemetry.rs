@@ -6,13 +6,15 @@
 use std::borrow::Cow;
 
 use axum::Json;
-use axum::extract::State;
+use axum::body::Bytes;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{FromRequest, Request, State};
 use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
 use super::error::ErrorBody;
-use super::extract::ApiJson;
+use super::extract::{self, ApiJson};
 use super::{ApiError, ApiResult};
 use crate::app::App;
 use crate::service::telemetry::{self, IngestError, OrbitFrame};
@@ -27,7 +29,7 @@ pub struct IngestResponse {
     pub batch_id: String,
     /// Samples newly stored (0 on a replay).
     pub accepted: u64,
-    /// Samples already stored (or repeated in the batch).
+    /// Samples already stored (or repeated in the batch) with the same values.
     pub duplicates: u64,
     /// The batch id had been stored before: nothing new was written.
     pub replayed: bool,
@@ -103,6 +105,34 @@ pub(super) fn answer(batch_id: String, outcome: IngestOutcome) -> Json<IngestRes
     })
 }
 
+/// A star batch, read as [`ApiJson`] reads it, except that a large body is parsed off the
+/// async workers, its samples on two threads ([`extract::parallel_batch`]): one sequential
+/// client's 10 000-sample batches spend a fifth of their time in the parse.
+struct StarBatchBody(StarBatchDto);
+
+impl<S: Send + Sync> FromRequest<S> for StarBatchBody {
+    type Rejection = ApiError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
+        if !extract::is_json(req.headers()) {
+            let ApiJson(batch) = ApiJson::from_request(req, state).await?;
+            return Ok(Self(batch));
+        }
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(JsonRejection::from)?;
+        if bytes.len() < extract::PARALLEL_PARSE_BYTES {
+            return ApiJson::from_bytes(&bytes).map(|ApiJson(batch)| Self(batch));
+        }
+        tokio::task::spawn_blocking(move || match extract::parallel_batch(&bytes, "samples") {
+            Some((batch_id, samples)) => Ok(Self(StarBatchDto { batch_id, samples })),
+            None => ApiJson::from_bytes(&bytes).map(|ApiJson(batch)| Self(batch)),
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("parsing task failed: {e}")))?
+    }
+}
+
 /// Store a batch of star-sensor quaternions (all or nothing; idempotent by `batch_id`).
 #[utoipa::path(
     post,
@@ -123,7 +153,7 @@ pub(super) fn answer(batch_id: String, outcome: IngestOutcome) -> Json<IngestRes
 )]
 async fn ingest_star_sensors(
     State(app): State<App>,
-    ApiJson(batch): ApiJson<StarBatchDto>,
+    StarBatchBody(batch): StarBatchBody,
 ) -> ApiResult<Json<IngestResponse>> {
     check_batch(&app, &batch.batch_id, batch.samples.len(), "sample")?;
     let samples = parse_star_samples(&batch.samples).map_err(refused)?;
