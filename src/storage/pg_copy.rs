@@ -35,12 +35,10 @@ pub(super) async fn star_samples(
         start.tai_nanos(),
         end.tai_nanos()
     );
-    let mut samples = Vec::new();
-    copy_rows(pool, &statement, 7, |row| {
+    let mut samples = copy_rows(pool, statement, 7, |row| {
         let (sensor, t) = (row.i16()?, row.i64()?);
         let quaternion = (row.f64()?, row.f64()?, row.f64()?, row.f64()?);
-        samples.push(star_sample(sensor.into(), t, quaternion, row.bool()?)?);
-        Ok(())
+        star_sample(sensor.into(), t, quaternion, row.bool()?)
     })
     .await?;
     // Off the async workers: a day is 10⁶ samples.
@@ -64,9 +62,8 @@ pub(super) async fn orbit_samples(
         start.tai_nanos(),
         end.tai_nanos()
     );
-    let mut samples = Vec::new();
-    copy_rows(pool, &statement, 7, |row| {
-        samples.push(orbit_sample((
+    copy_rows(pool, statement, 7, |row| {
+        Ok(orbit_sample((
             row.i64()?,
             row.f64()?,
             row.f64()?,
@@ -74,11 +71,9 @@ pub(super) async fn orbit_samples(
             row.f64()?,
             row.f64()?,
             row.f64()?,
-        )));
-        Ok(())
+        )))
     })
-    .await?;
-    Ok(samples)
+    .await
 }
 
 /// Control points with `start <= t < end`, by `(t, image_id, sample)`: an absolute fit's days
@@ -94,10 +89,9 @@ pub(super) async fn control_points(
         start.tai_nanos(),
         end.tai_nanos()
     );
-    let mut points = Vec::new();
-    copy_rows(pool, &statement, 8, |row| {
+    let mut points = copy_rows(pool, statement, 8, |row| {
         let (image_id, pair) = (row.text()?.to_owned(), row.text()?.to_owned());
-        points.push(control_point((
+        control_point((
             image_id,
             pair,
             row.i64()?,
@@ -106,8 +100,7 @@ pub(super) async fn control_points(
             row.f64()?,
             row.f64()?,
             row.f64()?,
-        ))?);
-        Ok(())
+        ))
     })
     .await?;
     // `image_id` is `COLLATE "C"`: ordered here as the server would, byte by byte.
@@ -115,23 +108,46 @@ pub(super) async fn control_points(
     Ok(points)
 }
 
-/// Runs `statement` and hands each row of `fields` non-null fields to `on_row`, in order.
-async fn copy_rows(
+/// Runs `statement` and decodes each row of `fields` non-null fields with `decode`, in order.
+///
+/// The read runs on a task of its own and is never dropped half-way: in sqlx 0.9 a `COPY … TO
+/// STDOUT` stream dropped before its end leaves its pooled connection out of step with the
+/// server, and the connection's next statement fails ("expected CopyOutResponse, got
+/// ReadyForQuery"; reproduced by hand, and seen under load as 500s once wrk hung up on requests
+/// in flight). So a caller that goes away (a client that hangs up, the request time limit) lets
+/// the read finish, and a read that fails part-way closes its connection instead of returning it.
+async fn copy_rows<T: Send + 'static>(
     pool: &PgPool,
-    statement: &str,
+    statement: String,
     fields: i16,
-    mut on_row: impl FnMut(&mut Fields<'_>) -> Result<(), StoreError>,
-) -> Result<(), StoreError> {
-    let mut db = pool.acquire().await.map_err(super::postgres::map_err)?;
-    let mut stream = db
-        .copy_out_raw(statement)
-        .await
-        .map_err(super::postgres::map_err)?;
-    let mut decoder = Decoder::new(fields);
-    while let Some(chunk) = stream.try_next().await.map_err(super::postgres::map_err)? {
-        decoder.feed(&chunk, &mut on_row)?;
-    }
-    decoder.finish()
+    decode: fn(&mut Fields<'_>) -> Result<T, StoreError>,
+) -> Result<Vec<T>, StoreError> {
+    let pool = pool.clone();
+    tokio::spawn(async move {
+        let mut db = pool.acquire().await.map_err(super::postgres::map_err)?;
+        let mut rows = Vec::new();
+        let read = async {
+            let mut stream = db
+                .copy_out_raw(&statement)
+                .await
+                .map_err(super::postgres::map_err)?;
+            let mut decoder = Decoder::new(fields);
+            while let Some(chunk) = stream.try_next().await.map_err(super::postgres::map_err)? {
+                decoder.feed(&chunk, &mut |row: &mut Fields<'_>| {
+                    rows.push(decode(row)?);
+                    Ok(())
+                })?;
+            }
+            decoder.finish()
+        }
+        .await;
+        if read.is_err() {
+            db.close_on_drop();
+        }
+        read.map(|()| rows)
+    })
+    .await
+    .map_err(|e| StoreError::Other(format!("a COPY read failed: {e}")))?
 }
 
 /// The binary COPY stream, fed in the chunks it arrives in (a row may span two).

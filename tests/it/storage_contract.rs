@@ -1939,8 +1939,59 @@ async fn postgres_rows_stored_before_blocks_existed_are_packed_by_the_migration(
     // Two days × three sensors × two blocks of batch 1, and one of batch 2.
     assert_eq!(blocks, 13);
     let _ = admin.close().await;
+    // The key migration 0009 rebuilt as (t, sensor) still decides for the old rows: re-sent,
+    // they are duplicates; one with another quaternion is a conflict.
+    let again = store
+        .ingest_star_batch(Batch::new("after-0009", &expected[..10]))
+        .await
+        .unwrap();
+    assert_eq!((again.accepted, again.duplicates), (0, 10));
+    let mut turned = expected[5];
+    turned.q_j2000_from_sensor = quaternion(12_345);
+    let error = store
+        .ingest_star_batch(Batch::new("after-0009-b", &[turned]))
+        .await;
+    assert!(
+        matches!(error, Err(StoreError::SampleConflict(_))),
+        "{error:?}"
+    );
     store.close().await;
     database.drop_it().await;
+}
+
+/// A read whose caller goes away half-way (a client hanging up, the request time limit) must
+/// leave every pooled connection usable: in sqlx 0.9 a `COPY … TO STDOUT` dropped before its
+/// end put its connection out of step, and under load that became 500s.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_reads_abandoned_half_way_leave_the_pool_usable() {
+    let backend = Backend::postgres().await;
+    let store = backend.store();
+    let start = utc("2022-10-05T00:00:00Z");
+    let orbit = orbit_samples(start, 40_000, 1.0);
+    for (k, chunk) in orbit.chunks(10_000).enumerate() {
+        store
+            .ingest_orbit_batch(Batch::new(&format!("abandon-{k}"), chunk))
+            .await
+            .unwrap();
+    }
+    let end = start.plus_seconds(40_000.0);
+    let mut abandoned = 0;
+    for wait_us in (0..30).map(|k| 50 + 40 * k) {
+        let read = store.orbit_samples(start, end);
+        if tokio::time::timeout(Duration::from_micros(wait_us), read)
+            .await
+            .is_err()
+        {
+            abandoned += 1;
+        }
+    }
+    assert!(abandoned > 10, "only {abandoned} reads were abandoned");
+    // More reads than the pool has connections, so every connection serves one.
+    for _ in 0..30 {
+        assert_eq!(store.orbit_samples(start, end).await.unwrap().len(), 40_000);
+        assert_eq!(store.star_samples(start, end).await.unwrap(), []);
+    }
+    backend.cleanup().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
