@@ -139,6 +139,45 @@ pub async fn authorize(
     }
 }
 
+/// Adds to every operation of `openapi` that needs more than read scope its 403 answer, from
+/// [`required_scope`] itself, so the description cannot drift from what the middleware does.
+pub fn document_scopes(openapi: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::{Content, Ref, ResponseBuilder};
+    for (path, item) in &mut openapi.paths.paths {
+        let operations = [
+            (Method::GET, &mut item.get),
+            (Method::PUT, &mut item.put),
+            (Method::POST, &mut item.post),
+            (Method::DELETE, &mut item.delete),
+            (Method::PATCH, &mut item.patch),
+        ];
+        for (method, operation) in operations {
+            let Some(operation) = operation else {
+                continue;
+            };
+            let scope = required_scope(&method, path);
+            if scope == Scope::Read {
+                continue;
+            }
+            let forbidden = ResponseBuilder::new()
+                .description(format!(
+                    "forbidden: the token's scope is smaller than `{}`",
+                    scope.as_str()
+                ))
+                .content(
+                    "application/json",
+                    Content::new(Some(Ref::from_schema_name("ErrorBody"))),
+                )
+                .build();
+            operation
+                .responses
+                .responses
+                .entry("403".to_owned())
+                .or_insert_with(|| forbidden.into());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,44 +250,5 @@ mod tests {
         }
         assert_eq!(with("Basic s3cret"), None);
         assert_eq!(with("Bearers3cret"), None);
-    }
-}
-
-/// Adds to every operation of `openapi` that needs more than read scope its 403 answer, from
-/// [`required_scope`] itself, so the description cannot drift from what the middleware does.
-pub fn document_scopes(openapi: &mut utoipa::openapi::OpenApi) {
-    use utoipa::openapi::{Content, Ref, ResponseBuilder};
-    for (path, item) in &mut openapi.paths.paths {
-        let operations = [
-            (Method::GET, &mut item.get),
-            (Method::PUT, &mut item.put),
-            (Method::POST, &mut item.post),
-            (Method::DELETE, &mut item.delete),
-            (Method::PATCH, &mut item.patch),
-        ];
-        for (method, operation) in operations {
-            let Some(operation) = operation else {
-                continue;
-            };
-            let scope = required_scope(&method, path);
-            if scope == Scope::Read {
-                continue;
-            }
-            let forbidden = ResponseBuilder::new()
-                .description(format!(
-                    "forbidden: the token's scope is smaller than `{}`",
-                    scope.as_str()
-                ))
-                .content(
-                    "application/json",
-                    Content::new(Some(Ref::from_schema_name("ErrorBody"))),
-                )
-                .build();
-            operation
-                .responses
-                .responses
-                .entry("403".to_owned())
-                .or_insert_with(|| forbidden.into());
-        }
     }
 }
