@@ -32,7 +32,6 @@ import random
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -41,6 +40,7 @@ from datetime import datetime, timedelta, timezone
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_http  # noqa: E402  (upload, recalibrate, CPU accounting)
+from scale_run import free_port, log, psql, rfc3339  # noqa: E402  (PG_URL from the same environment)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BACKENDS = os.environ.get("BACKENDS", "sqlite postgres").split()
@@ -75,27 +75,6 @@ function done(summary, latency, requests)
     latency.max / 1e3, e.connect, e.read, e.write, e.status, e.timeout))
 end
 """
-
-
-def log(message):
-    sys.stderr.write(f"== {message}\n")
-    sys.stderr.flush()
-
-
-def rfc3339(dt):
-    return dt.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
-
-
-def psql(database, sql):
-    out = subprocess.run(["psql", f"{PG_URL}/{database}", "-qAt", "-F", " ", "-c", sql],
-                         check=True, capture_output=True, text=True).stdout
-    return out.strip()
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def simulate(day):

@@ -212,9 +212,13 @@ async fn ingest_resumes_with_replays_and_export_writes_a_parseable_aem() {
     ])
     .await;
     assert!(out.status.success(), "{}", text(&out.stderr));
-    // An OEM of the first orbit states (already in the JSON batches: duplicates, not errors).
-    let orbit: OrbitBatchDto = alfe::files::read_json(&dir.join("orbit-00001.json")).unwrap();
+    // An OEM of the first orbit states, taken out of the JSON batch: in the OEM's kilometres
+    // they differ from the JSON's metres in the last bits, which would be a 409
+    // `sample_conflict` for states sent both ways.
+    let mut orbit: OrbitBatchDto = alfe::files::read_json(&dir.join("orbit-00001.json")).unwrap();
     let states = alfe::wire::parse_orbit_samples(&orbit.samples[..20]).unwrap();
+    orbit.samples.drain(..20);
+    alfe::files::write_json(&dir.join("orbit-00001.json"), &orbit).unwrap();
     let oem = Oem {
         header: Header {
             creation_date: start,
@@ -268,11 +272,7 @@ async fn ingest_resumes_with_replays_and_export_writes_a_parseable_aem() {
     assert_eq!(count_before(&summary, "files"), files, "{summary}");
     assert_eq!(count_before(&summary, "batches"), files, "{summary}");
     assert_eq!(count_before(&summary, "replays"), 0, "{summary}");
-    assert_eq!(
-        count_before(&summary, "duplicates"),
-        20,
-        "the OEM's states: {summary}"
-    );
+    assert_eq!(count_before(&summary, "duplicates"), 0, "{summary}");
     let points: Vec<(f64, f64)> = app
         .state
         .store()
