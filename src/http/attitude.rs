@@ -6,7 +6,6 @@
 //! A batch loads the telemetry it needs once per cluster of nearby times.
 
 use axum::Json;
-use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, Request, State};
 use axum::response::{IntoResponse, Response};
 use bytes::Bytes;
@@ -17,7 +16,7 @@ use utoipa_axum::routes;
 
 use super::body::ChunkedBody;
 use super::error::ErrorBody;
-use super::extract::{self, ApiJson};
+use super::extract;
 use super::pin::Pin;
 use super::{ApiError, ApiResult};
 use crate::app::App;
@@ -407,29 +406,14 @@ impl<S: Send + Sync> FromRequest<S> for CompensationBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        if !extract::is_json(req.headers()) {
-            let ApiJson(request) = ApiJson::from_request(req, state).await?;
-            return Ok(Self(request));
-        }
-        let bytes = Bytes::from_request(req, state)
-            .await
-            .map_err(JsonRejection::from)?;
-        let large = bytes.len() >= extract::PARALLEL_PARSE_BYTES;
-        let parse = move || {
-            if let Some(items) = extract::parallel_array_items(&bytes, "items") {
-                return Ok(Self(CompensationRequestDto {
-                    items: Some(items),
-                    ..CompensationRequestDto::default()
-                }));
-            }
-            ApiJson::from_bytes(&bytes).map(|ApiJson(request)| Self(request))
-        };
-        if !large {
-            return parse();
-        }
-        tokio::task::spawn_blocking(parse)
-            .await
-            .map_err(|e| ApiError::internal(format!("parsing task failed: {e}")))?
+        extract::large_json(req, state, |body| {
+            extract::parallel_array_items(body, "items").map(|items| CompensationRequestDto {
+                items: Some(items),
+                ..CompensationRequestDto::default()
+            })
+        })
+        .await
+        .map(Self)
     }
 }
 

@@ -65,8 +65,34 @@ impl<T: serde::Serialize> IntoResponse for ApiJson<T> {
     }
 }
 
-pub(super) fn is_json(headers: &HeaderMap) -> bool {
-    is_plain_json(headers)
+/// A body read as [`ApiJson`] reads it, except that a large one is parsed off the async
+/// workers, by `parallel` first (two threads; its `None` leaves the body to the ordinary
+/// parse, which gives the answer, or the error worded as always).
+pub(super) async fn large_json<T, S>(
+    req: Request,
+    state: &S,
+    parallel: fn(&[u8]) -> Option<T>,
+) -> Result<T, ApiError>
+where
+    T: DeserializeOwned + Send + 'static,
+    S: Send + Sync,
+{
+    if !is_plain_json(req.headers()) {
+        let axum::Json(value) = axum::Json::<T>::from_request(req, state).await?;
+        return Ok(value);
+    }
+    let bytes = Bytes::from_request(req, state)
+        .await
+        .map_err(JsonRejection::from)?;
+    if bytes.len() < PARALLEL_PARSE_BYTES {
+        return ApiJson::from_bytes(&bytes).map(|ApiJson(value)| value);
+    }
+    tokio::task::spawn_blocking(move || match parallel(&bytes) {
+        Some(value) => Ok(value),
+        None => ApiJson::from_bytes(&bytes).map(|ApiJson(value)| value),
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("parsing task failed: {e}")))?
 }
 
 /// Bodies below this size are parsed on one thread, on the request's task.

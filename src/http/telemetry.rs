@@ -6,8 +6,6 @@
 use std::borrow::Cow;
 
 use axum::Json;
-use axum::body::Bytes;
-use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, Request, State};
 use serde::{Deserialize, Serialize};
 use utoipa_axum::router::OpenApiRouter;
@@ -114,22 +112,12 @@ impl<S: Send + Sync> FromRequest<S> for StarBatchBody {
     type Rejection = ApiError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, ApiError> {
-        if !extract::is_json(req.headers()) {
-            let ApiJson(batch) = ApiJson::from_request(req, state).await?;
-            return Ok(Self(batch));
-        }
-        let bytes = Bytes::from_request(req, state)
-            .await
-            .map_err(JsonRejection::from)?;
-        if bytes.len() < extract::PARALLEL_PARSE_BYTES {
-            return ApiJson::from_bytes(&bytes).map(|ApiJson(batch)| Self(batch));
-        }
-        tokio::task::spawn_blocking(move || match extract::parallel_batch(&bytes, "samples") {
-            Some((batch_id, samples)) => Ok(Self(StarBatchDto { batch_id, samples })),
-            None => ApiJson::from_bytes(&bytes).map(|ApiJson(batch)| Self(batch)),
+        extract::large_json(req, state, |body| {
+            extract::parallel_batch(body, "samples")
+                .map(|(batch_id, samples)| StarBatchDto { batch_id, samples })
         })
         .await
-        .map_err(|e| ApiError::internal(format!("parsing task failed: {e}")))?
+        .map(Self)
     }
 }
 
