@@ -212,6 +212,10 @@ def under_load(base, directory, bodies, lua, connections, seconds, pid, ingest_f
     results["wrk"] = wrk(base, bodies, lua, connections, seconds, pid)
     for t in threads:
         t.join()
+    missing = {"ingest", "recalibration"} - results.keys()
+    if missing:
+        sys.exit(f"under load at {connections} connections: {', '.join(sorted(missing))} failed "
+                 f"(its error is above; the server's log is in {directory})")
     return results
 
 

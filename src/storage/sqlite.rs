@@ -212,8 +212,8 @@ impl SqliteStore {
 
     /// The rows other batches stored under the keys of `plan`, which [`refuse_conflicts`]
     /// compares with the batch. Only run when the ingest found duplicates: per sensor, one
-    /// key lookup per sample (`CROSS JOIN` keeps `json_each`, whose integers SQLite reads exactly, the outer loop), bounded by the
-    /// batch however dense the stored range.
+    /// key lookup per sample (`CROSS JOIN` keeps `json_each`, whose integers SQLite reads
+    /// exactly, the outer loop), bounded by the batch however dense the stored range.
     async fn stored_star_rows(
         tx: &mut Transaction<'static, Sqlite>,
         batch: i64,
